@@ -1,0 +1,43 @@
+"""armopt: trajectory optimization for robot arms, TrajOpt-style (sequential convex QPs with OSQP).
+
+The public API is what this module exports; see ``__all__``.
+"""
+
+from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
+from armopt.errors import (
+    ArmoptError,
+    InvalidInputError,
+    ProblemFileError,
+    RobotModelError,
+    SceneError,
+    UnknownNameError,
+)
+from armopt.problem import Problem, load_problem, load_robot
+from armopt.robot import Robot
+from armopt.scene import Obstacle, Scene, Shape
+from armopt.transforms import matrix_to_pose, pose_to_matrix
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ArmoptError",
+    "CollisionChecker",
+    "Contacts",
+    "InvalidInputError",
+    "Obstacle",
+    "PathCheck",
+    "Problem",
+    "ProblemFileError",
+    "Robot",
+    "RobotModelError",
+    "Scene",
+    "SceneError",
+    "Shape",
+    "SweptContacts",
+    "TrajectoryDistances",
+    "UnknownNameError",
+    "load_problem",
+    "load_robot",
+    "matrix_to_pose",
+    "pose_to_matrix",
+]

@@ -1,0 +1,52 @@
+"""Argument checks shared by the public API: each raises InvalidInputError saying what was expected."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from armopt.errors import InvalidInputError
+
+
+def as_float_array(value: object, name: str, shape: Sequence[int | None]) -> np.ndarray:
+    """Convert ``value`` to a finite float64 array of the given shape (``None`` = any length).
+
+    Raises:
+        InvalidInputError: if it cannot be converted, has another shape, or holds NaN/inf.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be numeric with shape {_fmt(shape)}; got {value!r:.80}") from exc
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise InvalidInputError(f"{name} must have shape {_fmt(shape)}; got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{name} must be finite; it contains NaN or inf")
+    return arr
+
+
+def as_positive_vector(value: object, name: str, n: int) -> np.ndarray:
+    """A length-``n`` vector of finite, strictly positive numbers (a scalar is broadcast)."""
+    arr = np.asarray(value, dtype=float) if np.isscalar(value) else value
+    if np.ndim(arr) == 0:
+        arr = np.full(n, float(arr))
+    out = as_float_array(arr, name, (n,))
+    if np.any(out <= 0):
+        raise InvalidInputError(f"{name} must be > 0 for every joint; got {out.tolist()}")
+    return out
+
+
+def positive_float(value: object, name: str, *, allow_zero: bool = False) -> float:
+    try:
+        out = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be a number; got {value!r}") from exc
+    if not np.isfinite(out) or out < 0 or (out == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InvalidInputError(f"{name} must be a finite number {bound}; got {value!r}")
+    return out
+
+
+def _fmt(shape: Sequence[int | None]) -> str:
+    return "(" + ", ".join("k" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"

@@ -1,0 +1,585 @@
+"""Signed distances between a robot and a scene: discrete, swept (TrajOpt's cast hull) and exact continuous.
+
+Three levels, each batched over a whole trajectory:
+
+* **Broad phase** (numpy, vectorized): a lower bound on every link–obstacle and link–link distance
+  from each link's bounding sphere and closed-form point–obstacle signed distances. Pairs whose
+  bound exceeds the query distance are never passed to coal.
+* **Narrow phase** (coal's GJK/EPA): exact signed distance between each link's convex hull and an
+  obstacle (or another link), negative in penetration, with witness points and the contact normal.
+* **Swept** (TrajOpt's continuous term): the distance from the convex hull of a link at two
+  consecutive waypoints to each obstacle, with the support points at both ends and the split α of
+  the gradient between the two waypoints (Schulman et al. 2014, §IV-B). The swept hull uses the
+  link's reduced hull, rounded so that it stays conservative.
+
+:meth:`CollisionChecker.check_path` is the independent, exact continuous check: conservative
+advancement along each joint-space segment, with a bound on how far any point of a link can move
+per unit of joint motion, so no collision between waypoints can be missed (up to ``tolerance``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import coal
+import numpy as np
+
+from armopt._validate import positive_float
+from armopt.collision.geometry import REDUCED_HULL_VERTICES, SLAB_SPHERES, coal_convex
+from armopt.errors import InvalidInputError
+from armopt.scene import Obstacle, Scene, Shape
+
+if TYPE_CHECKING:
+    from armopt.robot import Robot
+
+#: Default query distance [m]: pairs farther apart than this are not reported.
+DEFAULT_MAX_DISTANCE = 0.05
+_SHAPE_CODE = {Shape.BOX: 0, Shape.SPHERE: 1, Shape.CYLINDER: 2, Shape.CAPSULE: 3, Shape.MESH: 4}
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Discrete distances, one row per (waypoint, link, other body) pair within the query distance.
+
+    Attributes:
+        waypoint: (m,) index of the configuration.
+        link: (m,) index into ``checker.link_names``.
+        other: (m,) index into ``checker.obstacle_names``, or into ``link_names`` where ``other_is_link``.
+        other_is_link: (m,) True for self-collision pairs.
+        distance: (m,) signed distance [m], negative in penetration.
+        point: (m, 3) witness point on the link, world frame [m].
+        other_point: (m, 3) witness point on the other body [m].
+        normal: (m, 3) unit normal pointing from the other body towards the link: moving ``point``
+            along it increases the distance (to first order, d ≈ d₀ + nᵀ δp).
+    """
+
+    waypoint: np.ndarray
+    link: np.ndarray
+    other: np.ndarray
+    other_is_link: np.ndarray
+    distance: np.ndarray
+    point: np.ndarray
+    other_point: np.ndarray
+    normal: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.distance)
+
+
+@dataclass(frozen=True)
+class SweptContacts:
+    """Swept-hull distances, one row per (segment, link, obstacle) within the query distance.
+
+    Attributes:
+        segment: (m,) the segment from waypoint ``segment`` to ``segment + 1``.
+        link, obstacle: (m,) indices.
+        distance: (m,) signed distance of the swept hull [m].
+        point: (m, 3) witness point on the swept hull [m]; normal: (m, 3) as in :class:`Contacts`.
+        point0, point1: (m, 3) the link's support points towards the obstacle at both waypoints.
+        alpha: (m,) share of the gradient that goes to the first waypoint, ‖p1 − p‖ / (‖p1 − p‖ + ‖p0 − p‖).
+    """
+
+    segment: np.ndarray
+    link: np.ndarray
+    obstacle: np.ndarray
+    distance: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    point0: np.ndarray
+    point1: np.ndarray
+    alpha: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.distance)
+
+
+@dataclass(frozen=True)
+class TrajectoryDistances:
+    """Everything the optimizer needs at one trajectory, from one call.
+
+    Attributes:
+        discrete: at every waypoint (obstacles and self-collision).
+        swept: over every segment (obstacles).
+        min_waypoint: (T,) smallest distance found at each waypoint; ``inf`` if nothing is within the query distance.
+        min_segment: (T − 1,) the same for each segment's swept hull.
+        pairs_evaluated: narrow-phase calls made.
+    """
+
+    discrete: Contacts
+    swept: SweptContacts
+    min_waypoint: np.ndarray
+    min_segment: np.ndarray
+    pairs_evaluated: int
+
+
+@dataclass(frozen=True)
+class PathCheck:
+    """Result of the exact continuous check of a joint-space polyline.
+
+    Attributes:
+        collision_free: no point of the motion is closer than ``tolerance`` to a collision.
+        segment: first colliding segment (None if free); fraction: where on it, in [0, 1].
+        distance: the distance found there [m]; bodies: the pair, e.g. ``("panda_hand", "table")``.
+        min_distance: smallest distance seen along the whole path [m].
+        iterations: advancement steps taken.
+    """
+
+    collision_free: bool
+    segment: int | None = None
+    fraction: float | None = None
+    distance: float | None = None
+    bodies: tuple[str, str] | None = None
+    min_distance: float = float("inf")
+    iterations: int = 0
+
+
+class CollisionChecker:
+    """Signed distances between ``robot`` and ``scene`` (and the robot with itself).
+
+    Args:
+        robot: the robot; its links' convex hulls are the collision bodies.
+        scene: the obstacles; changes to it are picked up at the next call.
+        max_distance: default query distance [m] for :meth:`distances` and :meth:`trajectory_distances`.
+        self_collision: check link–link pairs (the SRDF's disabled pairs and links whose relative pose
+            depends on at most one joint are skipped).
+
+    Example:
+        >>> checker = CollisionChecker(robot, scene)
+        >>> checker.min_distance(q), checker.in_collision(q), checker.segment_in_collision(q0, q1)
+    """
+
+    def __init__(self, robot: Robot, scene: Scene, *, max_distance: float = DEFAULT_MAX_DISTANCE, self_collision: bool = True):
+        from armopt.robot import Robot
+
+        if not isinstance(robot, Robot):
+            raise InvalidInputError(f"robot must be an armopt.Robot; got {type(robot).__name__}")
+        if not isinstance(scene, Scene):
+            raise InvalidInputError(f"scene must be an armopt.Scene; got {type(scene).__name__}")
+        self.robot = robot
+        self.scene = scene
+        self.max_distance = positive_float(max_distance, "max_distance", allow_zero=True)
+        links = robot.collision_links
+        self.link_names = [c.link for c in links]
+        self._L = len(links)
+        self._link_shapes = [c.geometry.coal_convex() for c in links]
+        self._link_vertices = [c.geometry.vertices for c in links]
+        self._link_reduced = [c.geometry.reduced_vertices for c in links]
+        self._link_margin = np.array([c.geometry.reduced_margin for c in links])
+        self._sph_c = np.array([c.geometry.sphere_centers for c in links]).reshape(-1, SLAB_SPHERES, 3)
+        self._sph_r = np.array([c.geometry.sphere_radii for c in links]).reshape(-1, SLAB_SPHERES)
+        m = max((len(v) for v in self._link_vertices), default=1)
+        self._vert_pad = np.array([np.vstack([v, np.repeat(v[:1], m - len(v), axis=0)]) for v in self._link_vertices]).reshape(-1, m, 3)
+        r = REDUCED_HULL_VERTICES
+        self._red_pad = np.array([np.vstack([v, np.repeat(v[:1], r - len(v), axis=0)]) for v in self._link_reduced]).reshape(-1, r, 3)
+        self._swept_hulls = []
+        self._swept_points = []
+        for l in range(len(links)):
+            hull = coal_convex(np.vstack([self._red_pad[l], self._red_pad[l]]), [(0, 1, 2)])
+            hull.setSweptSphereRadius(float(self._link_margin[l]))
+            self._swept_hulls.append(hull)
+            self._swept_points.append(hull.points())  # a writable view: rewritten per segment
+        self._link_frames = np.array([c.frame_id for c in links], dtype=np.int64)
+        self._link_joint = np.array([c.joint for c in links], dtype=np.int64)
+        self._req = coal.DistanceRequest()
+        self._req.enable_signed_distance = True
+        self._res = coal.DistanceResult()
+        self._identity = coal.Transform3s()
+        self._motion_lever = self._motion_levers()
+        self._self_pairs, self._self_lever = (
+            self._self_collision_pairs() if self_collision else (np.zeros((0, 2), np.int64), np.zeros((0, robot.n)))
+        )
+        self._scene_version = -1
+        self._sync_scene()
+
+    # ------------------------------------------------------------------ setup
+    @property
+    def self_pairs(self) -> list[tuple[str, str]]:
+        """The link pairs checked for self-collision."""
+        return [(self.link_names[a], self.link_names[b]) for a, b in self._self_pairs]
+
+    @property
+    def obstacle_names(self) -> list[str]:
+        self._sync_scene()
+        return [ob.name for ob in self._obstacles]
+
+    def _sync_scene(self) -> None:
+        if self.scene.version == self._scene_version:
+            return
+        obs: list[Obstacle] = list(self.scene)
+        self._obstacles = obs
+        self._ob_shapes = [_coal_shape(ob) for ob in obs]
+        self._ob_tf = [coal.Transform3s(ob.T_world_obstacle[:3, :3].copy(), ob.T_world_obstacle[:3, 3].copy()) for ob in obs]
+        O = len(obs)
+        self._ob_R = np.array([ob.T_world_obstacle[:3, :3] for ob in obs]).reshape(O, 3, 3)
+        self._ob_t = np.array([ob.T_world_obstacle[:3, 3] for ob in obs]).reshape(O, 3)
+        self._ob_code = np.array([_SHAPE_CODE[ob.shape] for ob in obs], dtype=np.int64)
+        params = np.zeros((O, 4))  # box: half sizes; round shapes: radius, half length; mesh: centre, radius
+        for i, ob in enumerate(obs):
+            if ob.shape is Shape.BOX:
+                params[i, :3] = ob.size / 2.0
+            elif ob.shape is Shape.MESH:
+                c = (ob.vertices.min(axis=0) + ob.vertices.max(axis=0)) / 2.0
+                params[i] = [*c, np.max(np.linalg.norm(ob.vertices - c, axis=1))]
+            else:
+                params[i, 0] = ob.radius
+                params[i, 1] = (ob.length or 0.0) / 2.0
+        self._ob_params = params
+        self._ob_A = [np.ascontiguousarray(self._ob_R[:, :, i].T) for i in range(3)]  # (3, O) each
+        Rt = np.einsum("oji,oj->oi", self._ob_R, self._ob_t)
+        self._ob_b = [Rt[:, i] for i in range(3)]
+        self._ob_groups = [(c, np.flatnonzero(self._ob_code == c)) for c in range(5) if np.any(self._ob_code == c)]
+        self._scene_version = self.scene.version
+
+    def _motion_levers(self) -> np.ndarray:
+        """lever[l, j] ≥ speed of any point of link l per unit motion of joint j [m/rad or m/m]."""
+        chain = self.robot.chain
+        n = chain.n
+        lever = np.zeros((self._L, n))
+        trans = [np.linalg.norm(jt.placement[:3, 3]) for jt in chain.joints]
+        slide = [0.0 if jt.revolute else max(abs(lo), abs(hi)) for jt, lo, hi in zip(chain.joints, self.robot.lower, self.robot.upper)]
+        for l in range(self._L):
+            k = self._link_joint[l]
+            if k < 0:
+                continue
+            P = chain.frame_placement[self._link_frames[l]]
+            local = self._link_vertices[l] @ P[:3, :3].T + P[:3, 3]
+            reach = float(np.max(np.linalg.norm(local, axis=1)))
+            anc = np.flatnonzero(chain.ancestors[k])
+            for j in anc:
+                if not chain.joints[j].revolute:
+                    lever[l, j] = 1.0
+                    continue
+                below = [i for i in anc if i > j]
+                lever[l, j] = reach + sum(trans[i] + slide[i] for i in below)
+        return lever * (1.0 + 1e-9)
+
+    def _self_collision_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        chain = self.robot.chain
+        disabled = self.robot.disabled_collision_pairs
+        pairs, levers = [], []
+        for a in range(self._L):
+            for b in range(a + 1, self._L):
+                if tuple(sorted((self.link_names[a], self.link_names[b]))) in disabled:
+                    continue
+                ja, jb = self._link_joint[a], self._link_joint[b]
+                anc_a = chain.ancestors[ja] if ja >= 0 else np.zeros(chain.n, bool)
+                anc_b = chain.ancestors[jb] if jb >= 0 else np.zeros(chain.n, bool)
+                only_a, only_b = anc_a & ~anc_b, anc_b & ~anc_a
+                if only_a.sum() + only_b.sum() <= 1:
+                    continue  # rigidly attached or adjacent: their relative pose hardly changes
+                pairs.append((a, b))
+                levers.append(np.where(only_a, self._motion_lever[a], 0.0) + np.where(only_b, self._motion_lever[b], 0.0))
+        return np.array(pairs, dtype=np.int64).reshape(-1, 2), np.array(levers).reshape(-1, chain.n)
+
+    # ------------------------------------------------------------------ broad phase
+    def _obstacle_sd(self, P: np.ndarray) -> np.ndarray:
+        """Signed distance from world points P (..., 3) to every obstacle: (..., O). Exact for
+        primitives; for meshes, the distance to their bounding sphere (a lower bound)."""
+        O = len(self._obstacles)
+        lead = P.shape[:-1]
+        if O == 0:
+            return np.zeros((*lead, 0))
+        X = P.reshape(-1, 3)
+        # Local coordinates in every obstacle's frame, one (N, O) array per axis: x_o = R_oᵀ (p − t_o).
+        lx, ly, lz = (X @ self._ob_A[i] - self._ob_b[i] for i in range(3))
+        out = np.empty((len(X), O))
+        for code, idx in self._ob_groups:
+            x, y, z = lx[:, idx], ly[:, idx], lz[:, idx]
+            prm = self._ob_params[idx]
+            if code == 0:  # box
+                qx, qy, qz = np.abs(x) - prm[:, 0], np.abs(y) - prm[:, 1], np.abs(z) - prm[:, 2]
+                outside = np.sqrt(np.maximum(qx, 0) ** 2 + np.maximum(qy, 0) ** 2 + np.maximum(qz, 0) ** 2)
+                out[:, idx] = outside + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0.0)
+            elif code == 1:  # sphere
+                out[:, idx] = np.sqrt(x * x + y * y + z * z) - prm[:, 0]
+            elif code == 2:  # cylinder
+                dr = np.sqrt(x * x + y * y) - prm[:, 0]
+                dz = np.abs(z) - prm[:, 1]
+                out[:, idx] = np.sqrt(np.maximum(dr, 0.0) ** 2 + np.maximum(dz, 0.0) ** 2) + np.minimum(np.maximum(dr, dz), 0.0)
+            elif code == 3:  # capsule
+                zz = z - np.clip(z, -prm[:, 1], prm[:, 1])
+                out[:, idx] = np.sqrt(x * x + y * y + zz * zz) - prm[:, 0]
+            else:  # mesh: its bounding sphere
+                out[:, idx] = np.sqrt((x - prm[:, 0]) ** 2 + (y - prm[:, 1]) ** 2 + (z - prm[:, 2]) ** 2) - prm[:, 3]
+        return out.reshape(*lead, O)
+
+    def _centers(self, T: np.ndarray) -> np.ndarray:
+        """World centres (k, L, S, 3) of every link's bounding spheres."""
+        return np.matmul(T[..., None, :3, :3], self._sph_c[..., None])[..., 0] + T[..., None, :3, 3]
+
+    def _obstacle_bounds(self, C: np.ndarray, extra: np.ndarray | float = 0.0) -> np.ndarray:
+        """Lower bound (k, L, O) of link–obstacle distance from sphere centres C (k, L, S, 3),
+        the spheres' radii grown by ``extra`` (k, L, S)."""
+        sd = self._obstacle_sd(C) - (self._sph_r + extra)[..., None]
+        return sd.min(axis=2)
+
+    def _self_bounds(self, C: np.ndarray) -> np.ndarray:
+        a, b = self._self_pairs[:, 0], self._self_pairs[:, 1]
+        gap = np.linalg.norm(C[:, a, :, None] - C[:, b, None, :], axis=-1)
+        gap -= self._sph_r[a][:, :, None] + self._sph_r[b][:, None, :]
+        return gap.min(axis=(-1, -2))
+
+    # ------------------------------------------------------------------ narrow phase
+    def _pair(self, shape1, tf1, shape2, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        res = self._res
+        res.clear()
+        d = coal.distance(shape1, tf1, shape2, tf2, self._req, res)
+        return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
+
+    def _discrete(self, T: np.ndarray, max_distance: float) -> tuple[Contacts, int]:
+        self._sync_scene()
+        C = self._centers(T)
+        rows: list[tuple] = []
+        tfs: dict[tuple[int, int], coal.Transform3s] = {}
+
+        def tf(t: int, l: int) -> coal.Transform3s:
+            out = tfs.get((t, l))
+            if out is None:
+                out = tfs[(t, l)] = coal.Transform3s(T[t, l, :3, :3], T[t, l, :3, 3])
+            return out
+
+        lb = self._obstacle_bounds(C)
+        hits = np.nonzero(lb <= max_distance)
+        calls = len(hits[0])
+        for t, l, o in zip(*(h.tolist() for h in hits)):
+            d, p1, p2, n = self._pair(self._link_shapes[l], tf(t, l), self._ob_shapes[o], self._ob_tf[o])
+            if d <= max_distance:
+                rows.append((t, l, o, False, d, p1, p2, n))
+        if len(self._self_pairs):
+            lbs = self._self_bounds(C)
+            hits = np.nonzero(lbs <= max_distance)
+            calls += len(hits[0])
+            for t, p in zip(*(h.tolist() for h in hits)):
+                a, b = self._self_pairs[p].tolist()
+                d, p1, p2, n = self._pair(self._link_shapes[a], tf(t, a), self._link_shapes[b], tf(t, b))
+                if d <= max_distance:
+                    rows.append((t, a, b, True, d, p1, p2, n))
+        return _contacts(rows), calls
+
+    def _swept(self, T: np.ndarray, max_distance: float) -> tuple[SweptContacts, int]:
+        self._sync_scene()
+        if T.shape[0] < 2 or not self._obstacles:
+            return _swept_contacts([]), 0
+        C = self._centers(T)
+        mid = (C[:-1] + C[1:]) / 2.0
+        half = np.linalg.norm(C[1:] - C[:-1], axis=-1) / 2.0
+        lb = self._obstacle_bounds(mid, half)
+        hits = np.nonzero(lb <= max_distance)
+        if len(hits[0]) == 0:
+            return _swept_contacts([]), 0
+        # Reduced-hull vertices of every link at every waypoint, in the world frame: (T, L, 16, 3).
+        W = np.matmul(self._red_pad, T[..., :3, :3].transpose(0, 1, 3, 2)) + T[..., None, :3, 3]
+        seg, link, obst, dist, pts, nrm = [], [], [], [], [], []
+        r = REDUCED_HULL_VERTICES
+        for s, l, o in zip(*(h.tolist() for h in hits)):
+            buf = self._swept_points[l]
+            buf[:r] = W[s, l]
+            buf[r:] = W[s + 1, l]
+            d, p, _, n = self._pair(self._swept_hulls[l], self._identity, self._ob_shapes[o], self._ob_tf[o])
+            if d <= max_distance:
+                seg.append(s)
+                link.append(l)
+                obst.append(o)
+                dist.append(d)
+                pts.append(p)
+                nrm.append(n)
+        if not seg:
+            return _swept_contacts([]), len(hits[0])
+        s_, l_ = np.array(seg), np.array(link)
+        p, n = np.array(pts), np.array(nrm)
+        # Support points of the full hull towards the obstacle (along -n) at both waypoints.
+        ends = []
+        for k in (0, 1):
+            Tk = T[s_ + k, l_]
+            Rk = Tk[:, :3, :3]
+            local_dir = np.matmul(n[:, None, :], Rk)  # (m, 1, 3) = (Rᵀ n)ᵀ
+            V = self._vert_pad[l_]
+            best = np.argmin(np.matmul(V, local_dir.transpose(0, 2, 1))[..., 0], axis=1)
+            ends.append(np.matmul(Rk, V[np.arange(len(best)), best][..., None])[..., 0] + Tk[:, :3, 3])
+        p0, p1 = ends
+        a = np.linalg.norm(p1 - p, axis=1)
+        b = np.linalg.norm(p0 - p, axis=1)
+        alpha = np.where(a + b > 1e-12, a / np.maximum(a + b, 1e-12), 0.5)
+        return SweptContacts(s_, l_, np.array(obst), np.array(dist), p, n, p0, p1, alpha), len(hits[0])
+
+    # ------------------------------------------------------------------ public queries
+    def distances(self, q: object, max_distance: float | None = None) -> Contacts:
+        """Every robot–obstacle and robot–robot pair closer than ``max_distance`` [m] at ``q`` (n,)."""
+        Q = self._configs(q, single=True)
+        md = self.max_distance if max_distance is None else positive_float(max_distance, "max_distance", allow_zero=True)
+        return self._discrete(self.robot.link_poses(Q), md)[0]
+
+    def min_distance(self, q: object) -> float:
+        """Smallest signed distance [m] at ``q`` over all checked pairs (``inf`` with nothing to check)."""
+        Q = self._configs(q, single=True)
+        self._sync_scene()
+        T = self.robot.link_poses(Q)
+        C = self._centers(T)
+        bounds = [self._obstacle_bounds(C)[0].ravel()]
+        if len(self._self_pairs):
+            bounds.append(self._self_bounds(C)[0])
+        lb = np.concatenate(bounds)
+        if lb.size == 0:
+            return float("inf")
+        O = len(self._obstacles)
+        best = float("inf")
+        for idx in np.argsort(lb):
+            if lb[idx] >= best:
+                break  # branch and bound: no remaining pair can be closer
+            if idx < self._L * O:
+                l, o = divmod(int(idx), O)
+                tf = coal.Transform3s(T[0, l, :3, :3], T[0, l, :3, 3])
+                d = self._pair(self._link_shapes[l], tf, self._ob_shapes[o], self._ob_tf[o])[0]
+            else:
+                a, b = self._self_pairs[int(idx) - self._L * O]
+                tfa = coal.Transform3s(T[0, a, :3, :3], T[0, a, :3, 3])
+                tfb = coal.Transform3s(T[0, b, :3, :3], T[0, b, :3, 3])
+                d = self._pair(self._link_shapes[a], tfa, self._link_shapes[b], tfb)[0]
+            best = min(best, d)
+        return float(best)
+
+    def in_collision(self, q: object) -> bool:
+        """True if any checked pair touches or penetrates at ``q``."""
+        Q = self._configs(q, single=True)
+        contacts = self._discrete(self.robot.link_poses(Q), 0.0)[0]
+        return bool(np.any(contacts.distance <= 0.0))
+
+    def trajectory_distances(self, Q: object, max_distance: float | None = None, *, swept: bool = True) -> TrajectoryDistances:
+        """Discrete distances at every waypoint and swept-hull distances over every segment of Q (T, n).
+
+        This is the call the optimizer makes each iteration: one FK for the whole trajectory, a
+        vectorized broad phase, and coal only for the pairs within ``max_distance`` [m].
+        """
+        Qa = self._configs(Q, single=False)
+        md = self.max_distance if max_distance is None else positive_float(max_distance, "max_distance", allow_zero=True)
+        T = self.robot.link_poses(Qa)
+        disc, n1 = self._discrete(T, md)
+        sw, n2 = self._swept(T, md) if swept else (_swept_contacts([]), 0)
+        min_wp = np.full(len(Qa), np.inf)
+        np.minimum.at(min_wp, disc.waypoint, disc.distance)
+        min_seg = np.full(max(len(Qa) - 1, 0), np.inf)
+        np.minimum.at(min_seg, sw.segment, sw.distance)
+        return TrajectoryDistances(disc, sw, min_wp, min_seg, n1 + n2)
+
+    def check_path(self, Q: object, *, tolerance: float = 1e-4, max_iterations: int = 5000) -> PathCheck:
+        """Exact continuous collision check of the joint-space polyline through Q (T, n).
+
+        Conservative advancement on every segment at once: at a configuration where a link's
+        clearance is d, no point of it can reach an obstacle before the joints have moved far enough
+        for the fastest point of the link to travel d, so the segment parameter advances by
+        d / (Σⱼ |Δqⱼ| · leverⱼ). Clearance below ``tolerance`` [m] counts as a collision; so does a
+        segment still undecided after ``max_iterations`` steps (never a false "free").
+        """
+        Qa = self._configs(Q, single=False)
+        tol = positive_float(tolerance, "tolerance")
+        self._sync_scene()
+        if len(Qa) == 1:
+            Qa = np.vstack([Qa, Qa])
+        q0, dq = Qa[:-1], np.diff(Qa, axis=0)
+        S = len(dq)
+        speed_obs = np.abs(dq) @ self._motion_lever.T  # (S, L): bound on link point speed per unit u
+        speed_self = np.abs(dq) @ self._self_lever.T  # (S, P)
+        u = np.zeros(S)
+        active = np.ones(S, dtype=bool)
+        min_seen = np.inf
+        O = len(self._obstacles)
+        for it in range(1, max_iterations + 1):
+            idx = np.flatnonzero(active)
+            Qs = q0[idx] + u[idx, None] * dq[idx]
+            T = self.robot.link_poses(Qs)
+            C = self._centers(T)
+            d_obs = self._obstacle_bounds(C)  # (A, L, O) lower bounds, refined below where small
+            near = np.nonzero(d_obs <= 0.05)
+            for a, l, o in zip(*near):
+                tf = coal.Transform3s(T[a, l, :3, :3], T[a, l, :3, 3])
+                d_obs[a, l, o] = self._pair(self._link_shapes[l], tf, self._ob_shapes[o], self._ob_tf[o])[0]
+            d_self = self._self_bounds(C) if len(self._self_pairs) else np.zeros((len(idx), 0))
+            for a, p in zip(*np.nonzero(d_self <= 0.05)):
+                i, j = self._self_pairs[p]
+                tfa = coal.Transform3s(T[a, i, :3, :3], T[a, i, :3, 3])
+                tfb = coal.Transform3s(T[a, j, :3, :3], T[a, j, :3, 3])
+                d_self[a, p] = self._pair(self._link_shapes[i], tfa, self._link_shapes[j], tfb)[0]
+            link_clear = d_obs.min(axis=2) if O else np.full((len(idx), self._L), np.inf)
+            clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
+            if clear.size:
+                min_seen = min(min_seen, float(clear.min()))
+            hit = clear.min(axis=1, initial=np.inf) <= tol
+            if hit.any():
+                first = int(np.flatnonzero(hit)[np.argmin(idx[hit])])
+                s = int(idx[first])
+                col = int(np.argmin(clear[first]))
+                if col < self._L:
+                    body = (self.link_names[col], self._obstacles[int(np.argmin(d_obs[first, col]))].name)
+                else:
+                    a, b = self._self_pairs[col - self._L]
+                    body = (self.link_names[a], self.link_names[b])
+                return PathCheck(False, s, float(u[s]), float(clear[first, col]), body, min_seen, it)
+            speeds = np.concatenate([speed_obs[idx], speed_self[idx]], axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                steps = np.where(speeds > 0, clear / speeds, np.inf)
+            du = steps.min(axis=1, initial=np.inf)
+            u[idx] = u[idx] + du
+            done = u[idx] >= 1.0
+            active[idx[done]] = False
+            if not active.any():
+                return PathCheck(True, min_distance=min_seen, iterations=it)
+        s = int(np.flatnonzero(active)[0])
+        return PathCheck(False, s, float(u[s]), None, None, min_seen, max_iterations)
+
+    def segment_in_collision(self, q0: object, q1: object, *, tolerance: float = 1e-4) -> bool:
+        """True if any configuration on the straight joint-space segment q0 → q1 collides (exact, continuous)."""
+        a = self._configs(q0, single=True)
+        b = self._configs(q1, single=True)
+        return not self.check_path(np.vstack([a, b]), tolerance=tolerance).collision_free
+
+    def path_in_collision(self, Q: object, *, tolerance: float = 1e-4) -> bool:
+        """True if the polyline through Q (T, n) collides anywhere (see :meth:`check_path`)."""
+        return not self.check_path(Q, tolerance=tolerance).collision_free
+
+    def _configs(self, q: object, *, single: bool) -> np.ndarray:
+        arr = self.robot.check_configuration(q)
+        if single:
+            if arr.ndim != 1:
+                raise InvalidInputError(f"q must be one configuration of shape ({self.robot.n},); got shape {arr.shape}")
+            return arr[None]
+        if arr.ndim != 2 or len(arr) < 1:
+            raise InvalidInputError(f"Q must be a trajectory of shape (T, {self.robot.n}); got shape {arr.shape}")
+        return arr
+
+
+_ONE_TRIANGLE = coal.StdVec_Triangle()
+_ONE_TRIANGLE.append(coal.Triangle(0, 1, 2))
+
+
+def _coal_shape(ob: Obstacle):
+    if ob.shape is Shape.BOX:
+        return coal.Box(*map(float, ob.size))
+    if ob.shape is Shape.SPHERE:
+        return coal.Sphere(ob.radius)
+    if ob.shape is Shape.CYLINDER:
+        return coal.Cylinder(ob.radius, ob.length)
+    if ob.shape is Shape.CAPSULE:
+        return coal.Capsule(ob.radius, ob.length)
+    return coal_convex(ob.vertices, ob.faces)
+
+
+def _contacts(rows: list[tuple]) -> Contacts:
+    m = len(rows)
+    if m == 0:
+        z3 = np.zeros((0, 3))
+        zi = np.zeros(0, dtype=np.int64)
+        return Contacts(zi, zi, zi, np.zeros(0, bool), np.zeros(0), z3, z3, z3)
+    t, l, o, s, d, p1, p2, n = zip(*rows)
+    return Contacts(np.array(t), np.array(l), np.array(o), np.array(s), np.array(d), np.array(p1), np.array(p2), np.array(n))
+
+
+def _swept_contacts(rows: list[tuple]) -> SweptContacts:
+    if not rows:
+        z3 = np.zeros((0, 3))
+        zi = np.zeros(0, dtype=np.int64)
+        return SweptContacts(zi, zi, zi, np.zeros(0), z3, z3, z3, z3, np.zeros(0))
+    s, l, o, d, p, n, p0, p1, a = zip(*rows)
+    return SweptContacts(
+        np.array(s), np.array(l), np.array(o), np.array(d), np.array(p), np.array(n), np.array(p0), np.array(p1), np.array(a)
+    )

@@ -1,0 +1,117 @@
+"""Batched forward kinematics and Jacobians for the planning group, vectorized over configurations.
+
+The chain is read off pinocchio's reduced model (every joint outside the group locked), so it is
+exactly pinocchio's kinematics; this module only evaluates it for many configurations at once in
+numpy, which is what IK batches and trajectory-wide collision checks need.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from armopt.transforms import rotation_about
+
+
+@dataclass(frozen=True)
+class _Joint:
+    parent: int  # index into the chain's joints, -1 for the world
+    placement: np.ndarray  # 4×4, parent joint frame -> this joint frame at q = 0
+    axis: np.ndarray  # unit axis in this joint's frame
+    revolute: bool  # False: prismatic
+    continuous: bool  # pinocchio stores (cos, sin) for continuous joints
+    r_ancestor: float = 0.0
+
+
+class KinematicChain:
+    """Kinematics of a pinocchio model whose joints are all 1-DOF (revolute, continuous, prismatic).
+
+    Args:
+        model: a pinocchio model, typically the planning group's reduced model.
+
+    Frames are pinocchio frames; every frame is rigidly attached to one joint (or the world).
+    """
+
+    def __init__(self, model: pin.Model):
+        data = model.createData()
+        joints = []
+        for j in range(1, model.njoints):
+            jm = model.joints[j]
+            S = np.asarray(data.joints[j].S).reshape(6)
+            lin, ang = S[:3], S[3:]
+            revolute = bool(np.linalg.norm(ang) > 0.5)
+            axis = ang if revolute else lin
+            joints.append(
+                _Joint(
+                    parent=model.parents[j] - 1,
+                    placement=np.asarray(model.jointPlacements[j].homogeneous),
+                    axis=axis / np.linalg.norm(axis),
+                    revolute=revolute,
+                    continuous=jm.nq == 2,
+                )
+            )
+        self.joints = joints
+        self.n = len(joints)
+        self.frame_names = [f.name for f in model.frames]
+        self.frame_joint = np.array([f.parentJoint - 1 for f in model.frames])
+        self.frame_placement = np.array([np.asarray(f.placement.homogeneous) for f in model.frames])
+        # ancestors[j, i]: joint i moves joint j's frame (i == j included).
+        anc = np.zeros((self.n, self.n), dtype=bool)
+        for j, jt in enumerate(joints):
+            anc[j, j] = True
+            if jt.parent >= 0:
+                anc[j] |= anc[jt.parent]
+        self.ancestors = anc
+
+    def joint_poses(self, Q: np.ndarray) -> np.ndarray:
+        """World poses of every joint frame, (k, n, 4, 4), for configurations Q (k, n)."""
+        k = Q.shape[0]
+        out = np.empty((k, self.n, 4, 4))
+        for j, jt in enumerate(self.joints):
+            M = np.broadcast_to(jt.placement, (k, 4, 4)) if jt.parent < 0 else out[:, jt.parent] @ jt.placement
+            motion = np.zeros((k, 4, 4))
+            motion[:, 3, 3] = 1.0
+            if jt.revolute:
+                motion[:, :3, :3] = rotation_about(jt.axis, Q[:, j])
+            else:
+                motion[:, 0, 0] = motion[:, 1, 1] = motion[:, 2, 2] = 1.0
+                motion[:, :3, 3] = Q[:, j, None] * jt.axis
+            out[:, j] = M @ motion
+        return out
+
+    def frame_poses(self, Q: np.ndarray, frame_ids: np.ndarray, joint_poses: np.ndarray | None = None) -> np.ndarray:
+        """World poses (k, F, 4, 4) of the frames ``frame_ids``."""
+        Tj = self.joint_poses(Q) if joint_poses is None else joint_poses
+        fj = self.frame_joint[frame_ids]
+        placements = self.frame_placement[frame_ids]
+        k = Q.shape[0]
+        out = np.empty((k, len(frame_ids), 4, 4))
+        world = fj < 0
+        out[:, world] = placements[world]
+        if np.any(~world):
+            out[:, ~world] = Tj[:, fj[~world]] @ placements[~world]
+        return out
+
+    def jacobian(self, Q: np.ndarray, frame_id: int, joint_poses: np.ndarray | None = None) -> np.ndarray:
+        """World-aligned Jacobian (k, 6, n) of a frame's origin: rows are [v; ω]."""
+        Tj = self.joint_poses(Q) if joint_poses is None else joint_poses
+        T = self.frame_poses(Q, np.array([frame_id]), Tj)[:, 0]
+        return self.point_jacobian(Tj, self.frame_joint[frame_id], T[:, :3, 3])
+
+    def point_jacobian(self, joint_poses: np.ndarray, joint: int, points: np.ndarray) -> np.ndarray:
+        """Jacobian (k, 6, n) of world points (k, 3) rigidly attached to ``joint``'s frame."""
+        k = joint_poses.shape[0]
+        J = np.zeros((k, 6, self.n))
+        if joint < 0:
+            return J
+        for i in np.flatnonzero(self.ancestors[joint]):
+            jt = self.joints[i]
+            axis_w = joint_poses[:, i, :3, :3] @ jt.axis
+            if jt.revolute:
+                J[:, :3, i] = np.cross(axis_w, points - joint_poses[:, i, :3, 3])
+                J[:, 3:, i] = axis_w
+            else:
+                J[:, :3, i] = axis_w
+        return J

@@ -1,0 +1,282 @@
+"""Scene: named obstacles (box, sphere, cylinder, capsule, convex mesh) in the world frame."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from armopt._validate import as_float_array, positive_float
+from armopt.errors import ArmoptError, SceneError, UnknownNameError
+from armopt.transforms import matrix_to_pose, pose_to_matrix
+
+
+class Shape(str, Enum):
+    """Obstacle shapes. A cylinder's and a capsule's axis is their local z, centred on the origin."""
+
+    BOX = "box"
+    SPHERE = "sphere"
+    CYLINDER = "cylinder"
+    CAPSULE = "capsule"
+    MESH = "mesh"
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One obstacle.
+
+    Attributes:
+        name: unique within its scene.
+        shape: a :class:`Shape`.
+        T_world_obstacle: 4×4 pose.
+        size: box full side lengths (3,) [m].
+        radius: sphere/cylinder/capsule radius [m].
+        length: cylinder/capsule length along local z [m] (a capsule's straight part).
+        vertices, faces: a mesh obstacle's convex hull, in its frame [m].
+    """
+
+    name: str
+    shape: Shape
+    T_world_obstacle: np.ndarray
+    size: np.ndarray | None = None
+    radius: float | None = None
+    length: float | None = None
+    vertices: np.ndarray | None = field(default=None, repr=False)
+    faces: np.ndarray | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        """The obstacle in the bench problem format (meshes carry their hull's vertices and faces)."""
+        position, quat = matrix_to_pose(self.T_world_obstacle)
+        out: dict = {"name": self.name, "shape": self.shape.value}
+        if self.size is not None:
+            out["size"] = self.size.tolist()
+        if self.radius is not None:
+            out["radius"] = self.radius
+        if self.length is not None:
+            out["length"] = self.length
+        if self.vertices is not None and self.faces is not None:
+            out["vertices"] = self.vertices.tolist()
+            out["faces"] = self.faces.tolist()
+        out["position"] = position.tolist()
+        out["quaternion_wxyz"] = quat.tolist()
+        return out
+
+
+class Scene:
+    """An ordered set of named obstacles.
+
+    Example:
+        >>> scene = Scene()
+        >>> scene.add_box("table", size=(1.0, 1.0, 0.05), position=(0.5, 0, -0.03))
+        >>> scene.names
+        ['table']
+
+    ``version`` increases at every change, so a :class:`~armopt.CollisionChecker` knows to rebuild.
+    """
+
+    def __init__(self, obstacles: Iterable[Obstacle] = ()):
+        self._obstacles: dict[str, Obstacle] = {}
+        self.version = 0
+        for ob in obstacles:
+            self._insert(ob, replace=False)
+
+    # ------------------------------------------------------------------ adding and removing
+    def add_box(
+        self, name: str, size, position=(0.0, 0.0, 0.0), quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), *, replace: bool = False
+    ) -> Obstacle:
+        """Add a box with full side lengths ``size`` (3,) [m], centred at ``position``."""
+        s = _checked(lambda: as_float_array(size, f"box {name!r} size", (3,)))
+        if np.any(s <= 0):
+            raise SceneError(f"box {name!r} size must be three positive side lengths [m]; got {s.tolist()}")
+        return self._insert(Obstacle(name, Shape.BOX, _pose(name, position, quaternion_wxyz), size=s), replace)
+
+    def add_sphere(self, name: str, radius: float, position=(0.0, 0.0, 0.0), *, replace: bool = False) -> Obstacle:
+        """Add a sphere of ``radius`` [m] centred at ``position``."""
+        r = _checked(lambda: positive_float(radius, f"sphere {name!r} radius"))
+        return self._insert(Obstacle(name, Shape.SPHERE, _pose(name, position, (1.0, 0, 0, 0)), radius=r), replace)
+
+    def add_cylinder(
+        self,
+        name: str,
+        radius: float,
+        length: float,
+        position=(0.0, 0.0, 0.0),
+        quaternion_wxyz=(1.0, 0.0, 0.0, 0.0),
+        *,
+        replace: bool = False,
+    ) -> Obstacle:
+        """Add a cylinder (axis: local z, centred) of ``radius`` and ``length`` [m]."""
+        r = _checked(lambda: positive_float(radius, f"cylinder {name!r} radius"))
+        h = _checked(lambda: positive_float(length, f"cylinder {name!r} length"))
+        return self._insert(Obstacle(name, Shape.CYLINDER, _pose(name, position, quaternion_wxyz), radius=r, length=h), replace)
+
+    def add_capsule(
+        self,
+        name: str,
+        radius: float,
+        length: float,
+        position=(0.0, 0.0, 0.0),
+        quaternion_wxyz=(1.0, 0.0, 0.0, 0.0),
+        *,
+        replace: bool = False,
+    ) -> Obstacle:
+        """Add a capsule: a segment of ``length`` along local z, rounded by ``radius`` [m]."""
+        r = _checked(lambda: positive_float(radius, f"capsule {name!r} radius"))
+        h = _checked(lambda: positive_float(length, f"capsule {name!r} length", allow_zero=True))
+        return self._insert(Obstacle(name, Shape.CAPSULE, _pose(name, position, quaternion_wxyz), radius=r, length=h), replace)
+
+    def add_mesh(
+        self,
+        name: str,
+        path_or_trimesh,
+        position=(0.0, 0.0, 0.0),
+        quaternion_wxyz=(1.0, 0.0, 0.0, 0.0),
+        *,
+        scale: float = 1.0,
+        replace: bool = False,
+    ) -> Obstacle:
+        """Add a mesh obstacle (a file trimesh reads, or a ``trimesh.Trimesh``).
+
+        The obstacle is the mesh's **convex hull**: signed distance is only exact for convex bodies.
+        Split a concave object into convex parts (e.g. ``trimesh.decomposition``) and add each.
+        """
+        if isinstance(path_or_trimesh, trimesh.Trimesh):
+            mesh = path_or_trimesh
+        else:
+            try:
+                mesh = trimesh.load(str(Path(path_or_trimesh)), force="mesh")
+            except Exception as exc:
+                raise SceneError(f"mesh obstacle {name!r}: cannot read {path_or_trimesh!r}: {exc}") from exc
+        s = _checked(lambda: positive_float(scale, f"mesh {name!r} scale"))
+        return self._add_hull(name, np.asarray(mesh.vertices) * s, _pose(name, position, quaternion_wxyz), replace)
+
+    def _add_hull(self, name: str, points: np.ndarray, T: np.ndarray, replace: bool) -> Obstacle:
+        try:
+            hull = trimesh.convex.convex_hull(points)
+        except Exception as exc:
+            raise SceneError(f"mesh obstacle {name!r}: its points span no volume ({exc})") from exc
+        if len(hull.vertices) < 4 or hull.volume <= 0:
+            raise SceneError(f"mesh obstacle {name!r}: its convex hull has no volume")
+        ob = Obstacle(name, Shape.MESH, T, vertices=np.asarray(hull.vertices, dtype=float), faces=np.asarray(hull.faces, dtype=np.int64))
+        return self._insert(ob, replace)
+
+    def remove(self, name: str) -> Obstacle:
+        """Remove and return the obstacle ``name``."""
+        try:
+            ob = self._obstacles.pop(name)
+        except KeyError:
+            raise UnknownNameError("obstacle", name, self._obstacles) from None
+        self.version += 1
+        return ob
+
+    def clear(self) -> None:
+        self._obstacles.clear()
+        self.version += 1
+
+    def _insert(self, ob: Obstacle, replace: bool) -> Obstacle:
+        if not isinstance(ob.name, str) or not ob.name:
+            raise SceneError(f"an obstacle needs a non-empty string name; got {ob.name!r}")
+        if ob.name in self._obstacles and not replace:
+            raise SceneError(f"an obstacle named {ob.name!r} exists already; remove it first or pass replace=True")
+        self._obstacles[ob.name] = ob
+        self.version += 1
+        return ob
+
+    # ------------------------------------------------------------------ reading
+    def __len__(self) -> int:
+        return len(self._obstacles)
+
+    def __iter__(self):
+        return iter(list(self._obstacles.values()))
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._obstacles
+
+    def __getitem__(self, name: str) -> Obstacle:
+        try:
+            return self._obstacles[name]
+        except KeyError:
+            raise UnknownNameError("obstacle", name, self._obstacles) from None
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._obstacles)
+
+    def copy(self) -> Scene:
+        return Scene(self._obstacles.values())
+
+    # ------------------------------------------------------------------ bench format
+    @classmethod
+    def from_obstacles(cls, obstacles: Iterable[Mapping]) -> Scene:
+        """A scene from the bench format's obstacle list (``shared/bench/README.md``).
+
+        Each entry: ``name``, ``shape`` (box | sphere | cylinder | capsule | mesh), its dimensions
+        (``size``; ``radius``; ``radius`` + ``length``; ``vertices`` (+ ``faces``)), ``position`` and
+        optionally ``quaternion_wxyz``.
+        """
+        scene = cls()
+        if isinstance(obstacles, (str, bytes, Mapping)):
+            raise SceneError("obstacles must be a list of obstacle objects")
+        for i, ob in enumerate(obstacles):
+            scene.add(ob, index=i)
+        return scene
+
+    def add(self, ob: Mapping, *, index: int | None = None) -> Obstacle:
+        """Add one obstacle given as a bench-format dict."""
+        where = f"obstacle #{index}" if index is not None else "obstacle"
+        if not isinstance(ob, Mapping):
+            raise SceneError(f"{where} must be an object with name, shape, position, ...; got {type(ob).__name__}")
+        name = ob.get("name", f"obstacle_{index if index is not None else len(self)}")
+        shape = ob.get("shape")
+        valid = [s.value for s in Shape]
+        if shape not in valid:
+            raise SceneError(f"{where} ({name!r}): shape must be one of {valid}; got {shape!r}")
+        pos = ob.get("position", (0.0, 0.0, 0.0))
+        quat = ob.get("quaternion_wxyz", (1.0, 0.0, 0.0, 0.0))
+        need = {
+            "box": ("size",),
+            "sphere": ("radius",),
+            "cylinder": ("radius", "length"),
+            "capsule": ("radius", "length"),
+            "mesh": ("vertices",),
+        }[shape]
+        missing = [k for k in need if k not in ob]
+        if missing:
+            raise SceneError(f"{where} ({name!r}): a {shape} needs {', '.join(need)}; missing {', '.join(missing)}")
+        if shape == "box":
+            return self.add_box(name, ob["size"], pos, quat)
+        if shape == "sphere":
+            return self.add_sphere(name, ob["radius"], pos)
+        if shape == "cylinder":
+            return self.add_cylinder(name, ob["radius"], ob["length"], pos, quat)
+        if shape == "capsule":
+            return self.add_capsule(name, ob["radius"], ob["length"], pos, quat)
+        pts = _checked(lambda: as_float_array(ob["vertices"], f"mesh {name!r} vertices", (None, 3)))
+        return self._add_hull(name, pts, _pose(name, pos, quat), replace=False)
+
+    def to_obstacles(self) -> list[dict]:
+        """The scene as a bench-format obstacle list (round-trips through :meth:`from_obstacles`)."""
+        return [ob.to_dict() for ob in self._obstacles.values()]
+
+    def __repr__(self) -> str:
+        return f"Scene({len(self)} obstacles: {self.names[:8]}{'...' if len(self) > 8 else ''})"
+
+
+def _checked(fn):
+    try:
+        return fn()
+    except SceneError:
+        raise
+    except ArmoptError as exc:
+        raise SceneError(str(exc)) from exc
+
+
+def _pose(name: str, position, quaternion_wxyz) -> np.ndarray:
+    try:
+        return pose_to_matrix(position, quaternion_wxyz)
+    except ArmoptError as exc:
+        raise SceneError(f"obstacle {name!r}: {exc}") from exc

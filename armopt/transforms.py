@@ -1,0 +1,117 @@
+"""Rigid transforms. Quaternions are (w, x, y, z); poses are 4×4 ``T_world_<frame>`` matrices."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armopt._validate import as_float_array
+from armopt.errors import InvalidInputError
+
+
+def quat_wxyz_to_matrix(quaternion_wxyz: object, *, name: str = "quaternion_wxyz") -> np.ndarray:
+    """Rotation matrix of a (w, x, y, z) quaternion.
+
+    The quaternion is normalized; one whose norm is off by more than 1 % is rejected as a likely
+    mistake (e.g. xyzw order or Euler angles).
+
+    Raises:
+        InvalidInputError: not 4 finite numbers, zero, or far from unit norm.
+    """
+    q = as_float_array(quaternion_wxyz, name, (4,))
+    norm = np.linalg.norm(q)
+    if not 0.99 <= norm <= 1.01:
+        raise InvalidInputError(f"{name} must be a unit quaternion (w, x, y, z); got norm {norm:.4g} for {q.tolist()}")
+    w, x, y, z = q / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) quaternion of a rotation matrix, with w >= 0."""
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = np.empty(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def pose_to_matrix(position: object, quaternion_wxyz: object = (1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """4×4 transform from a position [m] and a (w, x, y, z) quaternion."""
+    T = np.eye(4)
+    T[:3, :3] = quat_wxyz_to_matrix(quaternion_wxyz)
+    T[:3, 3] = as_float_array(position, "position", (3,))
+    return T
+
+
+def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position, quaternion_wxyz) of a 4×4 transform."""
+    T = np.asarray(T, dtype=float)
+    return T[:3, 3].copy(), matrix_to_quat_wxyz(T[:3, :3])
+
+
+def as_transform(T: object, name: str = "T") -> np.ndarray:
+    """Check that ``T`` is a finite 4×4 rigid transform (orthonormal rotation, last row 0 0 0 1)."""
+    M = as_float_array(T, name, (4, 4))
+    R = M[:3, :3]
+    if not np.allclose(M[3], [0, 0, 0, 1], atol=1e-9) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
+        raise InvalidInputError(f"{name} must be a rigid 4×4 transform (orthonormal rotation, last row [0, 0, 0, 1])")
+    if np.linalg.det(R) < 0:
+        raise InvalidInputError(f"{name} has a reflection (det R = -1); a rotation is required")
+    return M
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector ω with exp([ω]×) = R, for a batch (..., 3, 3); |ω| in [0, π]."""
+    R = np.asarray(R, dtype=float)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    sin = np.sin(theta)
+    small = sin < 1e-6
+    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
+    w = v * scale[..., None]
+    near_pi = small & (cos < 0)
+    if np.any(near_pi):
+        # θ ≈ π: axis from the diagonal of R = 2aaᵀ − I.
+        Rp = R[near_pi]
+        diag = np.clip((np.diagonal(Rp, axis1=-2, axis2=-1) + 1.0) / 2.0, 0.0, None)
+        axis = np.sqrt(diag)
+        i = np.argmax(axis, axis=-1)
+        rows = Rp[np.arange(len(i)), i] + Rp[np.arange(len(i)), :, i]
+        axis = rows / np.linalg.norm(rows, axis=-1, keepdims=True)
+        w[near_pi] = axis * theta[near_pi][..., None]
+    return w
+
+
+def rotation_about(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Rotation matrices (k, 3, 3) about a unit ``axis`` by ``angles`` (k,) [rad] (Rodrigues)."""
+    x, y, z = axis
+    c, s = np.cos(angles), np.sin(angles)
+    C = 1.0 - c
+    R = np.empty((len(angles), 3, 3))
+    R[:, 0, 0] = c + x * x * C
+    R[:, 0, 1] = x * y * C - z * s
+    R[:, 0, 2] = x * z * C + y * s
+    R[:, 1, 0] = y * x * C + z * s
+    R[:, 1, 1] = c + y * y * C
+    R[:, 1, 2] = y * z * C - x * s
+    R[:, 2, 0] = z * x * C - y * s
+    R[:, 2, 1] = z * y * C + x * s
+    R[:, 2, 2] = c + z * z * C
+    return R

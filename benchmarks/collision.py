@@ -1,0 +1,77 @@
+"""Time per full-trajectory collision evaluation (discrete + swept) on the MotionBenchMaker dev scenes.
+
+    python benchmarks/collision.py [--problems DIR] [--waypoints 30] [--repeats 15]
+
+For every problem, two 30-waypoint trajectories are evaluated: the straight joint-space line from
+start to goal (it crosses obstacles, so many pairs are close: the hard case) and a collision-free
+"detour" (the line pushed away from obstacles is not available before the optimizer exists, so the
+second case is a short, clear motion around the start). Printed per scene: median time of
+``trajectory_distances`` (discrete + swept), of discrete alone, pairs sent to the narrow phase, time
+per pair, and the exact continuous check (``check_path``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+
+from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
+
+import numpy as np
+
+import armopt
+
+
+def _median_time(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--problems", default=str(DEV_PROBLEMS))
+    parser.add_argument("--waypoints", type=int, default=30)
+    parser.add_argument("--repeats", type=int, default=15)
+    args = parser.parse_args()
+    pin_to_one_core()
+    rows = defaultdict(list)
+    for f in problem_files(args.problems):
+        p = armopt.load_problem(f)
+        checker = armopt.CollisionChecker(p.robot, p.scene)
+        scene = f.parent.name
+        line = np.linspace(p.start, p.goal_joints, args.waypoints)
+        rng = np.random.default_rng(0)
+        wiggle = p.start + 0.05 * np.sin(np.linspace(0, np.pi, args.waypoints))[:, None] * rng.normal(size=p.robot.n)
+        for kind, Q in (("line", line), ("near-start", wiggle)):
+            td = checker.trajectory_distances(Q)
+            full = _median_time(lambda Q=Q: checker.trajectory_distances(Q), args.repeats)
+            disc = _median_time(lambda Q=Q: checker.trajectory_distances(Q, swept=False), args.repeats)
+            exact = _median_time(lambda Q=Q: checker.check_path(Q), max(3, args.repeats // 3))
+            rows[(scene, kind)].append((full, disc, td.pairs_evaluated, exact, len(checker.obstacle_names)))
+    print(f"armopt {armopt.__version__}: {args.waypoints}-waypoint Panda trajectories, one core, medians over problems")
+    print(f"{'scene':18} {'trajectory':11} {'disc+swept':>11} {'discrete':>9} {'pairs':>6} {'µs/pair':>8} {'exact path':>11} {'obst':>5}")
+    for kind in ("line", "near-start"):
+        allrows = []
+        for (scene, k), rs in sorted(rows.items()):
+            if k != kind:
+                continue
+            a = np.array(rs)
+            allrows.append(a)
+            full, disc, pairs, exact, obs = np.median(a, axis=0)
+            per_pair = full / max(pairs, 1) * 1e6
+            print(f"{scene:18} {kind:11} {full * 1e3:9.2f}ms {disc * 1e3:7.2f}ms {pairs:6.0f} {per_pair:8.1f} {exact * 1e3:9.2f}ms {obs:5.0f}")
+        a = np.vstack(allrows)
+        print(
+            f"{'ALL':18} {kind:11} {np.median(a[:, 0]) * 1e3:9.2f}ms {np.median(a[:, 1]) * 1e3:7.2f}ms {np.median(a[:, 2]):6.0f} "
+            f"{np.median(a[:, 0] / np.maximum(a[:, 2], 1)) * 1e6:8.1f} {np.median(a[:, 3]) * 1e3:9.2f}ms   (max disc+swept {a[:, 0].max() * 1e3:.2f} ms)"
+        )
+
+
+if __name__ == "__main__":
+    main()

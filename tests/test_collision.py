@@ -1,0 +1,247 @@
+import json
+
+import coal
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+
+import armopt
+from armopt.collision.geometry import coal_convex
+from tests.conftest import slider
+
+
+# ----------------------------------------------------------------------------- closed forms
+def test_box_sphere_and_box_box_distances_have_closed_forms():
+    robot = slider((0.2, 0.2, 0.2))  # half side 0.1, centre at (x, 0, 0)
+    scene = armopt.Scene()
+    scene.add_sphere("ball", 0.1, position=(1.0, 0.0, 0.0))
+    checker = armopt.CollisionChecker(robot, scene, max_distance=5.0)
+    for x in (0.0, 0.3, 0.75, 0.85):
+        assert checker.min_distance([x]) == pytest.approx(1.0 - x - 0.2, abs=1e-6)
+    # Off-axis: nearest feature is the box's corner edge.
+    scene.remove("ball")
+    scene.add_sphere("ball", 0.05, position=(0.5, 0.5, 0.0))
+    expected = np.hypot(0.4, 0.4) - 0.05
+    assert checker.min_distance([0.0]) == pytest.approx(expected, abs=1e-6)
+    # Box–box, separated and penetrating (depth = overlap along x).
+    scene.clear()
+    scene.add_box("wall", (0.1, 1.0, 1.0), position=(1.0, 0.0, 0.0))
+    assert checker.min_distance([0.0]) == pytest.approx(0.85, abs=1e-6)
+    # Box [0.8, 1.0] in wall [0.95, 1.05]: the shortest way out is 0.05 back along -x.
+    assert checker.min_distance([0.9]) == pytest.approx(-0.05, abs=1e-6)
+    assert checker.in_collision([0.9]) and not checker.in_collision([0.5])
+
+
+def test_witness_points_and_normal_point_away_from_the_obstacle():
+    robot = slider((0.2, 0.2, 0.2))
+    scene = armopt.Scene()
+    scene.add_box("wall", (0.1, 1.0, 1.0), position=(1.0, 0.0, 0.0))
+    checker = armopt.CollisionChecker(robot, scene, max_distance=2.0)
+    c = checker.distances([0.2])
+    assert len(c) == 1 and not c.other_is_link[0]
+    assert c.distance[0] == pytest.approx(0.65, abs=1e-6)
+    assert c.point[0, 0] == pytest.approx(0.3, abs=1e-6) and c.other_point[0, 0] == pytest.approx(0.95, abs=1e-6)
+    np.testing.assert_allclose(c.normal[0], [-1, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(c.other_point[0] - c.point[0], -c.distance[0] * c.normal[0], atol=1e-6)
+
+
+def test_sphere_link_is_conservative_within_its_polytope_error():
+    text = """<robot name="ball"><link name="w"/><link name="b"><collision><geometry><sphere radius="0.1"/></geometry></collision></link>
+    <joint name="x" type="prismatic"><parent link="w"/><child link="b"/><axis xyz="1 0 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint></robot>"""
+    robot = armopt.Robot.from_urdf_string(text)
+    scene = armopt.Scene()
+    scene.add_sphere("s", 0.2, position=(0.0, 1.0, 0.0))
+    checker = armopt.CollisionChecker(robot, scene, max_distance=5.0)
+    for x in (-0.5, 0.0, 0.3):
+        exact = np.hypot(x, 1.0) - 0.3
+        d = checker.min_distance([x])
+        assert exact - 0.1 * 0.03 <= d <= exact + 1e-9  # circumscribed polytope: never optimistic
+
+
+def test_obstacle_broad_phase_is_exact_for_every_primitive(rng):
+    robot = slider()
+    scene = armopt.Scene()
+    scene.add_box("box", (0.3, 0.2, 0.5), (0.1, 0.2, 0.3), (0.9, 0.1, 0.3, 0.3))
+    scene.add_sphere("sphere", 0.15, (-0.4, 0.1, 0.0))
+    scene.add_cylinder("cyl", 0.1, 0.4, (0.3, -0.5, 0.1), (0.8, 0.6, 0.0, 0.0))
+    scene.add_capsule("cap", 0.05, 0.3, (-0.2, -0.3, 0.4), (0.7, 0.0, 0.7, 0.14))
+    checker = armopt.CollisionChecker(robot, scene)
+    P = rng.uniform(-1, 1, size=(200, 3))
+    sd = checker._obstacle_sd(P)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    for j, ob in enumerate(scene):
+        shape = armopt.collision.checker._coal_shape(ob)
+        tf = coal.Transform3s(ob.T_world_obstacle[:3, :3], ob.T_world_obstacle[:3, 3])
+        for i, p in enumerate(P[:50]):
+            res.clear()
+            d = coal.distance(coal.Sphere(1e-9), coal.Transform3s(np.eye(3), p), shape, tf, req, res)
+            assert sd[i, j] == pytest.approx(d, abs=1e-6), (ob.name, p)
+
+
+# ----------------------------------------------------------------------------- swept and continuous
+def test_swept_check_catches_what_discrete_waypoints_miss():
+    robot = slider((0.2, 0.2, 0.2))
+    scene = armopt.Scene()
+    scene.add_box("thin_wall", (0.02, 1.0, 1.0), position=(0.0, 0.0, 0.0))
+    checker = armopt.CollisionChecker(robot, scene, max_distance=0.1)
+    q0, q1 = np.array([-1.0]), np.array([1.0])
+    assert not checker.in_collision(q0) and not checker.in_collision(q1)
+    assert checker.segment_in_collision(q0, q1)
+    td = checker.trajectory_distances(np.vstack([q0, q1]))
+    assert np.all(td.min_waypoint > 0.1) or np.all(np.isinf(td.min_waypoint))  # waypoints look fine
+    assert len(td.swept) == 1 and td.swept.distance[0] < -0.5  # the swept hull does not
+    assert 0.0 <= td.swept.alpha[0] <= 1.0
+    check = checker.check_path(np.vstack([q0, q1]))
+    assert not check.collision_free and check.segment == 0 and check.bodies == ("carriage", "thin_wall")
+    assert 0.3 < check.fraction < 0.5  # the box (half side 0.1) meets the wall at x = -0.11
+
+
+def test_swept_hull_distance_is_conservative_and_close(panda, rng):
+    scene = armopt.Scene()
+    scene.add_box("block", (0.3, 0.3, 0.3), position=(0.5, 0.0, 0.5))
+    checker = armopt.CollisionChecker(panda, scene, max_distance=10.0)
+    box = coal.Box(0.3, 0.3, 0.3)
+    tf = coal.Transform3s(np.eye(3), np.array([0.5, 0.0, 0.5]))
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    for _ in range(10):
+        q0 = panda.random_configurations(1, rng)[0]
+        q1 = np.clip(q0 + rng.normal(scale=0.2, size=7), panda.lower, panda.upper)
+        T = panda.link_poses(np.vstack([q0, q1]))
+        td = checker.trajectory_distances(np.vstack([q0, q1]))
+        for k in range(len(td.swept)):
+            l = td.swept.link[k]
+            V = panda.collision_links[l].geometry.vertices
+            pts = np.vstack([V @ T[i, l, :3, :3].T + T[i, l, :3, 3] for i in (0, 1)])
+            hull = ConvexHull(pts)
+            res.clear()
+            exact = coal.distance(coal_convex(pts[hull.vertices], _remap(hull)), coal.Transform3s(), box, tf, req, res)
+            margin = panda.collision_links[l].geometry.reduced_margin
+            assert td.swept.distance[k] <= exact + 1e-6
+            assert td.swept.distance[k] >= exact - margin - 1e-6
+
+
+def _remap(hull):
+    index = {int(v): i for i, v in enumerate(hull.vertices)}
+    return [[index[int(i)] for i in s] for s in hull.simplices]
+
+
+def test_stationary_segment_swept_equals_discrete_up_to_margin(panda, rng):
+    scene = armopt.Scene()
+    scene.add_sphere("ball", 0.1, position=(0.4, 0.2, 0.4))
+    checker = armopt.CollisionChecker(panda, scene, max_distance=10.0, self_collision=False)
+    q = panda.random_configurations(1, rng)[0]
+    td = checker.trajectory_distances(np.vstack([q, q]))
+    for k in range(len(td.swept)):
+        l = td.swept.link[k]
+        disc = td.discrete.distance[(td.discrete.waypoint == 0) & (td.discrete.link == l)][0]
+        assert disc - panda.collision_links[l].geometry.reduced_margin - 1e-6 <= td.swept.distance[k] <= disc + 1e-6
+
+
+def test_continuous_check_never_misses_a_collision_found_at_1mm_steps(dev_problem_files, rng):
+    """Exact continuous check vs. a discrete check every ≤ 1 mm of end-effector travel."""
+    files = [dev_problem_files[i] for i in (3, 17, 25, 38, 44, 57, 66)]
+    for f in files:
+        problem = armopt.load_problem(f)
+        robot, checker = problem.robot, armopt.CollisionChecker(problem.robot, problem.scene)
+        for _ in range(3):
+            q0 = problem.start if rng.random() < 0.5 else problem.goal_joints
+            q1 = np.clip(q0 + rng.normal(scale=0.25, size=robot.n), robot.lower, robot.upper)
+            ee = robot.fk(np.linspace(q0, q1, 50))[:, :3, 3]
+            travel = np.sum(np.linalg.norm(np.diff(ee, axis=0), axis=1))
+            # The fastest link point moves at most `lever` per radian: sample every 1 mm of *that*.
+            steps = int(max(2, np.ceil(travel / 1e-3)))
+            samples = np.linspace(q0, q1, steps + 1)
+            dense_hit = any(checker.in_collision(q) for q in samples)
+            exact = checker.check_path(np.vstack([q0, q1]))
+            if dense_hit:
+                assert not exact.collision_free, f"{problem.id}: continuous check missed a collision"
+            if exact.collision_free:
+                assert not dense_hit
+
+
+def test_check_path_reports_the_first_collision(panda):
+    scene = armopt.Scene()
+    scene.add_box("slab", (2.0, 2.0, 0.05), position=(0.0, 0.0, 0.9))
+    checker = armopt.CollisionChecker(panda, scene)
+    extended = panda.named_states["extended"]  # arm straight up, through the slab
+    ready = panda.named_states["ready"]
+    check = checker.check_path(np.vstack([ready, ready, extended]))
+    assert not check.collision_free and check.segment == 1 and check.bodies[1] == "slab"
+    assert checker.in_collision(extended) and not checker.in_collision(ready)
+    free = checker.check_path(np.vstack([ready, ready]))
+    assert free.collision_free and free.min_distance > 0
+
+
+# ----------------------------------------------------------------------------- batched and exact minima
+def test_trajectory_distances_agree_with_single_queries(panda, dev_problem_files):
+    problem = armopt.load_problem(dev_problem_files[30])
+    checker = armopt.CollisionChecker(problem.robot, problem.scene)
+    Q = np.linspace(problem.start, problem.goal_joints, 12)
+    td = checker.trajectory_distances(Q)
+    for t, q in enumerate(Q):
+        single = checker.distances(q)
+        mine = td.discrete.waypoint == t
+        np.testing.assert_allclose(np.sort(td.discrete.distance[mine]), np.sort(single.distance), atol=1e-9)
+        if len(single):
+            assert td.min_waypoint[t] == pytest.approx(min(single.distance.min(), np.inf))
+            assert checker.min_distance(q) == pytest.approx(single.distance.min(), abs=1e-9)
+        else:
+            assert np.isinf(td.min_waypoint[t]) and checker.min_distance(q) > checker.max_distance
+
+
+def test_min_distance_branch_and_bound_equals_brute_force(panda, dev_problem_files, rng):
+    problem = armopt.load_problem(dev_problem_files[5])
+    checker = armopt.CollisionChecker(problem.robot, problem.scene)
+    for q in panda.random_configurations(10, rng):
+        brute = checker.distances(q, max_distance=1e3)
+        assert checker.min_distance(q) == pytest.approx(brute.distance.min(), abs=1e-9)
+
+
+def test_self_collision_uses_srdf_and_skips_adjacent_links(panda):
+    checker = armopt.CollisionChecker(panda, armopt.Scene())
+    pairs = set(checker.self_pairs)
+    assert ("panda_link0", "panda_link1") not in pairs  # adjacent (and in the SRDF)
+    for a, b in pairs:
+        assert tuple(sorted((a, b))) not in panda.disabled_collision_pairs
+    # Hand folded back into the base.
+    q = np.array([0.81, -0.84, -2.72, -3.09, 1.86, 3.48, 0.63])
+    contacts = checker.distances(q, 0.0)
+    assert checker.in_collision(q) and contacts.other_is_link.any()
+
+
+def test_scene_changes_are_picked_up():
+    robot = slider()
+    scene = armopt.Scene()
+    checker = armopt.CollisionChecker(robot, scene)
+    assert checker.min_distance([0.0]) == np.inf
+    scene.add_sphere("ball", 0.05, position=(0.5, 0, 0))
+    assert checker.min_distance([0.0]) == pytest.approx(0.35, abs=1e-6)
+    scene.remove("ball")
+    assert checker.obstacle_names == []
+
+
+def test_bad_queries_raise(panda):
+    checker = armopt.CollisionChecker(panda, armopt.Scene())
+    with pytest.raises(armopt.InvalidInputError, match="7 joint values"):
+        checker.min_distance(np.zeros(3))
+    with pytest.raises(armopt.InvalidInputError, match=r"\(T, 7\)"):
+        checker.trajectory_distances(np.zeros(7))
+    with pytest.raises(armopt.InvalidInputError, match="NaN"):
+        checker.in_collision([np.nan] * 7)
+    with pytest.raises(armopt.InvalidInputError, match="max_distance"):
+        checker.distances(np.zeros(7), max_distance=-1)
+    with pytest.raises(armopt.InvalidInputError, match="armopt.Robot"):
+        armopt.CollisionChecker("panda", armopt.Scene())
+
+
+# ----------------------------------------------------------------------------- the benchmark problems
+def test_all_dev_problems_load_with_collision_free_starts_and_goals(dev_problem_files):
+    for f in dev_problem_files:
+        problem = armopt.load_problem(f)
+        raw = json.loads(f.read_text())
+        assert problem.id == raw["id"] and len(problem.scene) == len(raw["obstacles"])
+        checker = armopt.CollisionChecker(problem.robot, problem.scene)
+        for q in (problem.start, problem.goal_joints):
+            assert problem.robot.within_limits(q)
+            assert not checker.in_collision(q), f"{problem.id}: start/goal in collision"
+            assert checker.min_distance(q) > 0
