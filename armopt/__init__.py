@@ -3,6 +3,7 @@
 The public API is what this module exports; see ``__all__``.
 """
 
+from armopt import timing  # noqa: E402  (subpackage, as armopt.timing)
 from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.errors import (
     ArmoptError,
@@ -15,6 +16,7 @@ from armopt.errors import (
 from armopt.problem import Problem, load_problem, load_robot
 from armopt.robot import Robot
 from armopt.scene import Obstacle, Scene, Shape
+from armopt.timing import TimedTrajectory
 from armopt.transforms import matrix_to_pose, pose_to_matrix
 
 __version__ = "0.1.0"
@@ -34,10 +36,12 @@ __all__ = [
     "SceneError",
     "Shape",
     "SweptContacts",
+    "TimedTrajectory",
     "TrajectoryDistances",
     "UnknownNameError",
     "load_problem",
     "load_robot",
     "matrix_to_pose",
     "pose_to_matrix",
+    "timing",
 ]

@@ -16,9 +16,8 @@ import argparse
 import time
 from collections import defaultdict
 
-from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
-
 import numpy as np
+from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
 
 import armopt
 
@@ -50,9 +49,9 @@ def main() -> None:
         wiggle = p.start + 0.05 * np.sin(np.linspace(0, np.pi, args.waypoints))[:, None] * rng.normal(size=p.robot.n)
         for kind, Q in (("line", line), ("near-start", wiggle)):
             td = checker.trajectory_distances(Q)
-            full = _median_time(lambda Q=Q: checker.trajectory_distances(Q), args.repeats)
-            disc = _median_time(lambda Q=Q: checker.trajectory_distances(Q, swept=False), args.repeats)
-            exact = _median_time(lambda Q=Q: checker.check_path(Q), max(3, args.repeats // 3))
+            full = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q), args.repeats)
+            disc = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q, swept=False), args.repeats)
+            exact = _median_time(lambda Q=Q, checker=checker: checker.check_path(Q), max(3, args.repeats // 3))
             rows[(scene, kind)].append((full, disc, td.pairs_evaluated, exact, len(checker.obstacle_names)))
     print(f"armopt {armopt.__version__}: {args.waypoints}-waypoint Panda trajectories, one core, medians over problems")
     print(f"{'scene':18} {'trajectory':11} {'disc+swept':>11} {'discrete':>9} {'pairs':>6} {'µs/pair':>8} {'exact path':>11} {'obst':>5}")
@@ -65,7 +64,9 @@ def main() -> None:
             allrows.append(a)
             full, disc, pairs, exact, obs = np.median(a, axis=0)
             per_pair = full / max(pairs, 1) * 1e6
-            print(f"{scene:18} {kind:11} {full * 1e3:9.2f}ms {disc * 1e3:7.2f}ms {pairs:6.0f} {per_pair:8.1f} {exact * 1e3:9.2f}ms {obs:5.0f}")
+            print(
+                f"{scene:18} {kind:11} {full * 1e3:9.2f}ms {disc * 1e3:7.2f}ms {pairs:6.0f} {per_pair:8.1f} {exact * 1e3:9.2f}ms {obs:5.0f}"
+            )
         a = np.vstack(allrows)
         print(
             f"{'ALL':18} {kind:11} {np.median(a[:, 0]) * 1e3:9.2f}ms {np.median(a[:, 1]) * 1e3:7.2f}ms {np.median(a[:, 2]):6.0f} "

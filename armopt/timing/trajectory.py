@@ -1,0 +1,155 @@
+"""A timed joint trajectory: piecewise cubic polynomials in time, one per joint."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from armopt._validate import as_float_array, as_positive_vector, positive_float
+from armopt.errors import InvalidInputError
+
+
+class TimedTrajectory:
+    """Joint positions q(t) for t in [0, duration], as piecewise cubics.
+
+    On piece k, t in [breaks[k], breaks[k+1]] and τ = t − breaks[k]:
+    ``q(t) = c[k,0] + c[k,1] τ + c[k,2] τ² + c[k,3] τ³`` for every joint at once.
+
+    Args:
+        breaks: (K + 1,) increasing times [s], starting at 0.
+        coefficients: (K, 4, n) polynomial coefficients per piece.
+        joint_names: optional names, used by :meth:`to_joint_trajectory`.
+
+    Velocities and accelerations are the analytic derivatives; :meth:`peak_velocity` and
+    :meth:`peak_acceleration` are exact (not sampled) maxima.
+    """
+
+    def __init__(self, breaks: np.ndarray, coefficients: np.ndarray, joint_names: Sequence[str] | None = None):
+        self.breaks = np.asarray(breaks, dtype=float)
+        self.coefficients = np.asarray(coefficients, dtype=float)
+        if self.coefficients.ndim != 3 or self.coefficients.shape[1] != 4 or len(self.breaks) != len(self.coefficients) + 1:
+            raise InvalidInputError("TimedTrajectory needs breaks (K+1,) and coefficients (K, 4, n)")
+        self.joint_names = list(joint_names) if joint_names is not None else None
+
+    @property
+    def duration(self) -> float:
+        """Total time [s]."""
+        return float(self.breaks[-1] - self.breaks[0])
+
+    @property
+    def n_joints(self) -> int:
+        return self.coefficients.shape[2]
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.coefficients[0, 0].copy()
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.sample(self.duration)[0]
+
+    def sample(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities, accelerations at time(s) ``t`` [s] (clamped to [0, duration]).
+
+        Returns:
+            (q, qd, qdd), each (n,) for a scalar ``t`` or (k, n) for an array.
+        """
+        ts = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(ts)):
+            raise InvalidInputError("t must be finite")
+        scalar = ts.ndim == 0
+        ts = np.clip(np.atleast_1d(ts), self.breaks[0], self.breaks[-1])
+        k = np.clip(np.searchsorted(self.breaks, ts, side="right") - 1, 0, len(self.coefficients) - 1)
+        tau = (ts - self.breaks[k])[:, None]
+        c = self.coefficients[k]
+        q = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
+        qd = c[:, 1] + tau * (2 * c[:, 2] + 3 * tau * c[:, 3])
+        qdd = 2 * c[:, 2] + 6 * tau * c[:, 3]
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+    def resample(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sample every ``dt`` [s] from 0, always including the end time.
+
+        Returns:
+            (times (m,), positions (m, n), velocities (m, n), accelerations (m, n)).
+        """
+        step = positive_float(dt, "dt")
+        times = np.arange(0.0, self.duration, step)
+        times = np.append(times, self.duration) if len(times) == 0 or times[-1] < self.duration else times
+        q, qd, qdd = self.sample(times)
+        return times, q, qd, qdd
+
+    def peak_velocity(self) -> np.ndarray:
+        """Exact max |q̇| per joint over the whole trajectory, (n,)."""
+        c, h = self.coefficients, np.diff(self.breaks)[:, None]
+        ends = np.stack([c[:, 1], c[:, 1] + 2 * c[:, 2] * h + 3 * c[:, 3] * h * h])
+        peak = np.abs(ends).max(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau = np.where(c[:, 3] != 0, -c[:, 2] / (3 * c[:, 3]), -1.0)
+        inside = (tau > 0) & (tau < h)
+        vertex = np.abs(c[:, 1] + 2 * c[:, 2] * tau + 3 * c[:, 3] * tau * tau)
+        return np.max(np.where(inside, np.maximum(peak, vertex), peak), axis=0)
+
+    def peak_acceleration(self) -> np.ndarray:
+        """Exact max |q̈| per joint, (n,) (acceleration is linear on each piece)."""
+        c, h = self.coefficients, np.diff(self.breaks)[:, None]
+        return np.max(np.maximum(np.abs(2 * c[:, 2]), np.abs(2 * c[:, 2] + 6 * c[:, 3] * h)), axis=0)
+
+    def max_violation(self, vmax: object, amax: object) -> float:
+        """Largest relative excess over the limits, max(|q̇|/vmax, |q̈|/amax) − 1, or 0.0 if within."""
+        v = as_positive_vector(vmax, "vmax", self.n_joints)
+        a = as_positive_vector(amax, "amax", self.n_joints)
+        ratio = max(float(np.max(self.peak_velocity() / v)), float(np.max(self.peak_acceleration() / a)))
+        return max(0.0, ratio - 1.0)
+
+    def to_joint_trajectory(self, joint_names: Sequence[str] | None = None, dt: float | None = 0.01) -> dict:
+        """A ROS ``trajectory_msgs/JointTrajectory``-shaped dict.
+
+        Args:
+            joint_names: defaults to the trajectory's own.
+            dt: sample period [s]; ``None`` gives one point per break (exact for a controller that
+                interpolates quintically between points, for C² trajectories).
+        """
+        names = list(joint_names) if joint_names is not None else self.joint_names
+        if names is None or len(names) != self.n_joints:
+            raise InvalidInputError(f"to_joint_trajectory needs {self.n_joints} joint names; got {names}")
+        times = self.breaks - self.breaks[0] if dt is None else self.resample(dt)[0]
+        q, qd, qdd = self.sample(times)
+        points = []
+        for t, p, v, a in zip(times, q, qd, qdd):
+            sec = int(np.floor(t))
+            points.append(
+                {
+                    "positions": p.tolist(),
+                    "velocities": v.tolist(),
+                    "accelerations": a.tolist(),
+                    "time_from_start": {"sec": sec, "nanosec": int(round((t - sec) * 1e9)) % 1_000_000_000},
+                }
+            )
+        return {"joint_names": names, "points": points}
+
+    def to_dict(self) -> dict:
+        """Breaks and coefficients, for storage; :meth:`from_dict` reads it back."""
+        return {"breaks": self.breaks.tolist(), "coefficients": self.coefficients.tolist(), "joint_names": self.joint_names}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TimedTrajectory:
+        return cls(np.asarray(data["breaks"]), np.asarray(data["coefficients"]), data.get("joint_names"))
+
+    def __repr__(self) -> str:
+        return f"TimedTrajectory(duration={self.duration:.3f} s, pieces={len(self.coefficients)}, joints={self.n_joints})"
+
+
+def check_limits(vmax: object, amax: object, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration limits as positive (n,) vectors (a scalar applies to every joint)."""
+    return as_positive_vector(vmax, "vmax", n), as_positive_vector(amax, "amax", n)
+
+
+def check_waypoints(waypoints: object) -> np.ndarray:
+    W = np.asarray(waypoints, dtype=float) if not isinstance(waypoints, np.ndarray) else waypoints
+    if np.ndim(W) == 1:
+        W = np.asarray(W, dtype=float)[None]
+    return as_float_array(W, "waypoints", (None, None))

@@ -1,0 +1,178 @@
+import numpy as np
+import pytest
+
+import armopt
+from armopt.timing import Sync, TimedTrajectory, cubic_spline, point_to_point, trapezoidal
+
+DEG = np.pi / 180
+
+
+def _dense_within(traj: TimedTrajectory, vmax, amax, rtol=1e-9, dt=1e-3):
+    t, q, qd, qdd = traj.resample(dt)
+    assert np.all(np.abs(qd) <= np.asarray(vmax) * (1 + rtol) + 1e-12), "velocity limit exceeded"
+    assert np.all(np.abs(qdd) <= np.asarray(amax) * (1 + rtol) + 1e-12), "acceleration limit exceeded"
+    return t, q, qd, qdd
+
+
+def test_trapezoid_closed_form():
+    # D = 2, v = 1, a = 1: accelerate 1 s, cruise 1 s, brake 1 s.
+    t = trapezoidal([0.0], [2.0], 1.0, 1.0)
+    assert t.duration == pytest.approx(3.0)
+    for time, q, v in ((0.5, 0.125, 0.5), (1.0, 0.5, 1.0), (1.5, 1.0, 1.0), (2.5, 1.875, 0.5), (3.0, 2.0, 0.0)):
+        qq, vv, _ = t.sample(time)
+        assert qq[0] == pytest.approx(q) and vv[0] == pytest.approx(v)
+    np.testing.assert_allclose(t.peak_velocity(), [1.0])
+    np.testing.assert_allclose(t.peak_acceleration(), [1.0])
+
+
+def test_triangle_when_too_short_to_cruise():
+    # D = 0.5 < v²/a = 1: triangle of duration 2 sqrt(D/a), peak velocity sqrt(D a).
+    t = trapezoidal([1.0], [0.5], 1.0, 1.0)
+    assert t.duration == pytest.approx(2 * np.sqrt(0.5))
+    np.testing.assert_allclose(t.peak_velocity(), [np.sqrt(0.5)])
+    assert t.sample(t.duration / 2)[0][0] == pytest.approx(0.75)
+
+
+def test_three_joints_time_synchronized_to_the_slowest():
+    # J1 0→30° at 6°/s, J2 0→60° at 5°/s, J3 0→90° at 8°/s, all at 1°/s².
+    # By hand: J1 is a triangle (30 < 6²/1): 2·sqrt(30) = 10.954 s; J2: 60/5 + 5/1 = 17 s;
+    # J3: 90/8 + 8/1 = 19.25 s. All three must end together at 19.25 s.
+    v, a = np.array([6, 5, 8]) * DEG, np.full(3, DEG)
+    hand = [2 * np.sqrt(30), 60 / 5 + 5, 90 / 8 + 8]
+    np.testing.assert_allclose(armopt.timing.profile_duration(np.array([30, 60, 90]) * DEG, v, a), hand)
+    t = trapezoidal([0, 0, 0], np.array([30, 60, 90]) * DEG, v, a)
+    assert t.duration == pytest.approx(19.25)
+    np.testing.assert_allclose(t.end, np.array([30, 60, 90]) * DEG, atol=1e-12)
+    _, q, qd, _ = _dense_within(t, v, a)
+    # Everyone is still moving just before the end and at rest at it.
+    assert np.all(np.abs(t.sample(19.2)[1]) > 0)
+    np.testing.assert_allclose(t.sample(19.25)[1], 0, atol=1e-12)
+    # The others run below their limits.
+    assert np.all(t.peak_velocity()[:2] < v[:2] - 1e-9) or t.peak_velocity()[1] <= v[1]
+    assert np.all(t.peak_acceleration()[:2] < a[:2])
+
+
+def test_phase_synchronized_moves_stay_on_the_straight_segment():
+    q0, q1 = np.zeros(3), np.array([30, 60, 90]) * DEG
+    v, a = np.array([6, 5, 8]) * DEG, np.full(3, DEG)
+    t = trapezoidal(q0, q1, v, a, sync=Sync.PHASE)
+    # J2 limits the speed (5/60), J3 the acceleration (1/90): 1/(5/60) + (5/60)·90 = 19.5 s.
+    assert t.duration == pytest.approx(19.5)
+    _, q, _, _ = _dense_within(t, v, a)
+    s = q[:, 2] / q1[2]
+    np.testing.assert_allclose(q, s[:, None] * q1, atol=1e-12)
+
+
+@pytest.mark.parametrize("sync", ["time", "phase"])
+def test_random_trapezoids_stay_within_limits(sync, rng):
+    for _ in range(20):
+        q0, q1 = rng.uniform(-2, 2, size=(2, 7))
+        v, a = rng.uniform(0.5, 3, 7), rng.uniform(0.5, 8, 7)
+        t = trapezoidal(q0, q1, v, a, sync=sync)
+        _, q, qd, _ = _dense_within(t, v, a)
+        np.testing.assert_allclose(q[0], q0)
+        np.testing.assert_allclose(q[-1], q1, atol=1e-9)
+        np.testing.assert_allclose(qd[[0, -1]], 0, atol=1e-12)
+        assert t.max_violation(v, a) <= 1e-9
+
+
+def test_point_to_point_stops_at_every_waypoint(rng):
+    W = rng.uniform(-1, 1, size=(5, 4))
+    t = point_to_point(W, 1.0, 2.0)
+    for b in t.breaks:
+        q, qd, _ = t.sample(b)
+        if any(np.allclose(q, w) for w in W):
+            np.testing.assert_allclose(qd, 0, atol=1e-12)
+    _dense_within(t, 1.0, 2.0)
+
+
+def _spline_paths(rng):
+    u = np.linspace(0, 1, 50)[:, None]
+    yield np.cumsum(rng.normal(scale=0.2, size=(50, 7)), axis=0)  # random walk
+    yield sum(rng.normal(size=(1, 7)) * np.sin(np.pi * f * u + rng.uniform(0, 6, (1, 7))) for f in (1, 2, 3))
+
+
+def test_cubic_spline_interpolates_is_c2_and_stays_within_limits(rng):
+    v, a = np.linspace(1.5, 2.5, 7), np.linspace(3, 8, 7)
+    for W in _spline_paths(rng):
+        s = cubic_spline(W, v, a)
+        q_knots, qd_knots, _ = s.sample(s.breaks)
+        np.testing.assert_allclose(q_knots, W, atol=1e-12)
+        np.testing.assert_allclose(qd_knots[[0, -1]], 0, atol=1e-12)
+        # C²: left and right limits of q, q̇, q̈ agree at every interior knot.
+        c, h = s.coefficients, np.diff(s.breaks)[:, None]
+        left_q = c[:-1, 0] + c[:-1, 1] * h[:-1] + c[:-1, 2] * h[:-1] ** 2 + c[:-1, 3] * h[:-1] ** 3
+        left_v = c[:-1, 1] + 2 * c[:-1, 2] * h[:-1] + 3 * c[:-1, 3] * h[:-1] ** 2
+        left_a = 2 * c[:-1, 2] + 6 * c[:-1, 3] * h[:-1]
+        np.testing.assert_allclose(left_q, c[1:, 0], atol=1e-9)
+        np.testing.assert_allclose(left_v, c[1:, 1], atol=1e-9)
+        np.testing.assert_allclose(left_a, 2 * c[1:, 2], atol=1e-7)
+        _dense_within(s, v, a, dt=1e-3)
+        # The exact peaks agree with dense sampling and touch a limit (no needless slack).
+        _, _, qd, qdd = s.resample(1e-4)
+        assert np.all(s.peak_velocity() >= np.abs(qd).max(axis=0) - 1e-12)
+        assert np.all(s.peak_acceleration() >= np.abs(qdd).max(axis=0) - 1e-12)
+        assert max(np.max(s.peak_velocity() / v), np.max(s.peak_acceleration() / a)) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_knot_adjustment_shortens_the_uniformly_scaled_spline(rng):
+    W = next(iter(_spline_paths(rng)))
+    plain = cubic_spline(W, 2.0, 5.0, iterations=0)
+    tuned = cubic_spline(W, 2.0, 5.0)
+    assert tuned.duration < plain.duration
+    assert tuned.max_violation(2.0, 5.0) == 0.0
+
+
+def test_zero_length_moves_and_repeated_waypoints():
+    t = trapezoidal([0.5, 0.5], [0.5, 0.5], 1.0, 1.0)
+    assert t.duration == 0.0
+    q, qd, qdd = t.sample(0.3)
+    np.testing.assert_allclose(q, [0.5, 0.5])
+    np.testing.assert_allclose(qd, 0)
+    s = cubic_spline([[0, 0], [0, 0], [1, 2], [1, 2], [1, 2], [0, 1]], 1.0, 1.0)
+    np.testing.assert_allclose(s.sample(s.breaks)[0], [[0, 0], [1, 2], [0, 1]], atol=1e-12)
+    _dense_within(s, 1.0, 1.0)
+    assert cubic_spline([[1.0, 2.0]] * 3, 1.0, 1.0).duration == 0.0
+    # One joint still, the other moving.
+    t = trapezoidal([0, 0], [0, 1], 1.0, 1.0)
+    np.testing.assert_allclose(t.resample(0.01)[1][:, 0], 0)
+
+
+@pytest.mark.parametrize(
+    "vmax, amax, message",
+    [
+        (0.0, 1.0, "vmax must be > 0"),
+        (1.0, -1.0, "amax must be > 0"),
+        (float("nan"), 1.0, "NaN"),
+        ([1.0, 1.0], 1.0, "shape \\(3,\\)"),
+    ],
+)
+def test_bad_limits_raise(vmax, amax, message):
+    with pytest.raises(armopt.InvalidInputError, match=message):
+        trapezoidal([0, 0, 0], [1, 1, 1], vmax, amax)
+    with pytest.raises(armopt.InvalidInputError, match=message):
+        cubic_spline([[0, 0, 0], [1, 1, 1]], vmax, amax)
+
+
+def test_bad_waypoints_and_sync():
+    with pytest.raises(armopt.InvalidInputError, match="NaN"):
+        cubic_spline([[0, 0], [np.nan, 1]], 1, 1)
+    with pytest.raises(armopt.InvalidInputError, match="q1 must have shape"):
+        trapezoidal([0, 0], [1, 1, 1], 1, 1)
+    with pytest.raises(armopt.InvalidInputError, match="sync must be one of"):
+        trapezoidal([0], [1], 1, 1, sync="fast")
+
+
+def test_ros_joint_trajectory_and_round_trip():
+    t = cubic_spline([[0, 0], [1, 0.5], [0.2, 1.0]], 1.0, 2.0)
+    msg = t.to_joint_trajectory(["a", "b"], dt=0.05)
+    assert msg["joint_names"] == ["a", "b"]
+    last = msg["points"][-1]
+    assert last["time_from_start"]["sec"] + last["time_from_start"]["nanosec"] * 1e-9 == pytest.approx(t.duration, abs=1e-9)
+    np.testing.assert_allclose(last["positions"], [0.2, 1.0], atol=1e-12)
+    knots = t.to_joint_trajectory(["a", "b"], dt=None)
+    assert len(knots["points"]) == len(t.breaks)
+    again = TimedTrajectory.from_dict(t.to_dict())
+    np.testing.assert_allclose(again.sample(0.37)[0], t.sample(0.37)[0])
+    with pytest.raises(armopt.InvalidInputError, match="2 joint names"):
+        t.to_joint_trajectory(["a"])
