@@ -3,7 +3,7 @@
 The public API is what this module exports; see ``__all__``.
 """
 
-from armopt import timing  # noqa: E402  (subpackage, as armopt.timing)
+from armopt import ik, timing  # noqa: E402  (subpackages, as armopt.ik and armopt.timing)
 from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.errors import (
     ArmoptError,
@@ -13,6 +13,7 @@ from armopt.errors import (
     SceneError,
     UnknownNameError,
 )
+from armopt.ik import IKOptions, IKResult, IKStatus, solve_ik
 from armopt.problem import Problem, load_problem, load_robot
 from armopt.robot import Robot
 from armopt.scene import Obstacle, Scene, Shape
@@ -25,6 +26,9 @@ __all__ = [
     "ArmoptError",
     "CollisionChecker",
     "Contacts",
+    "IKOptions",
+    "IKResult",
+    "IKStatus",
     "InvalidInputError",
     "Obstacle",
     "PathCheck",
@@ -39,9 +43,11 @@ __all__ = [
     "TimedTrajectory",
     "TrajectoryDistances",
     "UnknownNameError",
+    "ik",
     "load_problem",
     "load_robot",
     "matrix_to_pose",
     "pose_to_matrix",
+    "solve_ik",
     "timing",
 ]

@@ -65,11 +65,15 @@ def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, 3].copy(), matrix_to_quat_wxyz(T[:3, :3])
 
 
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
+
+
 def as_transform(T: object, name: str = "T") -> np.ndarray:
     """Check that ``T`` is a finite 4×4 rigid transform (orthonormal rotation, last row 0 0 0 1)."""
     M = as_float_array(T, name, (4, 4))
     R = M[:3, :3]
-    if not np.allclose(M[3], [0, 0, 0, 1], atol=1e-9) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
+    if np.abs(M[3] - _LAST_ROW).max() > 1e-9 or np.abs(R.T @ R - _EYE3).max() > 1e-6:
         raise InvalidInputError(f"{name} must be a rigid 4×4 transform (orthonormal rotation, last row [0, 0, 0, 1])")
     if np.linalg.det(R) < 0:
         raise InvalidInputError(f"{name} has a reflection (det R = -1); a rotation is required")
