@@ -3,7 +3,7 @@
 The public API is what this module exports; see ``__all__``.
 """
 
-from armopt import ik, timing  # noqa: E402  (subpackages, as armopt.ik and armopt.timing)
+from armopt import ik, sco, timing  # noqa: E402  (subpackages)
 from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.errors import (
     ArmoptError,
@@ -14,6 +14,7 @@ from armopt.errors import (
     UnknownNameError,
 )
 from armopt.ik import IKOptions, IKResult, IKStatus, solve_ik
+from armopt.planner import JointGoal, PlanOptions, PlanResult, PlanStatus, PoseGoal, TimeParameterization, plan
 from armopt.problem import Problem, load_problem, load_robot
 from armopt.robot import Robot
 from armopt.scene import Obstacle, Scene, Shape
@@ -23,6 +24,14 @@ from armopt.transforms import matrix_to_pose, pose_to_matrix
 __version__ = "0.1.0"
 
 __all__ = [
+    "sco",
+    "plan",
+    "TimeParameterization",
+    "PoseGoal",
+    "PlanStatus",
+    "PlanResult",
+    "PlanOptions",
+    "JointGoal",
     "ArmoptError",
     "CollisionChecker",
     "Contacts",

@@ -110,8 +110,17 @@ class KinematicChain:
             jt = self.joints[i]
             axis_w = joint_poses[:, i, :3, :3] @ jt.axis
             if jt.revolute:
-                J[:, :3, i] = np.cross(axis_w, points - joint_poses[:, i, :3, 3])
+                J[:, :3, i] = _cross(axis_w, points - joint_poses[:, i, :3, 3])
                 J[:, 3:, i] = axis_w
             else:
                 J[:, :3, i] = axis_w
         return J
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b for (k, 3) arrays (np.cross spends most of its time normalizing axes)."""
+    out = np.empty_like(b)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out

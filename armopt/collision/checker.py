@@ -473,30 +473,57 @@ class CollisionChecker:
         """
         Qa = self._configs(Q, single=False)
         tol = positive_float(tolerance, "tolerance")
-        self._sync_scene()
         if len(Qa) == 1:
             Qa = np.vstack([Qa, Qa])
         q0, dq = Qa[:-1], np.diff(Qa, axis=0)
-        S = len(dq)
-        speed_obs = np.abs(dq) @ self._motion_lever.T  # (S, L): bound on link point speed per unit u
-        speed_self = np.abs(dq) @ self._self_lever.T  # (S, P)
+        return self._advance(lambda idx, u: q0[idx] + u[:, None] * dq[idx], np.abs(dq), tol, max_iterations)
+
+    def check_trajectory(self, trajectory, *, tolerance: float = 1e-4, max_iterations: int = 5000) -> PathCheck:
+        """Exact continuous collision check of a timed trajectory (what the robot executes).
+
+        Each polynomial piece is advanced like a segment, with the piece's exact peak joint
+        velocities × its duration bounding how far each joint can move per unit of the piece's
+        parameter. ``segment`` and ``fraction`` in the result refer to the trajectory's pieces.
+        """
+        from armopt.timing import TimedTrajectory
+
+        if not isinstance(trajectory, TimedTrajectory):
+            raise InvalidInputError(f"trajectory must be an armopt.TimedTrajectory; got {type(trajectory).__name__}")
+        tol = positive_float(tolerance, "tolerance")
+        c, t0 = trajectory.coefficients, trajectory.breaks[:-1]
+        h = np.diff(trajectory.breaks)
+        piece = TimedTrajectory(np.array([0.0, 1.0]), c[:1])  # scratch for per-piece peaks
+        speed = np.empty((len(h), trajectory.n_joints))
+        for k in range(len(h)):
+            piece.breaks[1] = h[k]
+            piece.coefficients = c[k : k + 1]
+            speed[k] = piece.peak_velocity() * h[k]
+        return self._advance(lambda idx, u: trajectory.sample(t0[idx] + u * h[idx])[0], speed, tol, max_iterations)
+
+    def _advance(self, configs, joint_speed: np.ndarray, tol: float, max_iterations: int) -> PathCheck:
+        """Conservative advancement over S pieces at once. ``configs(idx, u)`` gives the
+        configurations of pieces ``idx`` at parameters ``u`` in [0, 1]; ``joint_speed`` (S, n)
+        bounds |dq/du| per piece and joint."""
+        self._sync_scene()
+        S = len(joint_speed)
+        speed_obs = joint_speed @ self._motion_lever.T  # (S, L): bound on link point speed per unit u
+        speed_self = joint_speed @ self._self_lever.T  # (S, P)
         u = np.zeros(S)
         active = np.ones(S, dtype=bool)
         min_seen = np.inf
         O = len(self._obstacles)
         for it in range(1, max_iterations + 1):
             idx = np.flatnonzero(active)
-            Qs = q0[idx] + u[idx, None] * dq[idx]
+            Qs = configs(idx, u[idx])
             T = self.robot.link_poses(Qs)
             C = self._centers(T)
             d_obs = self._obstacle_bounds(C)  # (A, L, O) lower bounds, refined below where small
-            near = np.nonzero(d_obs <= 0.05)
-            for a, l, o in zip(*near):
+            for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= 0.05))):
                 tf = coal.Transform3s(T[a, l, :3, :3], T[a, l, :3, 3])
                 d_obs[a, l, o] = self._pair(self._link_shapes[l], tf, self._ob_shapes[o], self._ob_tf[o])[0]
             d_self = self._self_bounds(C) if len(self._self_pairs) else np.zeros((len(idx), 0))
-            for a, p in zip(*np.nonzero(d_self <= 0.05)):
-                i, j = self._self_pairs[p]
+            for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= 0.05))):
+                i, j = self._self_pairs[p].tolist()
                 tfa = coal.Transform3s(T[a, i, :3, :3], T[a, i, :3, 3])
                 tfb = coal.Transform3s(T[a, j, :3, :3], T[a, j, :3, 3])
                 d_self[a, p] = self._pair(self._link_shapes[i], tfa, self._link_shapes[j], tfb)[0]
@@ -518,10 +545,8 @@ class CollisionChecker:
             speeds = np.concatenate([speed_obs[idx], speed_self[idx]], axis=1)
             with np.errstate(divide="ignore", invalid="ignore"):
                 steps = np.where(speeds > 0, clear / speeds, np.inf)
-            du = steps.min(axis=1, initial=np.inf)
-            u[idx] = u[idx] + du
-            done = u[idx] >= 1.0
-            active[idx[done]] = False
+            u[idx] = u[idx] + steps.min(axis=1, initial=np.inf)
+            active[idx[u[idx] >= 1.0]] = False
             if not active.any():
                 return PathCheck(True, min_distance=min_seen, iterations=it)
         s = int(np.flatnonzero(active)[0])

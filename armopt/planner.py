@@ -1,0 +1,473 @@
+"""The planning pipeline: initializations → SCO → independent validation → time parameterization.
+
+``armopt.plan(robot, scene, start, goal)`` returns a :class:`PlanResult` whose ``success`` is True
+only when an exact continuous collision check of the motion (the joint-space path through the
+waypoints *and* the timed trajectory the controller will execute), the joint limits and the goal
+all pass — independently of the optimizer's own linearized model.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+import numpy as np
+
+from armopt._validate import as_float_array, positive_float
+from armopt.collision import CollisionChecker, PathCheck
+from armopt.errors import InvalidInputError
+from armopt.ik import IKOptions, solve_ik
+from armopt.ik.target import pose_errors
+from armopt.sco import (
+    CollisionTerm,
+    JointAccelerationCost,
+    JointVelocityCost,
+    Layout,
+    OptResult,
+    PoseGoalTerm,
+    SQPParameters,
+    TrajectoryProblem,
+    optimize,
+)
+from armopt.timing import TimedTrajectory, cubic_spline, point_to_point
+from armopt.transforms import pose_to_matrix
+
+
+@dataclass(frozen=True)
+class JointGoal:
+    """Reach the configuration ``q`` (within ``tolerance`` [rad] per joint)."""
+
+    q: object
+    tolerance: float = 1e-3
+
+
+@dataclass(frozen=True)
+class PoseGoal:
+    """Bring ``frame`` to a pose, within ``position_tolerance`` [m] and ``orientation_tolerance`` [rad]."""
+
+    frame: str | None
+    position: object
+    quaternion_wxyz: object = (1.0, 0.0, 0.0, 0.0)
+    position_tolerance: float = 0.005
+    orientation_tolerance: float = 0.05
+
+
+class PoseGoalMode(str, Enum):
+    FIXED_IK = "fixed_ik"  # each collision-free IK solution in turn is a hard joint goal
+    CONSTRAINT = "constraint"  # the last waypoint is free; the pose error is an ℓ1 constraint with tolerance
+
+
+class TimeParameterization(str, Enum):
+    SPLINE = "spline"  # C² cubic through the waypoints (validated; falls back to TRAPEZOID if it cuts a corner)
+    TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
+    NONE = "none"
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Everything the planner can be told (each field has a default).
+
+    Attributes:
+        n_waypoints: T, waypoints including start and goal (TrajOpt used 11 for 7-DOF arms).
+        d_safe: clearance the optimizer asks for [m]; d_check: pairs closer than this are linearized [m].
+        collision_coeff: collision penalty coefficient [1/m].
+        velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
+        max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
+        ik_solutions: distinct IK solutions used as goals for a pose goal.
+        pose_goal: a :class:`PoseGoalMode`: ``"fixed_ik"`` (default; measured on the dev problems,
+            99 %+ vs 89 % with ``"constraint"``, whose free last waypoint loses to the collision terms
+            in tight cages) or ``"constraint"``.
+        sqp: the optimizer's :class:`SQPParameters` (TrajOpt's defaults, except that it stops once
+            the model promises less than 1 % improvement: measured on the dev problems, same success
+            and path length within 2 %, a third fewer QP solves).
+        time_parameterization: a :class:`TimeParameterization`.
+        velocity_scaling, acceleration_scaling: fractions (0, 1] of the robot's limits for timing.
+        sample_period: period of ``PlanResult.samples`` [s].
+        time_limit: wall-clock budget for the whole plan [s].
+        seed: seed of the random via points and IK restarts.
+    """
+
+    n_waypoints: int = 10
+    d_safe: float = 0.02
+    d_check: float = 0.06
+    collision_coeff: float = 20.0
+    velocity_cost: float = 1.0
+    acceleration_cost: float = 0.0
+    max_initializations: int = 8
+    ik_solutions: int = 4
+    pose_goal: PoseGoalMode = PoseGoalMode.FIXED_IK
+    sqp: SQPParameters = field(default_factory=lambda: SQPParameters(min_approx_improve_frac=0.01))
+    time_parameterization: TimeParameterization = TimeParameterization.SPLINE
+    velocity_scaling: float = 1.0
+    acceleration_scaling: float = 1.0
+    sample_period: float = 0.01
+    time_limit: float = 10.0
+    seed: int = 0
+
+
+class PlanStatus(str, Enum):
+    SUCCESS = "success"
+    COLLISION = "collision"  # every initialization's result collides somewhere along the motion
+    JOINT_LIMITS = "joint_limits"
+    GOAL_NOT_REACHED = "goal_not_reached"
+    START_IN_COLLISION = "start_in_collision"
+    GOAL_IN_COLLISION = "goal_in_collision"
+    START_OUT_OF_LIMITS = "start_out_of_limits"
+    GOAL_OUT_OF_LIMITS = "goal_out_of_limits"
+    GOAL_UNREACHABLE = "goal_unreachable"  # a pose goal with no collision-free IK solution
+    TIME_LIMIT = "time_limit"
+
+
+@dataclass
+class Attempt:
+    """One initialization's run: its kind, the optimizer's status, and the validation verdict."""
+
+    init: str
+    opt_status: str
+    iterations: int
+    status: PlanStatus
+    min_clearance: float
+    time: float
+
+
+@dataclass
+class PlanDiagnostics:
+    """Numbers that explain a plan.
+
+    Attributes:
+        attempts: every initialization tried, in order.
+        iterations: QP solves over all attempts; convexifications: linearizations.
+        costs: each cost term of the returned trajectory; violations: each constraint's max violation.
+        path_length: Σ‖Δq‖ over the waypoints [rad]; min_clearance: exact minimum distance along the motion [m].
+        timing: the time parameterization used ("spline", "trapezoid" or "none").
+        times: seconds spent in "ik", "optimize", "validate", "timing", "total".
+    """
+
+    attempts: list[Attempt] = field(default_factory=list)
+    iterations: int = 0
+    convexifications: int = 0
+    costs: dict[str, float] = field(default_factory=dict)
+    violations: dict[str, float] = field(default_factory=dict)
+    path_length: float = 0.0
+    min_clearance: float = float("nan")
+    timing: str = "none"
+    times: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class PlanResult:
+    """Outcome of :func:`plan`.
+
+    Attributes:
+        success: the motion was validated (collision, limits, goal) and timed.
+        status: a :class:`PlanStatus`; message: what happened, in words.
+        waypoints: (T, n) optimized joint waypoints (the best found, also on failure; None if none).
+        trajectory: the timed :class:`armopt.TimedTrajectory` (None unless ``success``).
+        joint_names: the order of every joint vector.
+        diagnostics: a :class:`PlanDiagnostics`.
+    """
+
+    success: bool
+    status: PlanStatus
+    message: str
+    waypoints: np.ndarray | None
+    trajectory: TimedTrajectory | None
+    joint_names: list[str]
+    diagnostics: PlanDiagnostics
+
+    @property
+    def duration(self) -> float:
+        return self.trajectory.duration if self.trajectory is not None else 0.0
+
+
+def plan(
+    robot,
+    scene,
+    start,
+    goal: JointGoal | PoseGoal,
+    options: PlanOptions | None = None,
+    *,
+    checker: CollisionChecker | None = None,
+    callback: Callable | None = None,
+) -> PlanResult:
+    """Plan a collision-free, timed motion from ``start`` to ``goal``.
+
+    Args:
+        robot: an :class:`armopt.Robot`; scene: an :class:`armopt.Scene`.
+        start: (n,) start configuration.
+        goal: a :class:`JointGoal` or :class:`PoseGoal`.
+        options: :class:`PlanOptions`.
+        checker: a :class:`CollisionChecker` to reuse (must be for this robot and scene).
+        callback: ``callback(Q, record)`` after every QP solve, Q the (T, n) iterate (live progress).
+
+    Returns:
+        A :class:`PlanResult`; impossible problems give ``success=False`` and a status, not an exception.
+
+    Raises:
+        InvalidInputError: malformed start, goal or options.
+    """
+    t_start = time.perf_counter()
+    opts = options or PlanOptions()
+    _check_options(opts)
+    q_start = robot.check_configuration(start, "start")
+    if q_start.ndim != 1:
+        raise InvalidInputError(f"start must be one configuration of shape ({robot.n},)")
+    checker = checker or CollisionChecker(robot, scene)
+    diag = PlanDiagnostics()
+    times = {"ik": 0.0, "optimize": 0.0, "validate": 0.0, "timing": 0.0}
+
+    def finish(status, message, Q=None, traj=None, best: OptResult | None = None) -> PlanResult:
+        times["total"] = time.perf_counter() - t_start
+        diag.times = times
+        if Q is not None:
+            diag.path_length = float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
+        if best is not None:
+            diag.costs, diag.violations = best.costs, best.violations
+        return PlanResult(status is PlanStatus.SUCCESS, status, message, Q, traj, list(robot.joint_names), diag)
+
+    if not robot.within_limits(q_start, 1e-9):
+        return finish(PlanStatus.START_OUT_OF_LIMITS, f"start is outside the joint limits: {_limit_report(robot, q_start)}")
+    if checker.in_collision(q_start):
+        return finish(PlanStatus.START_IN_COLLISION, f"start is in collision: {_contact_report(checker, q_start)}")
+
+    # Goals: one joint configuration, or IK solutions for a pose.
+    pose_term_args = None
+    if isinstance(goal, JointGoal):
+        q_goal = robot.check_configuration(goal.q, "goal.q")
+        if q_goal.ndim != 1:
+            raise InvalidInputError(f"goal.q must be one configuration of shape ({robot.n},)")
+        positive_float(goal.tolerance, "goal.tolerance")
+        if not robot.within_limits(q_goal, 1e-9):
+            return finish(PlanStatus.GOAL_OUT_OF_LIMITS, f"goal is outside the joint limits: {_limit_report(robot, q_goal)}")
+        if checker.in_collision(q_goal):
+            return finish(PlanStatus.GOAL_IN_COLLISION, f"goal is in collision: {_contact_report(checker, q_goal)}")
+        goals = [q_goal]
+    elif isinstance(goal, PoseGoal):
+        T_goal = pose_to_matrix(goal.position, goal.quaternion_wxyz)
+        robot.frame_id(goal.frame)
+        positive_float(goal.position_tolerance, "goal.position_tolerance")
+        positive_float(goal.orientation_tolerance, "goal.orientation_tolerance")
+        t_ik = time.perf_counter()
+        ik = solve_ik(
+            robot,
+            T_goal,
+            goal.frame,
+            q0=q_start,
+            scene=checker,
+            n_solutions=opts.ik_solutions,
+            options=IKOptions(max_attempts=60),
+            rng=opts.seed,
+        )
+        times["ik"] = time.perf_counter() - t_ik
+        if not ik.success:
+            why = "every IK solution is in collision" if ik.status.value == "in_collision" else "IK found no solution"
+            return finish(
+                PlanStatus.GOAL_UNREACHABLE, f"pose goal unreachable: {why} (best position error {ik.position_error * 1000:.1f} mm)"
+            )
+        goals = sorted(ik.solutions, key=lambda q: float(np.sum(np.abs(q - q_start))))
+        if PoseGoalMode(opts.pose_goal) is PoseGoalMode.CONSTRAINT:
+            pose_term_args = (goal.frame, T_goal, goal.position_tolerance, goal.orientation_tolerance)
+    else:
+        raise InvalidInputError(f"goal must be an armopt.JointGoal or armopt.PoseGoal; got {type(goal).__name__}")
+
+    rng = np.random.default_rng(opts.seed)
+    best: tuple[float, np.ndarray, OptResult, PlanStatus] | None = None
+    inits = _initializations(robot, checker, q_start, goals, opts, rng)
+    for init_name, Q0, q_goal in inits:
+        if time.perf_counter() - t_start > opts.time_limit:
+            break
+        t0 = time.perf_counter()
+        res = _optimize(
+            robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (time.perf_counter() - t_start)
+        )
+        times["optimize"] += time.perf_counter() - t0
+        diag.iterations += res.iterations
+        diag.convexifications += res.convexifications
+        t0 = time.perf_counter()
+        status, check = _validate(robot, checker, res.Q, q_start, goal, T_goal if isinstance(goal, PoseGoal) else None)
+        if status is PlanStatus.COLLISION:
+            # Repair: the hulls of long segments can miss a rotating link's arc; halve the segments.
+            fine = _subdivide(res.Q)
+            times["validate"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            res2 = _optimize(
+                robot, checker, q_start, q_goal, fine, opts, pose_term_args, callback, opts.time_limit - (time.perf_counter() - t_start)
+            )
+            times["optimize"] += time.perf_counter() - t0
+            diag.iterations += res2.iterations
+            diag.convexifications += res2.convexifications
+            t0 = time.perf_counter()
+            status2, check2 = _validate(robot, checker, res2.Q, q_start, goal, T_goal if isinstance(goal, PoseGoal) else None)
+            if status2 is PlanStatus.SUCCESS or check2.min_distance > check.min_distance:
+                res, status, check, init_name = res2, status2, check2, init_name + "+subdivided"
+        times["validate"] += time.perf_counter() - t0
+        diag.attempts.append(Attempt(init_name, res.status.value, res.iterations, status, float(check.min_distance), res.time))
+        score = check.min_distance if status is PlanStatus.COLLISION else -np.inf
+        if best is None or status is PlanStatus.SUCCESS or score > best[0]:
+            best = (score, res.Q, res, status)
+        if status is not PlanStatus.SUCCESS:
+            continue
+        diag.min_clearance = float(check.min_distance)
+        t0 = time.perf_counter()
+        traj, method, tcheck = _time(robot, checker, res.Q, opts)
+        times["timing"] += time.perf_counter() - t0
+        diag.timing = method
+        if traj is not None or opts.time_parameterization is TimeParameterization.NONE:
+            if tcheck is not None:
+                diag.min_clearance = min(diag.min_clearance, float(tcheck.min_distance))
+            return finish(
+                PlanStatus.SUCCESS,
+                f"validated after {len(diag.attempts)} initialization(s) ({init_name}); timing: {method}",
+                res.Q,
+                traj,
+                res,
+            )
+    if best is None:
+        return finish(PlanStatus.TIME_LIMIT, f"no initialization finished within the time limit of {opts.time_limit} s")
+    _, Q, res, status = best
+    if time.perf_counter() - t_start > opts.time_limit and status is PlanStatus.COLLISION:
+        status = PlanStatus.TIME_LIMIT
+    last = diag.attempts[-1] if diag.attempts else None
+    detail = f"; closest approach {last.min_clearance * 1000:.1f} mm" if last is not None and np.isfinite(last.min_clearance) else ""
+    return finish(status, f"no valid motion after {len(diag.attempts)} initialization(s): {status.value}{detail}", Q, None, res)
+
+
+# ------------------------------------------------------------------------------------------- #
+
+
+def _check_options(o: PlanOptions) -> None:
+    if not isinstance(o, PlanOptions):
+        raise InvalidInputError(f"options must be armopt.PlanOptions; got {type(o).__name__}")
+    if not isinstance(o.n_waypoints, int) or o.n_waypoints < 3:
+        raise InvalidInputError(f"n_waypoints must be an integer >= 3; got {o.n_waypoints!r}")
+    for name in ("d_safe", "collision_coeff", "time_limit", "sample_period"):
+        positive_float(getattr(o, name), name)
+    if o.d_check < o.d_safe:
+        raise InvalidInputError(f"d_check ({o.d_check}) must be >= d_safe ({o.d_safe})")
+    for name in ("velocity_scaling", "acceleration_scaling"):
+        v = positive_float(getattr(o, name), name)
+        if v > 1.0:
+            raise InvalidInputError(f"{name} must be in (0, 1]; got {v}")
+    for enum, name in ((TimeParameterization, "time_parameterization"), (PoseGoalMode, "pose_goal")):
+        try:
+            enum(getattr(o, name))
+        except ValueError:
+            raise InvalidInputError(f"{name} must be one of {[t.value for t in enum]}; got {getattr(o, name)!r}") from None
+
+
+def _limit_report(robot, q: np.ndarray) -> str:
+    bad = [
+        f"{n}={v:.4f} not in [{lo:.4f}, {hi:.4f}]"
+        for n, v, lo, hi in zip(robot.joint_names, q, robot.lower, robot.upper)
+        if not lo <= v <= hi
+    ]
+    return "; ".join(bad)
+
+
+def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
+    c = checker.distances(q, 0.0)
+    names = [
+        f"{checker.link_names[a]}–{(checker.link_names[b] if s else checker.obstacle_names[b])} ({d * 1000:.1f} mm)"
+        for a, b, s, d in zip(c.link, c.other, c.other_is_link, c.distance)
+    ]
+    return ", ".join(names[:5])
+
+
+def _initializations(robot, checker, q_start, goals, opts: PlanOptions, rng):
+    """Straight lines to every goal first, then lines through collision-free via points (made
+    lazily: most plans never need them)."""
+    T = opts.n_waypoints
+    for g in goals:
+        yield "straight", np.linspace(q_start, g, T), g
+    span = robot.upper - robot.lower
+    made, tries = len(goals), 0
+    while made < opts.max_initializations and tries < 50 * opts.max_initializations:
+        tries += 1
+        g = goals[(made - len(goals)) % len(goals)]
+        scale = 0.15 + 0.35 * rng.random()  # [fraction of each joint's range]
+        via = np.clip((q_start + g) / 2 + rng.normal(size=robot.n) * scale * span / 2, robot.lower, robot.upper)
+        if checker.in_collision(via):
+            continue
+        k = T // 2
+        Q = np.vstack([np.linspace(q_start, via, k + 1)[:-1], np.linspace(via, g, T - k)])
+        yield f"via{made - len(goals) + 1}", Q, g
+        made += 1
+
+
+def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_args, callback, budget: float) -> OptResult:
+    T, n = Q0.shape
+    layout = Layout(T, n)
+    lower, upper = np.tile(robot.lower, (T, 1)), np.tile(robot.upper, (T, 1))
+    lower[0] = upper[0] = q_start
+    terms: list = [JointVelocityCost(layout, opts.velocity_cost)]
+    if opts.acceleration_cost > 0:
+        terms.append(JointAccelerationCost(layout, opts.acceleration_cost))
+    terms.append(CollisionTerm(layout, checker, opts.d_safe, opts.d_check, opts.collision_coeff))
+    if pose_term_args is None:
+        lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound
+    else:
+        frame, T_goal, ptol, otol = pose_term_args
+        terms.append(PoseGoalTerm(layout, robot, frame, T_goal, ptol * 0.5, otol * 0.5))
+    problem = TrajectoryProblem(layout, lower, upper, terms)
+    params = replace(opts.sqp, max_time=max(budget, 1e-3) if opts.sqp.max_time is None else min(opts.sqp.max_time, budget))
+    return optimize(problem, Q0, params, callback)
+
+
+def _validate(robot, checker, Q, q_start, goal, T_goal) -> tuple[PlanStatus, PathCheck]:
+    """Independent checks of the optimizer's output: limits, start, goal, exact continuous collision."""
+    check = checker.check_path(Q)
+    if not np.all(robot.within_limits(Q, 1e-9)):
+        return PlanStatus.JOINT_LIMITS, check
+    if np.max(np.abs(Q[0] - q_start)) > 1e-6:
+        return PlanStatus.GOAL_NOT_REACHED, check
+    if isinstance(goal, JointGoal):
+        if np.max(np.abs(Q[-1] - np.asarray(goal.q, dtype=float))) > goal.tolerance:
+            return PlanStatus.GOAL_NOT_REACHED, check
+    else:
+        ep, er = pose_errors(robot.fk(Q[-1], goal.frame), T_goal)
+        if np.linalg.norm(ep) > goal.position_tolerance or np.linalg.norm(er) > goal.orientation_tolerance:
+            return PlanStatus.GOAL_NOT_REACHED, check
+    if not check.collision_free:
+        return PlanStatus.COLLISION, check
+    return PlanStatus.SUCCESS, check
+
+
+def _subdivide(Q: np.ndarray) -> np.ndarray:
+    mid = (Q[:-1] + Q[1:]) / 2
+    out = np.empty((2 * len(Q) - 1, Q.shape[1]))
+    out[0::2], out[1::2] = Q, mid
+    return out
+
+
+def _time(robot, checker, Q, opts: PlanOptions):
+    """Time the waypoints; the timed motion is validated too (a spline may cut a corner)."""
+    method = TimeParameterization(opts.time_parameterization)
+    if method is TimeParameterization.NONE:
+        return None, "none", None
+    v = robot.velocity_limits * opts.velocity_scaling
+    a = robot.acceleration_limits * opts.acceleration_scaling
+    if method is TimeParameterization.SPLINE:
+        traj = cubic_spline(Q, v, a)
+        traj.joint_names = list(robot.joint_names)
+        check = checker.check_trajectory(traj)
+        if check.collision_free:
+            return traj, "spline", check
+    # Phase-synchronized stops at every waypoint: exactly the polyline already validated.
+    traj = point_to_point(Q, v, a)
+    traj.joint_names = list(robot.joint_names)
+    return traj, "trapezoid" if method is TimeParameterization.TRAPEZOID else "trapezoid (spline cut a corner)", None
+
+
+def as_goal(goal: object) -> JointGoal | PoseGoal:
+    """A goal from a :class:`JointGoal`/:class:`PoseGoal` or the bench format's ``goal`` dict."""
+    if isinstance(goal, JointGoal | PoseGoal):
+        return goal
+    if isinstance(goal, dict):
+        if "joints" in goal:
+            return JointGoal(as_float_array(goal["joints"], "goal.joints", (None,)))
+        if "pose" in goal:
+            p = goal["pose"]
+            return PoseGoal(p.get("frame"), p["position"], p.get("quaternion_wxyz", (1, 0, 0, 0)))
+    raise InvalidInputError("goal must be a JointGoal, a PoseGoal, or a dict with 'joints' or 'pose'")

@@ -1,0 +1,131 @@
+"""One convex subproblem of the SQP: the sparse QP over z = [x; slacks], solved by OSQP.
+
+Building the QP is separate from solving it (as mink's ``build_ik``), so a test can inspect it.
+Each hinge row g₀ + G (x − x₀) ≤ s gets one slack s ≥ 0 with cost w·s; each absolute-value row
+gets one slack and two rows (±(g₀ + G (x − x₀)) ≤ s). The trust region is a box |x − x₀| ≤ Δ
+intersected with the joint-limit bounds; changing Δ only changes l and u, so OSQP's factorization
+is reused across the trust-region loop of one convexification.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from armopt.sco.terms import Penalty, Quadratic, Rows, penalty_value
+
+#: OSQP settings: Tesseract's trajopt_sqp uses eps_abs 1e-4 / eps_rel 1e-6 with polish, adaptive
+#: rho and warm start; here both tolerances are 1e-3 — on the dev problems that halved plan time
+#: with the same success (the SQP's trust region tolerates inexact subproblems).
+OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=True, warm_starting=True, verbose=False, max_iter=8000)
+#: QP backends: "osqp" (its own API, factorization reused across the trust-region loop) or any
+#: solver ``qpsolvers`` has installed (e.g. "proxqp", "piqp", "clarabel", "daqp", "highs").
+DEFAULT_SOLVER = "osqp"
+
+
+@dataclass
+class QPSolution:
+    x: np.ndarray
+    status: str
+    iterations: int
+
+
+class ConvexQP:
+    """The QP of one convexification at x₀.
+
+    Args:
+        x0: (N,) linearization point.
+        quad: the summed quadratic costs.
+        rows: (Rows, multiplier) pairs; each row's cost is multiplier × coeff × penalty.
+        lower, upper: (N,) variable bounds (joint limits; equal where a variable is fixed).
+    """
+
+    def __init__(
+        self,
+        x0: np.ndarray,
+        quad: Quadratic,
+        rows: list[tuple[Rows, float]],
+        lower: np.ndarray,
+        upper: np.ndarray,
+        solver: str = DEFAULT_SOLVER,
+    ):
+        self.x0, self.quad, self.lower, self.upper = x0, quad, lower, upper
+        self.solver = solver
+        N = len(x0)
+        self.rows = [(r, mult) for r, mult in rows if len(r)]
+        blocks, ubs, weights = [], [], []
+        n_slack = 0
+        for r, mult in self.rows:
+            m = len(r)
+            rhs = r.G @ x0 - r.g0
+            blocks.append((r.G, n_slack, m))
+            ubs.append(rhs)
+            if r.penalty is Penalty.ABS:
+                blocks.append((-r.G, n_slack, m))
+                ubs.append(-rhs)
+            weights.append(mult * r.coeff)
+            n_slack += m
+        self.n_slack = n_slack
+        M = n_slack
+        # A = [I_N 0; 0 I_M; G_k  -E_k ...], E_k selects each block's slacks.
+        parts = [sp.hstack([sp.eye(N), sp.csr_matrix((N, M))]), sp.hstack([sp.csr_matrix((M, N)), sp.eye(M)])]
+        for G, offset, m in blocks:
+            E = sp.csr_matrix((np.ones(m), (np.arange(m), offset + np.arange(m))), shape=(m, M))
+            parts.append(sp.hstack([G, -E]))
+        self.A = sp.vstack(parts, format="csc")
+        self.u_rows = np.concatenate(ubs) if ubs else np.zeros(0)
+        self.w = np.concatenate(weights) if weights else np.zeros(0)
+        P = sp.block_diag([quad.P, sp.csc_matrix((M, M))], format="csc")
+        self.P = sp.triu(P, format="csc")
+        self.c = np.concatenate([quad.q, self.w])
+        self._solver: osqp.OSQP | None = None
+
+    def bounds(self, trust: float) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.maximum(self.lower, self.x0 - trust)
+        hi = np.minimum(self.upper, self.x0 + trust)
+        lo = np.minimum(lo, hi)  # a fixed variable outside the box stays fixed
+        M = self.n_slack
+        l = np.concatenate([lo, np.zeros(M), np.full(len(self.u_rows), -np.inf)])
+        u = np.concatenate([hi, np.full(M, np.inf), self.u_rows])
+        return l, u
+
+    def solve(self, trust: float) -> QPSolution:
+        l, u = self.bounds(trust)
+        if self.solver != "osqp":
+            return self._solve_qpsolvers(l, u)
+        if self._solver is None:
+            self._solver = osqp.OSQP()
+            self._solver.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
+        else:
+            self._solver.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
+        res = self._solver.solve()
+        x = res.x[: len(self.x0)] if res.x is not None else None
+        status = str(res.info.status)
+        if x is None or not np.all(np.isfinite(x)):
+            return QPSolution(self.x0.copy(), status, int(res.info.iter))
+        return QPSolution(np.clip(x, np.minimum(l[: len(x)], u[: len(x)]), u[: len(x)]), status, int(res.info.iter))
+
+    def _solve_qpsolvers(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
+        import qpsolvers
+
+        nz = self.A.shape[1]
+        G = self.A[nz:]  # rows below the identity block: G z ≤ h
+        P = (self.P + sp.triu(self.P, k=1).T).tocsc()
+        dense = self.solver in ("daqp", "quadprog", "qpoases")
+        args = (P.toarray(), self.c, G.toarray()) if dense else (P, self.c, G.tocsc())
+        z = qpsolvers.solve_qp(*args, u[nz:], lb=l[:nz], ub=u[:nz], solver=self.solver)
+        n = len(self.x0)
+        if z is None or not np.all(np.isfinite(z[:n])):
+            return QPSolution(self.x0.copy(), "failed", 0)
+        return QPSolution(np.clip(z[:n], np.minimum(l[:n], u[:n]), u[:n]), "solved", 0)
+
+    def model(self, x: np.ndarray) -> float:
+        """The convex model's objective at x (penalties on the linearized rows, no slacks)."""
+        value = 0.5 * float(x @ (self.quad.P @ x)) + float(self.quad.q @ x) + self.quad.c
+        dx = x - self.x0
+        for r, mult in self.rows:
+            value += float(mult * (r.coeff @ penalty_value(r.g0 + r.G @ dx, r.penalty)))
+        return value

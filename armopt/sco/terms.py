@@ -1,0 +1,283 @@
+"""Cost and constraint terms of the trajectory problem: each is a small object with its exact value
+at a trajectory and its convexification there.
+
+A term is either a **cost** (its penalty is added to the objective with its own coefficient) or a
+**constraint** (its penalty is multiplied by the SQP's penalty coefficient μ, which grows until the
+constraint holds): :class:`Mode`. Non-convex terms are linearized as rows g(x) ≈ g₀ + G (x − x₀)
+penalized as a hinge max(0, g) or an absolute value |g| (:class:`Penalty`), as in trajopt_sco.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import scipy.sparse as sp
+
+from armopt.ik.solvers import IKOptions, PoseProblem
+from armopt.ik.target import PoseTarget
+
+
+class Penalty(str, Enum):
+    """How a linearized row g enters the objective: HINGE max(0, g) or ABS |g|."""
+
+    HINGE = "hinge"
+    ABS = "abs"
+
+
+class Mode(str, Enum):
+    """COST: fixed coefficient. CONSTRAINT: coefficient × μ, and it must hold for feasibility."""
+
+    COST = "cost"
+    CONSTRAINT = "constraint"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Variables x = vec(Q) for T waypoints of n joints: x[t·n + j] = Q[t, j]."""
+
+    T: int
+    n: int
+
+    @property
+    def size(self) -> int:
+        return self.T * self.n
+
+    def index(self, t: int | np.ndarray, j: int | np.ndarray = 0):
+        return np.asarray(t) * self.n + np.asarray(j)
+
+
+@dataclass(frozen=True)
+class Quadratic:
+    """½ xᵀ P x + qᵀ x + c (exact for quadratic costs)."""
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    c: float = 0.0
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Linearized rows g(x) ≈ g0 + G (x − x0), each penalized with ``penalty`` × ``coeff``."""
+
+    G: sp.csr_matrix
+    g0: np.ndarray
+    coeff: np.ndarray
+    penalty: Penalty
+
+    def __len__(self) -> int:
+        return len(self.g0)
+
+
+def penalty_value(g: np.ndarray, penalty: Penalty) -> np.ndarray:
+    return np.maximum(g, 0.0) if penalty is Penalty.HINGE else np.abs(g)
+
+
+class QuadraticCost:
+    """Base for exactly quadratic costs: value and convexification from one constant matrix."""
+
+    name = "quadratic"
+    mode = Mode.COST
+
+    def __init__(self, layout: Layout, D: sp.csr_matrix, coeff: float):
+        self.layout = layout
+        self.coeff = coeff
+        self.D = D  # residual D x; cost = coeff · ‖D x‖²
+        self.P = (2.0 * coeff * (D.T @ D)).tocsc()
+
+    def value(self, Q: np.ndarray) -> float:
+        r = self.D @ Q.ravel()
+        return float(self.coeff * (r @ r))
+
+    def convex(self, Q: np.ndarray) -> Quadratic:
+        return Quadratic(self.P, np.zeros(self.layout.size))
+
+
+def _difference(layout: Layout, order: int) -> sp.csr_matrix:
+    T, n = layout.T, layout.n
+    d = sp.diags([-1.0, 1.0], [0, 1], shape=(T - 1, T)) if order == 1 else sp.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(T - 2, T))
+    return sp.kron(d, sp.identity(n)).tocsr()
+
+
+class JointVelocityCost(QuadraticCost):
+    """coeff · Σₜ ‖qₜ₊₁ − qₜ‖² [rad²] (shortest joint-space path)."""
+
+    name = "joint_velocity"
+
+    def __init__(self, layout: Layout, coeff: float = 1.0):
+        super().__init__(layout, _difference(layout, 1), coeff)
+
+
+class JointAccelerationCost(QuadraticCost):
+    """coeff · Σₜ ‖qₜ₊₁ − 2qₜ + qₜ₋₁‖² [rad²] (smoothness)."""
+
+    name = "joint_acceleration"
+
+    def __init__(self, layout: Layout, coeff: float = 1.0):
+        super().__init__(layout, _difference(layout, 2), coeff)
+
+
+class JointGoalTerm:
+    """|q_T − q_goal| = 0 for the last waypoint, as an ABS penalty (a soft joint goal).
+
+    The planner makes a joint goal hard through the variable bounds instead; this term is for
+    goals that may be traded against other terms.
+    """
+
+    name = "joint_goal"
+
+    def __init__(self, layout: Layout, goal: np.ndarray, coeff: float = 1.0, mode: Mode = Mode.CONSTRAINT):
+        self.layout, self.goal, self.coeff, self.mode = layout, goal, coeff, mode
+        cols = layout.index(layout.T - 1, np.arange(layout.n))
+        self.G = sp.csr_matrix((np.ones(layout.n), (np.arange(layout.n), cols)), shape=(layout.n, layout.size))
+
+    def violations(self, Q: np.ndarray) -> np.ndarray:
+        return np.abs(Q[-1] - self.goal)
+
+    def value(self, Q: np.ndarray) -> float:
+        return float(self.coeff * self.violations(Q).sum())
+
+    def convex(self, Q: np.ndarray) -> Rows:
+        return Rows(self.G, Q[-1] - self.goal, np.full(self.layout.n, self.coeff), Penalty.ABS)
+
+
+class PoseGoalTerm:
+    """The last waypoint's frame within tolerance of a pose: |eᵢ| ≤ tolᵢ for the six components of the
+    pose error (position, SO(3) log; target frame), linearized through the frame Jacobian.
+
+    Per-component tolerances are the position and orientation tolerances divided by √3, so the
+    error norms are within them when every component is.
+    """
+
+    name = "pose_goal"
+
+    def __init__(
+        self,
+        layout: Layout,
+        robot,
+        frame: str | None,
+        T_world_target: np.ndarray,
+        position_tolerance: float,
+        orientation_tolerance: float,
+        coeff: float = 1.0,
+        mode: Mode = Mode.CONSTRAINT,
+    ):
+        self.layout, self.coeff, self.mode = layout, coeff, mode
+        self.problem = PoseProblem(robot, robot.frame_id(frame), PoseTarget(T_world_target, np.ones(6)), IKOptions())
+        self.tol = np.r_[np.full(3, position_tolerance), np.full(3, orientation_tolerance)] / np.sqrt(3.0)
+        self.cols = layout.index(layout.T - 1, np.arange(layout.n))
+
+    def violations(self, Q: np.ndarray) -> np.ndarray:
+        r = self.problem.evaluate(Q[-1], jacobian=False)[0]
+        return np.maximum(np.abs(r) - self.tol, 0.0)
+
+    def value(self, Q: np.ndarray) -> float:
+        return float(self.coeff * self.violations(Q).sum())
+
+    def convex(self, Q: np.ndarray) -> Rows:
+        r, J, _, _ = self.problem.evaluate(Q[-1])
+        rows = np.repeat(np.arange(12), self.layout.n)
+        cols = np.tile(self.cols, 12)
+        vals = np.vstack([J, -J]).ravel()
+        G = sp.csr_matrix((vals, (rows, cols)), shape=(12, self.layout.size))
+        return Rows(G, np.r_[r - self.tol, -r - self.tol], np.full(12, self.coeff), Penalty.HINGE)
+
+
+class CollisionTerm:
+    """max(0, d_safe − sd) for every pair closer than ``d_check``: discrete at every waypoint
+    (obstacles and self-collision) and continuous over every segment (swept hulls, obstacles),
+    linearized as sd ≈ sd₀ + nᵀ J_p δq (swept: α to the first waypoint, 1 − α to the second).
+
+    The swept distance comes from each link's rounded reduced hull, which under-reports the true
+    hull distance by up to the link's ``reduced_margin``; swept rows therefore ask for
+    max(d_safe − margin, d_safe / 4), which still keeps the true swept hull at least that far away.
+
+    Args:
+        checker: an :class:`armopt.CollisionChecker`.
+        d_safe: required clearance [m]; d_check: pairs farther than this are not linearized [m].
+        coeff: penalty coefficient [1/m].
+        swept: include the continuous (segment) rows.
+    """
+
+    name = "collision"
+
+    def __init__(
+        self,
+        layout: Layout,
+        checker,
+        d_safe: float = 0.02,
+        d_check: float = 0.06,
+        coeff: float = 20.0,
+        mode: Mode = Mode.CONSTRAINT,
+        swept: bool = True,
+    ):
+        self.layout, self.checker = layout, checker
+        self.d_safe, self.d_check, self.coeff, self.mode, self.swept = d_safe, d_check, coeff, mode, swept
+        self.chain = checker.robot.chain
+        self._link_joint = np.array([c.joint for c in checker.robot.collision_links])
+        margins = np.array([c.geometry.reduced_margin for c in checker.robot.collision_links])
+        self._swept_safe = np.maximum(d_safe - margins, d_safe / 4.0)
+        self._cache: tuple[bytes, object] | None = None
+
+    def distances(self, Q: np.ndarray):
+        key = Q.tobytes()
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, self.checker.trajectory_distances(Q, self.d_check, swept=self.swept))
+        return self._cache[1]
+
+    def violations(self, Q: np.ndarray) -> np.ndarray:
+        td = self.distances(Q)
+        return np.maximum(np.concatenate([self.d_safe - td.discrete.distance, self._swept_safe[td.swept.link] - td.swept.distance]), 0.0)
+
+    def value(self, Q: np.ndarray) -> float:
+        return float(self.coeff * self.violations(Q).sum())
+
+    def _gradients(self, Tj: np.ndarray, t: np.ndarray, links: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """nᵀ J_p (m, n) for world points on ``links`` at waypoints ``t``."""
+        out = np.zeros((len(t), self.layout.n))
+        joints = self._link_joint[links]
+        for j in np.unique(joints):
+            if j < 0:
+                continue  # a link fixed to the world: no joint moves it
+            sel = np.flatnonzero(joints == j)
+            J = self.chain.point_jacobian(Tj[t[sel]], int(j), points[sel])[:, :3, :]
+            out[sel] = np.einsum("mi,mij->mj", normals[sel], J)
+        return out
+
+    def convex(self, Q: np.ndarray) -> Rows:
+        L, n = self.layout, self.layout.n
+        td = self.distances(Q)
+        Tj = self.chain.joint_poses(Q)
+        d, sw = td.discrete, td.swept
+        rows, cols, vals, g0 = [], [], [], []
+        m = len(d)
+        if m:
+            grad = self._gradients(Tj, d.waypoint, d.link, d.point, d.normal)
+            self_rows = np.flatnonzero(d.other_is_link)
+            if len(self_rows):  # the other link moves too: n points from it towards the first link
+                grad[self_rows] -= self._gradients(
+                    Tj, d.waypoint[self_rows], d.other[self_rows], d.other_point[self_rows], d.normal[self_rows]
+                )
+            r = np.repeat(np.arange(m), n)
+            rows.append(r)
+            cols.append(L.index(np.repeat(d.waypoint, n), np.tile(np.arange(n), m)))
+            vals.append(-grad.ravel())  # g = d_safe − sd: ∂g = −∂sd
+            g0.append(self.d_safe - d.distance)
+        k = len(sw)
+        if k:
+            g_a = self._gradients(Tj, sw.segment, sw.link, sw.point0, sw.normal) * sw.alpha[:, None]
+            g_b = self._gradients(Tj, sw.segment + 1, sw.link, sw.point1, sw.normal) * (1 - sw.alpha)[:, None]
+            r = m + np.repeat(np.arange(k), 2 * n)
+            c = np.concatenate(
+                [L.index(sw.segment[:, None], np.arange(n)[None]), L.index(sw.segment[:, None] + 1, np.arange(n)[None])], axis=1
+            )
+            rows.append(r)
+            cols.append(c.ravel())
+            vals.append(-np.concatenate([g_a, g_b], axis=1).ravel())
+            g0.append(self._swept_safe[sw.link] - sw.distance)
+        if not rows:
+            return Rows(sp.csr_matrix((0, L.size)), np.zeros(0), np.zeros(0), Penalty.HINGE)
+        G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m + k, L.size))
+        g = np.concatenate(g0)
+        return Rows(G, g, np.full(len(g), self.coeff), Penalty.HINGE)

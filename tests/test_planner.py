@@ -1,0 +1,154 @@
+import numpy as np
+import pytest
+
+import armopt
+from armopt.assets import scene_path
+from armopt.ik.target import pose_errors
+from tests.conftest import slider
+
+
+def _assert_valid(result, problem, checker):
+    assert result.success and result.status is armopt.PlanStatus.SUCCESS
+    Q = result.waypoints
+    np.testing.assert_allclose(Q[0], problem.start, atol=1e-6)
+    assert np.all(problem.robot.within_limits(Q))
+    assert checker.check_path(Q).collision_free
+    traj = result.trajectory
+    assert traj is not None and traj.duration > 0
+    assert checker.check_trajectory(traj).collision_free
+    r = problem.robot
+    assert traj.max_violation(r.velocity_limits, r.acceleration_limits) <= 1e-9
+    _, q, qd, _ = traj.resample(0.01)
+    np.testing.assert_allclose(q[0], problem.start, atol=1e-9)
+    np.testing.assert_allclose(qd[[0, -1]], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("scene", ["table", "shelf", "ur5e_table"])
+def test_bundled_arms_plan_in_the_example_scenes(scene):
+    p = armopt.load_problem(scene_path(scene))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), checker=checker)
+    _assert_valid(res, p, checker)
+    np.testing.assert_allclose(res.waypoints[-1], p.goal_joints, atol=1e-3)
+    assert res.diagnostics.path_length > np.linalg.norm(p.goal_joints - p.start)  # it had to go around
+
+
+@pytest.mark.parametrize("name", ["bookshelf_small/0004", "cage/0007", "table_under_pick/0005", "box/0009"])
+def test_bench_problems_joint_goal(dev_problem_files, name):
+    p = armopt.load_problem(next(f for f in dev_problem_files if name in str(f)))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), checker=checker)
+    _assert_valid(res, p, checker)
+    np.testing.assert_allclose(res.waypoints[-1], p.goal_joints, atol=1e-3)
+
+
+def test_bench_problem_pose_goal(dev_problem_files):
+    p = armopt.load_problem(next(f for f in dev_problem_files if "table_pick/0006" in str(f)))
+    g = p.goal_pose
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), checker=checker)
+    _assert_valid(res, p, checker)
+    T = armopt.pose_to_matrix(g["position"], g["quaternion_wxyz"])
+    ep, er = pose_errors(p.robot.fk(res.waypoints[-1], g["frame"]), T)
+    assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
+
+
+def test_pose_goal_as_a_constraint_term(iiwa):
+    p = armopt.load_problem(scene_path("table"))
+    g = p.goal_pose
+    opts = armopt.PlanOptions(pose_goal="constraint")
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), opts, checker=checker)
+    _assert_valid(res, p, checker)
+    ep, er = pose_errors(p.robot.fk(res.waypoints[-1], g["frame"]), armopt.pose_to_matrix(g["position"], g["quaternion_wxyz"]))
+    assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
+
+
+def test_goal_inside_an_obstacle_is_refused_not_faked(iiwa):
+    scene = armopt.Scene()
+    goal = iiwa.named_states["side"]
+    scene.add_sphere("engulf", 0.12, position=iiwa.fk(goal)[:3, 3])
+    res = armopt.plan(iiwa, scene, iiwa.named_states["ready"], armopt.JointGoal(goal))
+    assert not res.success and res.status is armopt.PlanStatus.GOAL_IN_COLLISION
+    assert "engulf" in res.message and res.trajectory is None
+
+
+def test_impossible_motion_returns_failure_with_a_status():
+    # A box that can only slide along x, and a wall across its way: start and goal are free, but
+    # every motion between them crosses the wall.
+    robot = slider()
+    scene = armopt.Scene()
+    scene.add_box("wall", (0.05, 2.0, 2.0), position=(0.0, 0.0, 0.0))
+    res = armopt.plan(robot, scene, [-1.0], armopt.JointGoal([1.0]), armopt.PlanOptions(max_initializations=3))
+    assert not res.success and res.status is armopt.PlanStatus.COLLISION
+    assert res.trajectory is None and res.waypoints is not None
+    assert len(res.diagnostics.attempts) == 3 and "closest approach" in res.message
+
+
+def test_optimizer_budget_too_small_never_reports_success(dev_problem_files):
+    p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_thin/0001" in str(f)))
+    opts = armopt.PlanOptions(max_initializations=1, sqp=armopt.sco.SQPParameters(max_iterations=1))
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts)
+    assert not res.success and res.status is armopt.PlanStatus.COLLISION
+    assert res.diagnostics.attempts and res.diagnostics.attempts[0].status is armopt.PlanStatus.COLLISION
+
+
+def test_start_problems_are_statuses(iiwa):
+    scene = armopt.Scene()
+    ready = iiwa.named_states["ready"]
+    scene.add_sphere("on_tool", 0.1, position=iiwa.fk(ready)[:3, 3])
+    res = armopt.plan(iiwa, scene, ready, armopt.JointGoal(iiwa.named_states["home"]))
+    assert res.status is armopt.PlanStatus.START_IN_COLLISION and "on_tool" in res.message
+    far = ready.copy()
+    far[1] = 3.0
+    res = armopt.plan(iiwa, armopt.Scene(), far, armopt.JointGoal(ready))
+    assert res.status is armopt.PlanStatus.START_OUT_OF_LIMITS and "iiwa_joint_2" in res.message
+    res = armopt.plan(iiwa, armopt.Scene(), ready, armopt.PoseGoal(None, [3.0, 0, 0.5]))
+    assert res.status is armopt.PlanStatus.GOAL_UNREACHABLE
+
+
+def test_live_progress_callback_sees_every_iterate(iiwa):
+    p = armopt.load_problem(scene_path("table"))
+    seen = []
+    res = armopt.plan(
+        p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), callback=lambda Q, rec: seen.append((Q.shape, rec.iteration))
+    )
+    assert res.success and len(seen) >= 1 and seen[0][0] == (armopt.PlanOptions().n_waypoints, 7)
+
+
+def test_trapezoid_timing_follows_the_validated_polyline():
+    p = armopt.load_problem(scene_path("table"))
+    res = armopt.plan(
+        p.robot,
+        p.scene,
+        p.start,
+        armopt.JointGoal(p.goal_joints),
+        armopt.PlanOptions(time_parameterization="trapezoid", velocity_scaling=0.5),
+    )
+    assert res.success and res.diagnostics.timing == "trapezoid"
+    traj = res.trajectory
+    assert traj.max_violation(0.5 * p.robot.velocity_limits, p.robot.acceleration_limits) <= 1e-9
+    # Every waypoint is passed at rest.
+    for q in res.waypoints:
+        _, q_s, qd_s, _ = traj.resample(0.005)
+        k = np.argmin(np.linalg.norm(q_s - q, axis=1))
+        assert np.linalg.norm(q_s[k] - q) < 0.02
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(start=np.zeros(3)), "7 joint values"),
+        (dict(goal=armopt.JointGoal([0.0] * 6)), "7 joint values"),
+        (dict(goal="home"), "JointGoal or armopt.PoseGoal"),
+        (dict(options=armopt.PlanOptions(n_waypoints=2)), "n_waypoints"),
+        (dict(options=armopt.PlanOptions(velocity_scaling=1.5)), "velocity_scaling"),
+        (dict(options=armopt.PlanOptions(d_check=0.001)), "d_check"),
+        (dict(goal=armopt.PoseGoal("nowhere", [0.5, 0, 0.5])), "unknown frame"),
+    ],
+)
+def test_bad_input_raises(iiwa, kwargs, message):
+    args = dict(start=iiwa.named_states["ready"], goal=armopt.JointGoal(iiwa.named_states["side"]), options=None)
+    args.update(kwargs)
+    with pytest.raises(armopt.ArmoptError, match=message):
+        armopt.plan(iiwa, armopt.Scene(), args["start"], args["goal"], args["options"])

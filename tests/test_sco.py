@@ -1,0 +1,228 @@
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.sparse as sp
+
+import armopt
+from armopt.sco import (
+    CollisionTerm,
+    JointAccelerationCost,
+    JointVelocityCost,
+    Layout,
+    Mode,
+    OptStatus,
+    Penalty,
+    PoseGoalTerm,
+    Quadratic,
+    Rows,
+    SQPParameters,
+    TrajectoryProblem,
+    optimize,
+)
+
+BACKENDS = ["osqp"] + [s for s in ("clarabel", "piqp", "proxqp") if s in qpsolvers.available_solvers]
+
+
+class QuadraticTerm:
+    """½ xᵀ P x + qᵀ x + c for tests."""
+
+    name = "quad"
+    mode = Mode.COST
+
+    def __init__(self, P, q, c=0.0):
+        self.P = sp.csc_matrix(np.atleast_2d(P))
+        self.q, self.c = np.asarray(q, float), c
+
+    def value(self, Q):
+        x = Q.ravel()
+        return float(0.5 * x @ (self.P @ x) + self.q @ x + self.c)
+
+    def convex(self, Q):
+        return Quadratic(self.P, self.q, self.c)
+
+
+class FunctionConstraint:
+    """g(x) ≤ 0 for a smooth g with gradient, linearized each iteration."""
+
+    mode = Mode.CONSTRAINT
+
+    def __init__(self, name, g, grad):
+        self.name, self.g, self.grad = name, g, grad
+
+    def violations(self, Q):
+        return np.maximum(np.atleast_1d(self.g(Q.ravel())), 0.0)
+
+    def value(self, Q):
+        return float(self.violations(Q).sum())
+
+    def convex(self, Q):
+        x = Q.ravel()
+        G = sp.csr_matrix(np.atleast_2d(self.grad(x)))
+        return Rows(G, np.atleast_1d(self.g(x)), np.ones(G.shape[0]), Penalty.HINGE)
+
+
+def _solve(layout, terms, x0, solver, lower=None, upper=None, **kw):
+    lo = np.full((layout.T, layout.n), -10.0) if lower is None else lower
+    hi = np.full((layout.T, layout.n), 10.0) if upper is None else upper
+    problem = TrajectoryProblem(layout, lo, hi, terms)
+    return optimize(problem, np.asarray(x0, float).reshape(layout.T, layout.n), SQPParameters(qp_solver=solver, **kw))
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_quadratic_with_a_linear_inequality(solver):
+    # min (x − 2)² + (y − 1)²  s.t.  x + y ≤ 2  →  (1.5, 0.5)
+    L = Layout(1, 2)
+    cost = QuadraticTerm(2 * np.eye(2), [-4.0, -2.0], 5.0)
+    con = FunctionConstraint("halfplane", lambda x: x[0] + x[1] - 2.0, lambda x: np.array([1.0, 1.0]))
+    res = _solve(L, [cost, con], [0.0, 0.0], solver)
+    assert res.status is OptStatus.CONVERGED
+    np.testing.assert_allclose(res.Q.ravel(), [1.5, 0.5], atol=2e-3)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_one_dimensional_hinge(solver):
+    # min x²  s.t.  x ≥ 1 (as 1 − x ≤ 0)  →  x = 1, reached by raising the penalty if needed.
+    L = Layout(1, 1)
+    res = _solve(
+        L, [QuadraticTerm([[2.0]], [0.0]), FunctionConstraint("x>=1", lambda x: 1.0 - x[0], lambda x: np.array([-1.0]))], [-3.0], solver
+    )
+    assert res.status is OptStatus.CONVERGED and res.feasible
+    assert res.Q[0, 0] == pytest.approx(1.0, abs=2e-3)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_nonconvex_constraint_outside_a_circle(solver):
+    # min (x − 0.2)² + y²  s.t.  x² + y² ≥ 1  →  (1, 0): the closest point of the feasible set.
+    L = Layout(1, 2)
+    cost = QuadraticTerm(2 * np.eye(2), [-0.4, 0.0], 0.04)
+    circle = FunctionConstraint("outside", lambda x: 1.0 - x @ x, lambda x: -2.0 * x)
+    res = _solve(L, [cost, circle], [0.5, 0.05], solver, min_approx_improve=1e-10, max_iterations=300)
+    assert res.status is OptStatus.CONVERGED
+    np.testing.assert_allclose(res.Q.ravel(), [1.0, 0.0], atol=5e-3)
+
+
+def test_merit_falls_on_accepted_steps_and_trust_region_shrinks_on_rejection(dev_problem_files):
+    p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
+    _, problem = _collision_problem(p)
+    params = SQPParameters()
+    res = optimize(problem, np.linspace(p.start, p.goal_joints, 16), params)
+    steps = [h for h in res.history if h.new_merit != h.merit or h.accepted]  # QP steps that were judged
+    assert any(h.accepted for h in steps) and any(not h.accepted for h in steps), "expected accepted and rejected steps"
+    for a, b in zip(res.history, res.history[1:]):
+        if b.merit_coeff != a.merit_coeff:
+            continue  # the penalty was raised between them
+        if a.accepted:
+            assert a.new_merit < a.merit
+            assert b.trust == pytest.approx(a.trust * params.trust_expand_ratio)
+        elif a in steps:
+            assert b.trust == pytest.approx(a.trust * params.trust_shrink_ratio)
+
+
+def _bench_problem(dev_problem_files, name):
+    return armopt.load_problem(next(f for f in dev_problem_files if name in str(f)))
+
+
+def _collision_problem(p, T=16):
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    L = Layout(T, p.robot.n)
+    lo, hi = np.tile(p.robot.lower, (T, 1)), np.tile(p.robot.upper, (T, 1))
+    lo[0] = hi[0] = p.start
+    lo[-1] = hi[-1] = p.goal_joints
+    terms = [JointVelocityCost(L), CollisionTerm(L, checker, 0.02, 0.06, 20.0)]
+    return checker, TrajectoryProblem(L, lo, hi, terms)
+
+
+def test_straight_line_through_obstacles_becomes_collision_free_within_limits(dev_problem_files):
+    p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
+    checker, problem = _collision_problem(p)
+    Q0 = np.linspace(p.start, p.goal_joints, 16)
+    assert checker.path_in_collision(Q0)
+    iterates = []
+    res = optimize(problem, Q0, callback=lambda Q, rec: iterates.append(Q))
+    assert iterates and all(np.all(p.robot.within_limits(Q, 1e-12)) for Q in iterates)
+    assert res.violations["collision"] <= 1e-4
+    assert checker.check_path(res.Q).collision_free
+    np.testing.assert_allclose(res.Q[[0, -1]], [p.start, p.goal_joints])
+
+
+def test_collision_linearization_matches_finite_differences(dev_problem_files):
+    p = _bench_problem(dev_problem_files, "box/0003")
+    checker, _ = _collision_problem(p)
+    T = 6
+    L = Layout(T, 7)
+    term = CollisionTerm(L, checker, 0.02, 0.3, 1.0, swept=False)
+    Q = np.linspace(p.start, p.goal_joints, T)
+    rows = term.convex(Q)
+    d = term.distances(Q).discrete
+    assert len(d) > 5
+    h = 1e-6
+    for k in range(0, len(d), max(1, len(d) // 12)):
+        t, link, other, is_link = d.waypoint[k], d.link[k], d.other[k], d.other_is_link[k]
+
+        def pair_distance(q, link=link, other=other, is_link=is_link):
+            c = checker.distances(q, max_distance=1.0)
+            sel = (c.link == link) & (c.other == other) & (c.other_is_link == is_link)
+            return c.distance[sel][0]
+
+        fd = np.array([(pair_distance(Q[t] + h * e) - pair_distance(Q[t] - h * e)) / (2 * h) for e in np.eye(7)])
+        G = rows.G[k].toarray().ravel()[t * 7 : (t + 1) * 7]
+        np.testing.assert_allclose(-G, fd, atol=2e-4, err_msg=f"pair {checker.link_names[link]} / {other} at waypoint {t}")
+
+
+def test_swept_rows_point_away_from_the_obstacle(dev_problem_files, rng):
+    """Stepping against a swept row's gradient (G = −∂sd) must open that pair's swept distance."""
+    p = _bench_problem(dev_problem_files, "cage/0002")
+    checker, _ = _collision_problem(p)
+    Q = np.linspace(p.start, p.goal_joints, 6)
+    L = Layout(6, 7)
+    term = CollisionTerm(L, checker, 0.02, 0.3, 1.0)
+    rows = term.convex(Q)
+    td = term.distances(Q)
+    m, sw = len(td.discrete), td.swept
+    assert len(sw) > 5 and np.all((sw.alpha >= 0) & (sw.alpha <= 1))
+    opened = []
+    for k in range(len(sw)):
+        g = rows.G[m + k].toarray().ravel()
+        if np.linalg.norm(g) < 1e-9:
+            continue
+        Qn = Q - (1e-3 * g / np.linalg.norm(g)).reshape(Q.shape)
+        after = checker.trajectory_distances(Qn, 0.5)
+        sel = (after.swept.segment == sw.segment[k]) & (after.swept.link == sw.link[k]) & (after.swept.obstacle == sw.obstacle[k])
+        if sel.any():
+            opened.append(after.swept.distance[sel][0] > sw.distance[k])
+    assert len(opened) > 5 and np.mean(opened) >= 0.9
+
+
+def test_planner_repairs_long_segments_and_validates(dev_problem_files):
+    p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(n_waypoints=10))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    assert res.success and checker.check_path(res.waypoints).collision_free
+    assert checker.check_trajectory(res.trajectory).collision_free
+
+
+def test_quadratic_costs_are_exact(rng):
+    L = Layout(5, 3)
+    Q = rng.normal(size=(5, 3))
+    for cost in (JointVelocityCost(L, 2.0), JointAccelerationCost(L, 0.5)):
+        c = cost.convex(Q)
+        x = Q.ravel()
+        assert cost.value(Q) == pytest.approx(0.5 * x @ (c.P @ x))
+    assert JointVelocityCost(L, 1.0).value(Q) == pytest.approx(np.sum(np.diff(Q, axis=0) ** 2))
+    assert JointAccelerationCost(L, 1.0).value(Q) == pytest.approx(np.sum(np.diff(Q, 2, axis=0) ** 2))
+
+
+def test_pose_goal_linearization_matches_finite_differences(panda, rng):
+    L = Layout(3, 7)
+    target = panda.fk(panda.random_configurations(1, rng)[0])
+    term = PoseGoalTerm(L, panda, None, target, 0.005, 0.05)
+    Q = panda.random_configurations(3, rng)
+    rows = term.convex(Q)
+    r0 = term.problem.evaluate(Q[-1], jacobian=False)[0]
+    h = 1e-6
+    fd = np.stack(
+        [(term.problem.evaluate(Q[-1] + h * e, False)[0] - term.problem.evaluate(Q[-1] - h * e, False)[0]) / (2 * h) for e in np.eye(7)], 1
+    )
+    G = rows.G.toarray()[:6, 14:21]
+    np.testing.assert_allclose(G, fd, atol=1e-6)
+    np.testing.assert_allclose(rows.g0[:6], r0 - term.tol)
