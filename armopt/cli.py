@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 
@@ -45,6 +46,123 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    from armopt_server import serve
+
+    serve(
+        args.host,
+        args.port,
+        None if args.no_viewer else args.viewer_port,
+        args.data_dir,
+        args.workers,
+        demo=not args.no_demo,
+        log_level=args.log_level,
+    )
+    return 0
+
+
+def _load_bench(path: str) -> dict:
+    import json
+
+    from armopt.errors import ProblemFileError
+
+    try:
+        return json.loads(open(path).read())
+    except (OSError, ValueError) as exc:
+        raise ProblemFileError(f"cannot read problem {path}: {exc}") from exc
+
+
+def _summary(result, elapsed: float) -> str:
+    d = result.diagnostics
+    dur = f"{result.duration:.2f} s" if result.trajectory is not None else "-"
+    ident = f"id {result.id}  " if getattr(result, "id", "") else ""
+    return (
+        f"{ident}{'success' if result.success else 'FAILED'}: {result.status.value}  —  {result.message}\n"
+        f"  plan time {elapsed * 1000:.0f} ms, {d.iterations} QP solves, {len(d.attempts)} initialization(s), "
+        f"path {d.path_length:.2f} rad, trajectory duration {dur} ({d.timing})"
+    )
+
+
+def _plan(args: argparse.Namespace) -> int:
+    import armopt
+
+    t0 = time.perf_counter()
+    if args.server:
+        from armopt.client import Client
+
+        problem = _load_bench(args.file)
+        robot = args.robot or _guess_robot_id(problem)
+        with Client(args.server, token=os.environ.get("ARMOPT_TOKEN")) as client:
+            result = client.plan_problem(problem, robot, args.goal)
+    else:
+        p = armopt.load_problem(args.file)
+        if args.goal == "pose":
+            g = p.goal_pose
+            goal = armopt.PoseGoal(g.get("frame"), g["position"], g["quaternion_wxyz"])
+        else:
+            goal = armopt.JointGoal(p.goal_joints)
+        result = armopt.plan(p.robot, p.scene, p.start, goal)
+    print(_summary(result, time.perf_counter() - t0))
+    return 0 if result.success else 1
+
+
+def _guess_robot_id(problem: dict) -> str:
+    from pathlib import Path
+
+    spec = problem.get("robot")
+    if isinstance(spec, str):
+        return spec
+    if isinstance(spec, dict) and "urdf" in spec:
+        return Path(spec["urdf"]).stem
+    from armopt.errors import InvalidInputError
+
+    raise InvalidInputError("give --robot ID: the file names no robot the server could know")
+
+
+def _view(args: argparse.Namespace) -> int:
+    """Show a plan: a plan id from a server, or a problem file planned here."""
+    import threading
+    from pathlib import Path
+
+    from armopt.client import Client
+
+    if Path(args.target).is_file():
+        import tempfile
+        import uuid
+
+        from armopt_server.app import create_app  # noqa: F401  (server extras present)
+        from armopt_server.registry import RobotRegistry
+        from armopt_server.store import PlanStore
+        from armopt_server.viewer import Viewer
+
+        import armopt
+
+        p = armopt.load_problem(args.target)
+        result = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints))
+        print(_summary(result, result.diagnostics.times.get("total", 0.0)))
+        data = Path(tempfile.mkdtemp(prefix="armopt-view-"))
+        registry, store = RobotRegistry(data), PlanStore(data)
+        raw = _load_bench(args.target)
+        rid = f"file-{uuid.uuid4().hex[:6]}"
+        from armopt_server.registry import RobotSpec
+
+        registry._specs[rid] = RobotSpec(rid, str(p.robot.source), None, tuple(str(d) for d in p.robot.package_dirs))
+        pid = uuid.uuid4().hex[:12]
+        store.put(pid, rid, {"obstacles": raw.get("obstacles", [])}, result.to_dict())
+        viewer = Viewer("127.0.0.1", args.viewer_port, registry, store)
+        viewer.show(pid)
+        print(f"viewer: http://127.0.0.1:{args.viewer_port}/  (Ctrl-C to quit)")
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:
+            viewer.close()
+        return 0
+    with Client(args.server, token=os.environ.get("ARMOPT_TOKEN")) as client:
+        state = client.show(args.target)
+    print(f"the server's viewer now shows plan {args.target}: http://127.0.0.1:{state['port']}/")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="armopt", description="armopt: trajectory optimization for robot arms")
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level to stderr")
@@ -54,6 +172,27 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--waypoints", type=int, default=30)
     demo.add_argument("--repeats", type=int, default=20)
     demo.set_defaults(func=_demo)
+    serve = sub.add_parser("serve", help="run the REST service and the browser viewer")
+    serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--viewer-port", type=int, default=8080)
+    serve.add_argument("--no-viewer", action="store_true")
+    serve.add_argument("--data-dir", default="armopt-data", help="SQLite plan store and registered robots")
+    serve.add_argument("--workers", type=int, default=None, help="solver processes (default: one per core)")
+    serve.add_argument("--no-demo", action="store_true", help="do not plan the bundled demo scene at start")
+    serve.add_argument("--log-level", default="info")
+    serve.set_defaults(func=_serve)
+    plan = sub.add_parser("plan", help="plan a problem file (bench format) here or on a server")
+    plan.add_argument("file")
+    plan.add_argument("--server", help="e.g. http://127.0.0.1:8000 (token from $ARMOPT_TOKEN)")
+    plan.add_argument("--robot", help="robot id on the server (default: the URDF file's name)")
+    plan.add_argument("--goal", choices=["joints", "pose"], default="joints")
+    plan.set_defaults(func=_plan)
+    view = sub.add_parser("view", help="show a problem file (planned here) or a server's plan id in the browser")
+    view.add_argument("target", help="a problem file, or a plan id on --server")
+    view.add_argument("--server", default="http://127.0.0.1:8000")
+    view.add_argument("--viewer-port", type=int, default=8081)
+    view.set_defaults(func=_view)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)
     from armopt.errors import ArmoptError

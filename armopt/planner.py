@@ -181,6 +181,79 @@ class PlanResult:
     def duration(self) -> float:
         return self.trajectory.duration if self.trajectory is not None else 0.0
 
+    def to_dict(self) -> dict:
+        """JSON-ready form (what the REST API returns); :meth:`from_dict` reads it back."""
+        d = self.diagnostics
+        return {
+            "success": self.success,
+            "status": self.status.value,
+            "message": self.message,
+            "joint_names": self.joint_names,
+            "waypoints": None if self.waypoints is None else self.waypoints.tolist(),
+            "trajectory": None if self.trajectory is None else self.trajectory.to_dict(),
+            "duration": self.duration,
+            "diagnostics": {
+                "attempts": [
+                    {
+                        "init": a.init,
+                        "opt_status": a.opt_status,
+                        "iterations": a.iterations,
+                        "status": a.status.value,
+                        "min_clearance": _finite(a.min_clearance),
+                        "time": a.time,
+                    }
+                    for a in d.attempts
+                ],
+                "iterations": d.iterations,
+                "convexifications": d.convexifications,
+                "costs": d.costs,
+                "violations": d.violations,
+                "path_length": d.path_length,
+                "min_clearance": _finite(d.min_clearance),
+                "timing": d.timing,
+                "times": d.times,
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PlanResult:
+        dd = data.get("diagnostics", {})
+        attempts = [
+            Attempt(a["init"], a["opt_status"], a["iterations"], PlanStatus(a["status"]), _inf(a["min_clearance"]), a["time"])
+            for a in dd.get("attempts", [])
+        ]
+        diag = PlanDiagnostics(
+            attempts,
+            dd.get("iterations", 0),
+            dd.get("convexifications", 0),
+            dd.get("costs", {}),
+            dd.get("violations", {}),
+            dd.get("path_length", 0.0),
+            _inf(dd.get("min_clearance")),
+            dd.get("timing", "none"),
+            dd.get("times", {}),
+        )
+        wp = data.get("waypoints")
+        traj = data.get("trajectory")
+        return cls(
+            bool(data["success"]),
+            PlanStatus(data["status"]),
+            data.get("message", ""),
+            None if wp is None else np.asarray(wp, dtype=float),
+            None if traj is None else TimedTrajectory.from_dict(traj),
+            list(data.get("joint_names", [])),
+            diag,
+        )
+
+
+def _finite(x: float) -> float | None:
+    """JSON has no inf/NaN: None stands for 'nothing measured / unbounded'."""
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
+def _inf(x) -> float:
+    return float("inf") if x is None else float(x)
+
 
 def plan(
     robot,

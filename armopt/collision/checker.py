@@ -133,6 +133,18 @@ class PathCheck:
     min_distance: float = float("inf")
     iterations: int = 0
 
+    def to_dict(self) -> dict:
+        finite = np.isfinite(self.min_distance)
+        return {
+            "collision_free": self.collision_free,
+            "segment": self.segment,
+            "fraction": self.fraction,
+            "distance": self.distance,
+            "bodies": list(self.bodies) if self.bodies else None,
+            "min_distance": float(self.min_distance) if finite else None,
+            "iterations": self.iterations,
+        }
+
 
 class CollisionChecker:
     """Signed distances between ``robot`` and ``scene`` (and the robot with itself).

@@ -56,6 +56,36 @@ class IKResult:
     solutions: list[np.ndarray] = field(default_factory=list)
     time: float = 0.0
 
+    def to_dict(self) -> dict:
+        """JSON-ready form (what the REST API returns); :meth:`from_dict` reads it back."""
+        return {
+            "success": self.success,
+            "q": self.q.tolist(),
+            "position_error": self.position_error,
+            "orientation_error": self.orientation_error,
+            "iterations": self.iterations,
+            "method": self.method,
+            "status": self.status.value,
+            "attempts": self.attempts,
+            "solutions": [s.tolist() for s in self.solutions],
+            "time": self.time,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> IKResult:
+        return cls(
+            bool(d["success"]),
+            np.asarray(d["q"], dtype=float),
+            float(d["position_error"]),
+            float(d["orientation_error"]),
+            int(d["iterations"]),
+            d["method"],
+            IKStatus(d["status"]),
+            int(d.get("attempts", 1)),
+            [np.asarray(s, dtype=float) for s in d.get("solutions", [])],
+            float(d.get("time", 0.0)),
+        )
+
 
 def solve_ik(
     robot,

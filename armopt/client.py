@@ -1,0 +1,229 @@
+"""Python client for the armopt REST API.
+
+>>> from armopt.client import Client
+>>> c = Client("http://127.0.0.1:8000")
+>>> result = c.plan("iiwa14", start, armopt.JointGoal(goal), obstacles=scene.to_obstacles())
+>>> result.success, result.trajectory.duration
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import enum
+import math
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from armopt.errors import ArmoptError
+from armopt.ik import IKResult
+from armopt.planner import JointGoal, PlanOptions, PlanResult, PoseGoal
+from armopt.timing import TimedTrajectory
+
+
+class ServerError(ArmoptError):
+    """The server answered with an error; ``status_code`` and the server's ``message`` say why."""
+
+    def __init__(self, status_code: int, message: str):
+        super().__init__(f"HTTP {status_code}: {message}")
+        self.status_code = status_code
+        self.message = message
+
+
+class BadRequestError(ServerError):
+    """4xx other than 401/404: the request was malformed or described something impossible."""
+
+
+class AuthenticationError(ServerError):
+    """401: missing or wrong token."""
+
+
+class NotFoundError(ServerError):
+    """404: unknown robot, plan or route."""
+
+
+class ConnectionFailed(ArmoptError):
+    """The server could not be reached."""
+
+
+@dataclasses.dataclass
+class RemotePlan(PlanResult):
+    """A :class:`armopt.PlanResult` with the server's ``id`` and ``created`` time."""
+
+    id: str = ""
+    created: float = 0.0
+    robot: str = ""
+
+
+class Client:
+    """Talks to an armopt server.
+
+    Args:
+        base_url: e.g. ``"http://127.0.0.1:8000"``.
+        token: the server's ``ARMOPT_TOKEN``, if it has one.
+        timeout: seconds to wait for one request (plans can take seconds).
+    """
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", token: str | None = None, timeout: float = 120.0):
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._http = httpx.Client(base_url=base_url.rstrip("/"), headers=headers, timeout=timeout)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- transport
+    def _request(self, method: str, path: str, **kw):
+        try:
+            r = self._http.request(method, path, **kw)
+        except httpx.HTTPError as exc:
+            raise ConnectionFailed(f"cannot reach {self._http.base_url}{path}: {exc}") from exc
+        if r.status_code >= 400:
+            try:
+                message = r.json().get("detail", r.text)
+            except ValueError:
+                message = r.text
+            cls = {401: AuthenticationError, 404: NotFoundError}.get(r.status_code, BadRequestError if r.status_code < 500 else ServerError)
+            raise cls(r.status_code, str(message))
+        return r.json()
+
+    # ----------------------------------------------------------------- API
+    def health(self) -> dict:
+        return self._request("GET", "/v1/health")
+
+    def robots(self) -> list[dict]:
+        """Robots on the server: ``id``, ``joint_names``, ``lower``, ``upper``, limits, frames."""
+        return self._request("GET", "/v1/robots")
+
+    def register_robot(
+        self, robot_id: str, urdf: str | Path, srdf: str | Path | None = None, package_dir: str | Path | None = None, **kw
+    ) -> dict:
+        """Upload a URDF (and SRDF) with every file under ``package_dir`` (meshes)."""
+        files = {}
+        if package_dir is not None:
+            root = Path(package_dir)
+            for f in sorted(root.rglob("*")):
+                if f.is_file() and f.suffix.lower() in {".stl", ".obj", ".dae", ".mtl", ".ply", ".glb", ".gltf", ".png", ".jpg"}:
+                    files[f.relative_to(root).as_posix()] = base64.b64encode(f.read_bytes()).decode()
+        body = {"id": robot_id, "urdf": Path(urdf).read_text(), "srdf": Path(srdf).read_text() if srdf else None, "files": files, **kw}
+        return self._request("POST", "/v1/robots", json=body)
+
+    def plan(
+        self,
+        robot: str,
+        start,
+        goal: JointGoal | PoseGoal | dict,
+        *,
+        obstacles: list[dict] | None = None,
+        joint_names: list[str] | None = None,
+        options: PlanOptions | dict | None = None,
+    ) -> RemotePlan:
+        """Plan on the server; the result carries the server's ``id``."""
+        body = {"robot": robot, "start": np.asarray(start, dtype=float).tolist(), "goal": _goal(goal), "obstacles": obstacles or []}
+        if joint_names is not None:
+            body["joint_names"] = list(joint_names)
+        if options is not None:
+            body["options"] = _jsonable(options)
+        return _remote(self._request("POST", "/v1/plan", json=body))
+
+    def plan_problem(self, problem: dict, robot: str, goal_kind: str = "joints", options: PlanOptions | dict | None = None) -> RemotePlan:
+        """Send a bench-format problem dict with its robot swapped for the server's ``robot`` id."""
+        body = {**problem, "robot": robot, "goal_kind": goal_kind}
+        if options is not None:
+            body["options"] = _jsonable(options)
+        return _remote(self._request("POST", "/v1/plan", json=body))
+
+    def get_plan(self, plan_id: str) -> RemotePlan:
+        return _remote(self._request("GET", f"/v1/plans/{plan_id}"))
+
+    def plans(self, limit: int = 20, offset: int = 0) -> dict:
+        return self._request("GET", "/v1/plans", params={"limit": limit, "offset": offset})
+
+    def ik(
+        self, robot: str, position, quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), frame: str | None = None, method: str = "lm", **kw
+    ) -> IKResult:
+        target = {
+            "position": np.asarray(position, float).tolist(),
+            "quaternion_wxyz": np.asarray(quaternion_wxyz, float).tolist(),
+            "frame": frame,
+        }
+        body = {"robot": robot, "target": target, "method": method, **{k: _jsonable(v) for k, v in kw.items()}}
+        return IKResult.from_dict(self._request("POST", "/v1/ik", json=body))
+
+    def time_parameterize(
+        self, waypoints, *, robot: str | None = None, vmax=None, amax=None, method: str = "spline", **kw
+    ) -> TimedTrajectory:
+        body = {"waypoints": np.asarray(waypoints, float).tolist(), "robot": robot, "method": method, **kw}
+        if vmax is not None:
+            body["vmax"] = np.asarray(vmax, float).tolist()
+        if amax is not None:
+            body["amax"] = np.asarray(amax, float).tolist()
+        return TimedTrajectory.from_dict(self._request("POST", "/v1/timing", json=body)["trajectory"])
+
+    def check(self, robot: str, *, q=None, path=None, obstacles: list[dict] | None = None) -> dict:
+        body = {"robot": robot, "obstacles": obstacles or []}
+        if q is not None:
+            body["q"] = np.asarray(q, float).tolist()
+        if path is not None:
+            body["path"] = np.asarray(path, float).tolist()
+        return self._request("POST", "/v1/check", json=body)
+
+    def viewer_state(self) -> dict:
+        return self._request("GET", "/v1/viewer")
+
+    def show(self, plan_id: str) -> dict:
+        """Make the server's viewer show this plan."""
+        return self._request("POST", f"/v1/viewer/show/{plan_id}")
+
+
+def _remote(d: dict) -> RemotePlan:
+    base = PlanResult.from_dict(d)
+    return RemotePlan(
+        **{f.name: getattr(base, f.name) for f in dataclasses.fields(PlanResult)},
+        id=d.get("id", ""),
+        created=d.get("created", 0.0),
+        robot=d.get("robot", ""),
+    )
+
+
+def _goal(goal) -> dict:
+    if isinstance(goal, dict):
+        return goal
+    if isinstance(goal, JointGoal):
+        return {"joints": np.asarray(goal.q, float).tolist(), "tolerance": goal.tolerance}
+    if isinstance(goal, PoseGoal):
+        return {
+            "pose": {
+                "frame": goal.frame,
+                "position": np.asarray(goal.position, float).tolist(),
+                "quaternion_wxyz": np.asarray(goal.quaternion_wxyz, float).tolist(),
+                "position_tolerance": goal.position_tolerance,
+                "orientation_tolerance": goal.orientation_tolerance,
+            }
+        }
+    raise ArmoptError(f"goal must be a JointGoal, PoseGoal or dict; got {type(goal).__name__}")
+
+
+def _jsonable(v):
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {
+            f.name: _jsonable(getattr(v, f.name))
+            for f in dataclasses.fields(v)
+            if not (isinstance(getattr(v, f.name), float) and not math.isfinite(getattr(v, f.name)))
+        }
+    if isinstance(v, enum.Enum):
+        return v.value
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v

@@ -1,0 +1,303 @@
+"""The REST API. ``create_app`` builds it; ``serve`` runs it with uvicorn and the viewer.
+
+Solves run in a process pool sized to the machine, each with a time limit, so a slow plan never
+blocks health checks or other requests. Plans go to SQLite under the data directory.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import os
+import threading
+import uuid
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from armopt_server import worker
+from armopt_server.models import CheckRequest, IKRequest, PlanRequest, RobotRegistration, TimingRequest
+from armopt_server.registry import RobotRegistry, robot_info
+from armopt_server.store import PlanStore
+from fastapi import FastAPI, HTTPException, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+import armopt
+from armopt.errors import ArmoptError, UnknownNameError
+
+logger = logging.getLogger("armopt.server")
+
+#: Largest request body [bytes] (robot registration carries meshes).
+MAX_BODY = 200 * 1024 * 1024
+#: Seconds a solve may take beyond its own time limit before the request gives up.
+TIMEOUT_MARGIN = 30.0
+
+
+class Service:
+    """State shared by the routes: the pool, the store, the robots, the viewer."""
+
+    def __init__(self, data_dir: Path, workers: int, token: str | None, viewer_host: str | None, viewer_port: int | None, demo: bool):
+        self.data_dir = Path(data_dir)
+        self.workers = workers
+        self.token = token
+        self.viewer_host, self.viewer_port = viewer_host, viewer_port
+        self.demo = demo
+        self.store: PlanStore | None = None
+        self.registry: RobotRegistry | None = None
+        self.pool: ProcessPoolExecutor | None = None
+        self.viewer = None
+        self.progress = None
+        self._manager = None
+        self._drain: threading.Thread | None = None
+        self._robots: dict[str, armopt.Robot] = {}
+
+    async def start(self) -> None:
+        self.store = PlanStore(self.data_dir)
+        self.registry = RobotRegistry(self.data_dir)
+        ctx = multiprocessing.get_context("spawn")
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        await asyncio.gather(*(asyncio.get_running_loop().run_in_executor(self.pool, worker.warm_up) for _ in range(self.workers)))
+        if self.viewer_port is not None:
+            from armopt_server.viewer import Viewer
+
+            self.viewer = Viewer(self.viewer_host or "127.0.0.1", self.viewer_port, self.registry, self.store)
+            self._manager = ctx.Manager()
+            self.progress = self._manager.Queue()
+            self._drain = threading.Thread(target=self._drain_progress, name="armopt-progress", daemon=True)
+            self._drain.start()
+        if self.demo and self.store.latest_id() is None:
+            await self.demo_plan()
+        if self.viewer is not None and self.store.latest_id() is not None:
+            self.viewer.new_plan(self.store.latest_id())
+        logger.info("armopt service ready: %d workers, data in %s", self.workers, self.data_dir)
+
+    async def stop(self) -> None:
+        if self.progress is not None:
+            self.progress.put(None)
+        if self.viewer is not None:
+            self.viewer.close()
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+        if self._manager is not None:
+            self._manager.shutdown()
+        if self.store is not None:
+            self.store.close()
+
+    def _drain_progress(self) -> None:
+        while True:
+            try:
+                msg = self.progress.get()
+            except (EOFError, OSError):
+                return
+            if msg is None:
+                return
+            try:
+                self.viewer.progress(msg)
+            except Exception:  # the viewer must never take the service down
+                logger.exception("viewer could not show progress")
+
+    def robot(self, robot_id: str) -> armopt.Robot:
+        if robot_id not in self._robots:
+            self._robots[robot_id] = self.registry.get(robot_id).load()
+        return self._robots[robot_id]
+
+    async def run(self, fn, *args, timeout: float) -> dict:
+        loop = asyncio.get_running_loop()
+        try:
+            out = await asyncio.wait_for(loop.run_in_executor(self.pool, fn, *args), timeout)
+        except asyncio.TimeoutError:
+            raise HTTPException(
+                504, f"the solve did not finish within {timeout:.0f} s; lower options.time_limit or simplify the request"
+            ) from None
+        except BrokenProcessPool:
+            raise HTTPException(503, "a solver process died; the service must be restarted") from None
+        if "error" in out:
+            err = out["error"]
+            raise HTTPException(404 if err["kind"] == "not_found" else 422, f"{err['type']}: {err['message']}")
+        return out
+
+    async def demo_plan(self) -> None:
+        import json
+
+        from armopt.assets import DEFAULT_ROBOT, DEFAULT_SCENE, scene_path
+
+        bench = json.loads(scene_path(DEFAULT_SCENE).read_text())
+        bench["robot"] = DEFAULT_ROBOT
+        try:
+            await self.plan(PlanRequest.model_validate(bench))
+        except HTTPException as exc:
+            logger.warning("demo plan failed: %s", exc.detail)
+
+    async def plan(self, req: PlanRequest) -> dict:
+        spec = self.registry.get(req.robot)
+        plan_id = uuid.uuid4().hex[:12]
+        body = req.model_dump(mode="json")
+        timeout = req.options.time_limit + TIMEOUT_MARGIN
+        result = await self.run(worker.plan, spec, body, plan_id, self.progress, timeout=timeout)
+        created = self.store.put(plan_id, req.robot, body, result)
+        if self.viewer is not None:
+            self.viewer.new_plan(plan_id)
+        return {"id": plan_id, "created": created, "robot": req.robot, **result}
+
+
+def create_app(
+    data_dir: str | Path = "armopt-data",
+    *,
+    workers: int | None = None,
+    token: str | None = None,
+    viewer_host: str | None = "127.0.0.1",
+    viewer_port: int | None = None,
+    demo: bool = False,
+) -> FastAPI:
+    """The FastAPI app.
+
+    Args:
+        data_dir: where the SQLite plan store and registered robots live.
+        workers: solver processes (default: the machine's cores).
+        token: if set (default: ``$ARMOPT_TOKEN``), every route but ``/v1/health`` needs
+            ``Authorization: Bearer <token>``.
+        viewer_port: start the Viser viewer on this port (None: no viewer).
+        demo: plan the bundled default scene at start when the store is empty.
+    """
+    svc = Service(
+        Path(data_dir),
+        workers or os.cpu_count() or 1,
+        token if token is not None else os.environ.get("ARMOPT_TOKEN") or None,
+        viewer_host,
+        viewer_port,
+        demo,
+    )
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        await svc.start()
+        yield
+        await svc.stop()
+
+    app = FastAPI(
+        title="armopt",
+        version=armopt.__version__,
+        description="Trajectory optimization for robot arms (TrajOpt-style SCO), IK, time parameterization and collision checks.",
+        lifespan=lifespan,
+    )
+    app.state.service = svc
+
+    @app.middleware("http")
+    async def guard(request: Request, call_next):
+        size = request.headers.get("content-length")
+        if size is not None and size.isdigit() and int(size) > MAX_BODY:
+            return JSONResponse({"detail": f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes"}, status_code=413)
+        if svc.token and request.url.path != "/v1/health":
+            if request.headers.get("authorization") != f"Bearer {svc.token}":
+                return JSONResponse(
+                    {"detail": "missing or wrong bearer token: send 'Authorization: Bearer <ARMOPT_TOKEN>'"},
+                    status_code=401,
+                    headers={"WWW-Authenticate": "Bearer"},
+                )
+        return await call_next(request)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError):
+        msgs = []
+        for e in exc.errors():
+            where = ".".join(str(x) for x in e.get("loc", ()) if x != "body")
+            msgs.append(f"{where}: {e.get('msg')}" if where else str(e.get("msg")))
+        # Only location, message and type: the offending input itself may not be JSON (NaN, bytes).
+        errors = [
+            {"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg")), "type": str(e.get("type"))} for e in exc.errors()[:20]
+        ]
+        return JSONResponse({"detail": "; ".join(msgs[:10]) or "invalid request", "errors": errors}, status_code=422)
+
+    @app.exception_handler(UnknownNameError)
+    async def unknown(request: Request, exc: UnknownNameError):
+        return JSONResponse({"detail": str(exc)}, status_code=404 if exc.kind == "robot" else 422)
+
+    @app.exception_handler(ArmoptError)
+    async def armopt_error(request: Request, exc: ArmoptError):
+        return JSONResponse({"detail": f"{type(exc).__name__}: {exc}"}, status_code=422)
+
+    @app.get("/v1/health")
+    async def health():
+        """Liveness; never needs the token."""
+        return {"status": "ok", "version": armopt.__version__, "workers": svc.workers}
+
+    @app.get("/v1/robots")
+    async def robots():
+        """Bundled and registered robots with their joint names and limits."""
+        return [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()]
+
+    @app.post("/v1/robots", status_code=201)
+    async def register(reg: RobotRegistration):
+        """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
+        loop = asyncio.get_running_loop()
+        spec, robot = await loop.run_in_executor(
+            None, lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link)
+        )
+        svc._robots[spec.id] = robot
+        return robot_info(spec, robot)
+
+    @app.post("/v1/plan")
+    async def plan(req: PlanRequest):
+        """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``)."""
+        return await svc.plan(req)
+
+    @app.get("/v1/plans/{plan_id}")
+    async def get_plan(plan_id: str):
+        record = svc.store.get(plan_id)
+        if record is None:
+            raise HTTPException(404, f"no plan with id {plan_id!r}; GET /v1/plans lists them")
+        return record
+
+    @app.get("/v1/plans")
+    async def list_plans(limit: int = Query(20, ge=1, le=500), offset: int = Query(0, ge=0)):
+        items, total = svc.store.list(limit, offset)
+        return {"items": items, "total": total, "limit": limit, "offset": offset}
+
+    @app.post("/v1/ik")
+    async def ik(req: IKRequest):
+        return await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0)
+
+    @app.post("/v1/timing")
+    async def timing(req: TimingRequest):
+        spec = svc.registry.get(req.robot) if req.robot is not None else None
+        return await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=60.0)
+
+    @app.post("/v1/check")
+    async def check(req: CheckRequest):
+        return await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0)
+
+    @app.get("/v1/viewer")
+    async def viewer_state():
+        """What the viewer shows (for scripts and tests)."""
+        if svc.viewer is None:
+            raise HTTPException(404, "the viewer is not running (start with --viewer-port)")
+        return svc.viewer.state()
+
+    @app.post("/v1/viewer/show/{plan_id}")
+    async def viewer_show(plan_id: str):
+        if svc.viewer is None:
+            raise HTTPException(404, "the viewer is not running (start with --viewer-port)")
+        if not svc.viewer.show(plan_id):
+            raise HTTPException(404, f"no plan with id {plan_id!r}")
+        return svc.viewer.state()
+
+    return app
+
+
+def serve(
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    viewer_port: int | None = 8080,
+    data_dir: str | Path = "armopt-data",
+    workers: int | None = None,
+    demo: bool = True,
+    log_level: str = "info",
+) -> None:
+    """Run the service (blocking)."""
+    import uvicorn
+
+    app = create_app(data_dir, workers=workers, viewer_host=host, viewer_port=viewer_port, demo=demo)
+    uvicorn.run(app, host=host, port=port, log_level=log_level)

@@ -1,0 +1,169 @@
+"""What the solver processes run. Every function takes and returns plain data; an ArmoptError
+comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) and becomes a 4xx."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, to_dataclass
+from armopt_server.registry import RobotSpec
+
+import armopt
+from armopt.errors import ArmoptError, UnknownNameError
+from armopt.ik import IKOptions
+from armopt.problem import problem_from_dict
+from armopt.timing import cubic_spline, point_to_point
+
+
+def _error(exc: ArmoptError) -> dict:
+    kind = "not_found" if isinstance(exc, UnknownNameError) and exc.kind == "robot" else "invalid"
+    return {"error": {"type": type(exc).__name__, "kind": kind, "message": str(exc)}}
+
+
+def warm_up() -> bool:
+    """Import everything once, so the first real request does not pay for it."""
+    return True
+
+
+def plan(spec: RobotSpec, body: dict, plan_id: str, progress=None) -> dict:
+    try:
+        req = PlanRequest.model_validate(body)
+        robot = spec.load()
+        goal_kind = req.goal_kind or ("joints" if req.goal.joints is not None else "pose")
+        data = {"start": req.start, "joint_names": req.joint_names, "obstacles": req.obstacles, "goal": {}}
+        if goal_kind == "joints":
+            if req.goal.joints is None:
+                raise armopt.InvalidInputError("goal_kind is 'joints' but the goal has no 'joints'")
+            data["goal"]["joints"] = req.goal.joints
+        elif req.goal.pose is not None:
+            data["goal"]["pose"] = req.goal.pose.model_dump()
+        else:
+            raise armopt.InvalidInputError("goal_kind is 'pose' but the goal has no 'pose'")
+        problem = problem_from_dict(data, robot=robot)
+        if goal_kind == "joints":
+            goal = armopt.JointGoal(problem.goal_joints, req.goal.tolerance)
+        else:
+            p = req.goal.pose
+            goal = armopt.PoseGoal(p.frame, p.position, p.quaternion_wxyz, p.position_tolerance, p.orientation_tolerance)
+        options = to_dataclass(armopt.PlanOptions, req.options)
+        callback = None
+        if progress is not None:
+            last = [0.0]
+
+            def callback(Q, record):
+                now = time.monotonic()
+                if now - last[0] >= 0.05:  # at most 20 updates a second
+                    last[0] = now
+                    progress.put(
+                        {
+                            "plan_id": plan_id,
+                            "robot": spec.id,
+                            "iteration": record.iteration,
+                            "merit": record.new_merit,
+                            "waypoints": Q.tolist(),
+                            "obstacles": req.obstacles,
+                        }
+                    )
+
+        result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
+        if progress is not None:
+            progress.put({"plan_id": plan_id, "robot": spec.id, "done": True})
+        return result.to_dict()
+    except ArmoptError as exc:
+        return _error(exc)
+
+
+def ik(spec: RobotSpec, body: dict) -> dict:
+    try:
+        req = IKRequest.model_validate(body)
+        robot = spec.load()
+        scene = armopt.Scene.from_obstacles(req.obstacles) if req.obstacles else None
+        opts = to_dataclass(IKOptions, req.options)
+        t = req.target
+        res = armopt.solve_ik(
+            robot,
+            (t.position, t.quaternion_wxyz),
+            t.frame,
+            req.method,
+            req.q0,
+            scene,
+            n_solutions=req.n_solutions,
+            weights=req.weights,
+            options=opts,
+        )
+        return {**res.to_dict(), "joint_names": robot.joint_names, "frame": t.frame or robot.tip_link}
+    except ArmoptError as exc:
+        return _error(exc)
+
+
+def timing(spec: RobotSpec | None, body: dict) -> dict:
+    try:
+        req = TimingRequest.model_validate(body)
+        W = np.asarray(req.waypoints, dtype=float)
+        names = None
+        if spec is not None:
+            robot = spec.load()
+            W = robot.check_configuration(W, "waypoints")
+            vmax = robot.velocity_limits if req.vmax is None else req.vmax
+            amax = robot.acceleration_limits if req.amax is None else req.amax
+            names = robot.joint_names
+        else:
+            if req.vmax is None or req.amax is None:
+                raise armopt.InvalidInputError("give 'robot' (its limits are used) or both 'vmax' and 'amax'")
+            vmax, amax = req.vmax, req.amax
+        vmax = np.asarray(vmax, dtype=float) * req.velocity_scaling
+        amax = np.asarray(amax, dtype=float) * req.acceleration_scaling
+        traj = cubic_spline(W, vmax, amax) if req.method == "spline" else point_to_point(W, vmax, amax)
+        traj.joint_names = names
+        out = {
+            "method": req.method,
+            "duration": traj.duration,
+            "trajectory": traj.to_dict(),
+            "max_violation": traj.max_violation(vmax, amax),
+        }
+        if req.sample_period is not None:
+            if traj.duration / req.sample_period > 200_000:
+                raise armopt.InvalidInputError(
+                    f"sample_period {req.sample_period} s gives more than 200000 samples over {traj.duration:.1f} s"
+                )
+            t, q, qd, qdd = traj.resample(req.sample_period)
+            out["samples"] = {"times": t.tolist(), "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist()}
+        return out
+    except ArmoptError as exc:
+        return _error(exc)
+
+
+def check(spec: RobotSpec, body: dict) -> dict:
+    try:
+        req = CheckRequest.model_validate(body)
+        robot = spec.load()
+        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(req.obstacles))
+        if req.q is not None:
+            q = robot.check_configuration(req.q, "q")
+            c = checker.distances(q, req.max_distance)
+            names = checker.obstacle_names
+            contacts = [
+                {
+                    "link": checker.link_names[a],
+                    "other": checker.link_names[b] if s else names[b],
+                    "self": bool(s),
+                    "distance": float(d),
+                    "point": p.tolist(),
+                    "normal": nn.tolist(),
+                }
+                for a, b, s, d, p, nn in zip(c.link, c.other, c.other_is_link, c.distance, c.point, c.normal)
+            ]
+            md = checker.min_distance(q)
+            return {
+                "in_collision": checker.in_collision(q),
+                "within_limits": bool(robot.within_limits(q)),
+                "min_distance": md if np.isfinite(md) else None,
+                "contacts": contacts,
+            }
+        Q = robot.check_configuration(req.path, "path")
+        if Q.ndim != 2:
+            raise armopt.InvalidInputError("path must be a list of configurations")
+        return {**checker.check_path(Q).to_dict(), "within_limits": bool(np.all(robot.within_limits(Q)))}
+    except ArmoptError as exc:
+        return _error(exc)

@@ -1,0 +1,328 @@
+"""The real service over HTTP: uvicorn in a subprocess on free loopback ports, a real SQLite file."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+import armopt
+from armopt.assets import scene_path
+from armopt.client import AuthenticationError, BadRequestError, Client, NotFoundError
+from tests.conftest import DEV_PROBLEMS, PANDA_DIR, need_bench
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = False, demo: bool = False, workers: int = 1):
+    port = _free_port()
+    args = [
+        sys.executable,
+        "-m",
+        "armopt.cli",
+        "serve",
+        "--port",
+        str(port),
+        "--data-dir",
+        str(data_dir),
+        "--workers",
+        str(workers),
+        "--log-level",
+        "warning",
+    ]
+    viewer_port = None
+    if viewer:
+        viewer_port = _free_port()
+        args += ["--viewer-port", str(viewer_port)]
+    else:
+        args += ["--no-viewer"]
+    if not demo:
+        args += ["--no-demo"]
+    env = {k: v for k, v in os.environ.items() if k != "ARMOPT_TOKEN"}
+    if token:
+        env["ARMOPT_TOKEN"] = token
+    log = open(data_dir.parent / f"server-{port}.log", "w")
+    proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"server exited early:\n{Path(log.name).read_text()[-3000:]}")
+            try:
+                if httpx.get(base + "/v1/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"server did not come up:\n{Path(log.name).read_text()[-3000:]}")
+            time.sleep(0.2)
+        yield base, viewer_port
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    data = tmp_path_factory.mktemp("svc") / "data"
+    with running_server(data, workers=2) as (base, _):
+        yield base, data
+
+
+def _bench(name: str) -> dict:
+    need_bench()
+    return json.loads((DEV_PROBLEMS / name).read_text())
+
+
+def test_plan_a_bench_problem_through_the_client_and_fetch_it_after_a_restart(tmp_path):
+    need_bench()
+    data = tmp_path / "data"
+    problem = _bench("box/0004.json")
+    with running_server(data) as (base, _):
+        with Client(base) as client:
+            info = client.register_robot("panda_mbm", PANDA_DIR / "panda.urdf", PANDA_DIR / "panda.srdf", PANDA_DIR)
+            assert info["joint_names"] == problem["joint_names"]
+            result = client.plan_problem(problem, "panda_mbm")
+            assert result.success, result.message
+            assert result.id and isinstance(result.trajectory, armopt.TimedTrajectory)
+            listed = client.plans()
+            assert listed["total"] == 1 and listed["items"][0]["id"] == result.id
+    # Validate the returned motion here, independently of the server.
+    p = armopt.load_problem(DEV_PROBLEMS / "box/0004.json")
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    assert checker.check_path(result.waypoints).collision_free
+    assert checker.check_trajectory(result.trajectory).collision_free
+    np.testing.assert_allclose(result.waypoints[[0, -1]], [p.start, p.goal_joints], atol=1e-3)
+    assert (data / "armopt.sqlite3").is_file()
+    with running_server(data) as (base, _):
+        with Client(base) as client:
+            again = client.get_plan(result.id)
+            assert again.success and again.robot == "panda_mbm"
+            np.testing.assert_allclose(again.waypoints, result.waypoints)
+            assert again.trajectory.duration == pytest.approx(result.trajectory.duration)
+            assert "panda_mbm" in [r["id"] for r in client.robots()]  # the registered robot persists
+
+
+def test_ik_timing_and_check_round_trips(server):
+    base, _ = server
+    with Client(base) as client:
+        robots = {r["id"]: r for r in client.robots()}
+        assert {"iiwa14", "ur5e"} <= set(robots)
+        iiwa = armopt.load_robot(*armopt.assets.robot_paths("iiwa14"))
+        q = np.array(robots["iiwa14"]["named_states"]["side"])
+        pos, quat = armopt.matrix_to_pose(iiwa.fk(q))
+        res = client.ik("iiwa14", pos, quat)
+        assert res.success and res.position_error <= 1e-4
+        np.testing.assert_allclose(iiwa.fk(res.q)[:3, 3], pos, atol=1e-4)
+        W = np.linspace(iiwa.named_states["ready"], q, 5)
+        traj = client.time_parameterize(W, robot="iiwa14")
+        assert traj.duration > 0 and traj.max_violation(iiwa.velocity_limits, iiwa.acceleration_limits) <= 1e-9
+        np.testing.assert_allclose(traj.sample(traj.breaks)[0], W, atol=1e-9)
+        free = client.check("iiwa14", q=iiwa.named_states["ready"])
+        assert free["in_collision"] is False and free["min_distance"] > 0
+        box = [{"name": "block", "shape": "box", "size": [0.3, 0.3, 0.3], "position": iiwa.fk(q)[:3, 3].tolist()}]
+        hit = client.check("iiwa14", q=q, obstacles=box)
+        assert hit["in_collision"] is True and hit["contacts"][0]["other"] == "block"
+        path = client.check("iiwa14", path=W, obstacles=box)
+        assert path["collision_free"] is False and path["bodies"][1] == "block"
+
+
+def test_pose_goal_plan_on_a_bundled_robot(server):
+    base, _ = server
+    problem = json.loads(scene_path("shelf").read_text())
+    with Client(base) as client:
+        result = client.plan_problem(problem, "iiwa14", goal_kind="pose")
+        assert result.success, result.message
+
+
+def test_health_answers_while_plans_run(server):
+    base, _ = server
+    problem = _bench("cage/0002.json")
+    problem["robot"] = "ur5e"  # unknown joint names for this robot: answered fast, but keep one slow plan:
+    slow = json.loads(scene_path("table").read_text())
+    slow["robot"] = "iiwa14"
+    slow["options"] = {"max_initializations": 8, "n_waypoints": 40}
+    done = []
+    threads = [
+        threading.Thread(target=lambda: done.append(httpx.post(base + "/v1/plan", json=slow, timeout=120).status_code)) for _ in range(3)
+    ]
+    for t in threads:
+        t.start()
+    latencies = []
+    while any(t.is_alive() for t in threads):
+        t0 = time.perf_counter()
+        assert httpx.get(base + "/v1/health", timeout=5).status_code == 200
+        latencies.append(time.perf_counter() - t0)
+        time.sleep(0.05)
+    for t in threads:
+        t.join()
+    assert done == [200, 200, 200] and len(latencies) >= 3
+    assert max(latencies) < 2.0  # never queued behind a solve
+
+
+def test_the_token_protects_every_route_but_health(tmp_path):
+    with running_server(tmp_path / "data", token="s3cret") as (base, _):
+        assert httpx.get(base + "/v1/health").status_code == 200
+        for method, path in (("GET", "/v1/robots"), ("GET", "/v1/plans"), ("POST", "/v1/plan"), ("GET", "/docs"), ("GET", "/openapi.json")):
+            r = httpx.request(method, base + path, json={})
+            assert r.status_code == 401 and "Bearer" in r.json()["detail"]
+        with pytest.raises(AuthenticationError, match="401"):
+            Client(base).robots()
+        with pytest.raises(AuthenticationError):
+            Client(base, token="wrong").robots()
+        assert Client(base, token="s3cret").robots()
+
+
+def _post(base, path, body=None, content=None, headers=None):
+    return httpx.post(base + path, json=body, content=content, headers=headers, timeout=60)
+
+
+def test_every_kind_of_bad_input_gets_a_4xx_with_a_message(server):
+    base, _ = server
+    good = json.loads(scene_path("table").read_text())
+    good["robot"] = "iiwa14"
+
+    def variant(**changes):
+        body = json.loads(json.dumps(good))
+        for key, value in changes.items():
+            body[key] = value
+        return body
+
+    cases = [
+        ("malformed JSON", dict(content=b"{not json", headers={"content-type": "application/json"}), 422, "JSON"),
+        ("unknown robot", dict(body=variant(robot="kuka_kr6")), 404, "iiwa14"),
+        ("wrong joint count", dict(body=variant(start=[0.0] * 6, joint_names=None)), 422, "7 joint values"),
+        (
+            "NaN",
+            dict(
+                content=json.dumps(variant()).replace('"start": [', '"start": [NaN, ', 1).encode(),
+                headers={"content-type": "application/json"},
+            ),
+            422,
+            "finite",
+        ),
+        ("oversized array", dict(body=variant(start=[0.0] * 100, joint_names=None)), 422, "at most 64"),
+        (
+            "unknown frame",
+            dict(body=variant(goal={"pose": {"frame": "nowhere", "position": [0.5, 0, 0.5]}})),
+            422,
+            "unknown frame 'nowhere'",
+        ),
+        ("bad obstacle", dict(body=variant(obstacles=[{"name": "x", "shape": "cone"}])), 422, "shape must be one of"),
+        ("bad option", dict(body=variant(options={"n_waypoints": 2})), 422, "n_waypoints"),
+        ("unknown option", dict(body=variant(options={"warp_speed": True})), 422, "warp_speed"),
+        ("no goal", dict(body=variant(goal={})), 422, "goal needs"),
+        (
+            "bad quaternion",
+            dict(
+                body=variant(goal={"pose": {"position": [0.5, 0, 0.5], "quaternion_wxyz": [0, 0, 0, 0]}}),
+            ),
+            422,
+            "unit quaternion",
+        ),
+    ]
+    for name, kwargs, status, message in cases:
+        r = _post(base, "/v1/plan", **kwargs)
+        assert r.status_code == status, (name, r.status_code, r.text[:300])
+        assert message in r.text, (name, r.text[:300])
+    assert httpx.get(base + "/v1/plans/doesnotexist").status_code == 404
+    assert httpx.get(base + "/v1/plans", params={"limit": 0}).status_code == 422
+    r = _post(base, "/v1/ik", {"robot": "iiwa14", "target": {"position": [0.5, 0, 0.5], "frame": "nope"}})
+    assert r.status_code == 422 and "unknown frame" in r.text
+    r = _post(base, "/v1/timing", {"waypoints": [[0, 0], [1, 1]], "vmax": [1, 0], "amax": [1, 1]})
+    assert r.status_code == 422 and "vmax must be > 0" in r.text
+    r = _post(base, "/v1/timing", {"waypoints": [[0, 0], [1, 1]]})
+    assert r.status_code == 422 and "give 'robot'" in r.text
+    r = _post(base, "/v1/check", {"robot": "iiwa14", "q": [0.0] * 7, "path": [[0.0] * 7]})
+    assert r.status_code == 422 and "exactly one" in r.text
+    r = _post(base, "/v1/robots", {"id": "bad", "urdf": "<robot name='x'><link name='a'>"})
+    assert r.status_code == 422 and "malformed URDF" in r.text
+    r = _post(base, "/v1/robots", {"id": "../escape", "urdf": "<robot/>"})
+    assert r.status_code == 422
+    r = _post(base, "/v1/robots", {"id": "iiwa14", "urdf": "<robot/>"})
+    assert r.status_code == 422 and "exists already" in r.text
+    # A declared body larger than the limit is refused before it is read.
+    with socket.create_connection(("127.0.0.1", int(base.rsplit(":", 1)[1]))) as s:
+        s.sendall(b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 999999999999\r\n\r\n{}")
+        reply = s.recv(4096).decode()
+    assert " 413 " in reply.splitlines()[0]
+    with pytest.raises(NotFoundError):
+        Client(base).get_plan("nope")
+    with pytest.raises(BadRequestError, match="7 joint values"):
+        Client(base).plan("iiwa14", [0.0] * 3, armopt.JointGoal([0.0] * 7))
+
+
+def _need_chromium() -> str:
+    path = shutil.which("chromium")
+    if path is None and os.geteuid() == 0:
+        subprocess.run(["apt-get", "update", "-qq"], check=False, capture_output=True, timeout=600)
+        subprocess.run(
+            ["apt-get", "install", "-y", "-qq", "chromium"],
+            check=False,
+            capture_output=True,
+            timeout=900,
+            env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"},
+        )
+        path = shutil.which("chromium")
+    if path is None:
+        pytest.skip("the viewer test needs Debian's chromium (apt-get install chromium) and could not install it")
+    return path
+
+
+def _screenshot(chromium: str, url: str, out: Path, profile: Path) -> None:
+    cmd = [
+        chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        f"--user-data-dir={profile}", "--window-size=1280,800", "--virtual-time-budget=15000", f"--screenshot={out}", url,
+    ]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True, timeout=180)
+
+
+def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
+    from PIL import Image
+
+    chromium = _need_chromium()
+    with running_server(tmp_path / "data", viewer=True, demo=True) as (base, viewer_port):
+        with Client(base) as client:
+            state = client.viewer_state()
+            assert state["plan_id"] and state["robot"] == "iiwa14"
+            assert "robot:iiwa14" in state["nodes"] and "path" in state["nodes"] and "obstacle:crate" in state["nodes"]
+            # A second plan: the viewer follows it, and saw the optimizer's iterates live.
+            body = json.loads(scene_path("shelf").read_text())
+            result = client.plan_problem(body, "iiwa14")
+            assert result.success
+            state = client.viewer_state()
+            assert state["plan_id"] == result.id and "obstacle:board_middle" in state["nodes"]
+            assert state["progress_messages"] >= 2
+        shot = tmp_path / "viewer.png"
+        _screenshot(chromium, f"http://127.0.0.1:{viewer_port}/", shot, tmp_path / "profile")
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    assert img.shape[0] >= 700 and img.shape[1] >= 1200
+    canvas = img[:, : int(img.shape[1] * 0.7)]  # left of the GUI panel
+    assert canvas.std() > 20, "the 3D canvas is blank"
+    # The bundled iiwa14's orange links (0.95, 0.45, 0.1) and the obstacles' blue-grey are drawn.
+    orange = (np.abs(canvas - [242, 115, 26]).max(axis=2) < 60).mean()
+    obstacle = (np.abs(canvas - [120, 140, 170]).max(axis=2) < 40).mean()
+    assert orange > 0.001, f"no robot colour in the picture ({orange:.4%})"
+    assert obstacle > 0.005, f"no obstacle colour in the picture ({obstacle:.4%})"
