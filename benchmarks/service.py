@@ -115,7 +115,7 @@ def main() -> None:
                     b["robot"] = "panda_mbm"
                 lock, queue = threading.Lock(), list(bodies) * 2
 
-                def run():
+                def run(lock=lock, queue=queue, base=base):
                     with httpx.Client(timeout=300) as h:
                         while True:
                             with lock:

@@ -15,6 +15,7 @@ import uuid
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import asynccontextmanager
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 
 from armopt_server import worker
@@ -58,13 +59,16 @@ class Service:
         self.store = PlanStore(self.data_dir)
         self.registry = RobotRegistry(self.data_dir)
         ctx = multiprocessing.get_context("spawn")
-        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        self.pool = ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=ctx, initializer=worker.exit_with_parent, initargs=(os.getpid(),)
+        )
         await asyncio.gather(*(asyncio.get_running_loop().run_in_executor(self.pool, worker.warm_up) for _ in range(self.workers)))
         if self.viewer_port is not None:
             from armopt_server.viewer import Viewer
 
             self.viewer = Viewer(self.viewer_host or "127.0.0.1", self.viewer_port, self.registry, self.store)
-            self._manager = ctx.Manager()
+            self._manager = SyncManager(ctx=ctx)
+            self._manager.start(worker.exit_with_parent, (os.getpid(),))
             self.progress = self._manager.Queue()
             self._drain = threading.Thread(target=self._drain_progress, name="armopt-progress", daemon=True)
             self._drain.start()
@@ -75,16 +79,31 @@ class Service:
         logger.info("armopt service ready: %d workers, data in %s", self.workers, self.data_dir)
 
     async def stop(self) -> None:
+        """Stop everything, each step on its own: one failing must not leave processes behind."""
+        steps = []
         if self.progress is not None:
-            self.progress.put(None)
-        if self.viewer is not None:
-            self.viewer.close()
+            steps.append(("progress", lambda: self.progress.put(None)))
         if self.pool is not None:
-            self.pool.shutdown(wait=False, cancel_futures=True)
+            steps.append(("pool", self._stop_pool))
         if self._manager is not None:
-            self._manager.shutdown()
+            steps.append(("manager", self._manager.shutdown))
+        if self.viewer is not None:
+            steps.append(("viewer", self.viewer.close))
         if self.store is not None:
-            self.store.close()
+            steps.append(("store", self.store.close))
+        for name, step in steps:
+            try:
+                step()
+            except Exception:
+                logger.exception("stopping the %s failed", name)
+
+    def _stop_pool(self) -> None:
+        processes = list(getattr(self.pool, "_processes", {}).values())  # to end solves still running
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.join(timeout=2.0)
+            if proc.is_alive():
+                proc.terminate()
 
     def _drain_progress(self) -> None:
         while True:

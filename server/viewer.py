@@ -214,8 +214,10 @@ class Viewer:
             vis.update_cfg(np.array([q[index[n]] if n in index else 0.0 for n in names]))
 
     def _animate(self) -> None:
+        """Play the selected plan: the robot moves at 20 Hz; the slider (a display) follows at 5 Hz."""
         last = time.monotonic()
-        while not self._stop.wait(1 / 30):
+        frame = 0
+        while not self._stop.wait(1 / 20):
             now = time.monotonic()
             dt, last = now - last, now
             traj = self._traj
@@ -224,8 +226,11 @@ class Viewer:
             self._clock = getattr(self, "_clock", 0.0) + dt * self.speed.value
             if self._clock > traj.duration + 0.5:  # rest half a second at the goal, then again
                 self._clock = 0.0
-            self.time_slider.value = min(self._clock, traj.duration)
-            self._set_time(self.time_slider.value)
+            t = min(self._clock, traj.duration)
+            self._set_time(t)
+            frame += 1
+            if frame % 4 == 0:
+                self.time_slider.value = t
 
     def state(self) -> dict:
         with self._lock:

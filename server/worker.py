@@ -3,6 +3,8 @@ comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) a
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 
 import numpy as np
@@ -19,6 +21,19 @@ from armopt.timing import cubic_spline, point_to_point
 def _error(exc: ArmoptError) -> dict:
     kind = "not_found" if isinstance(exc, UnknownNameError) and exc.kind == "robot" else "invalid"
     return {"error": {"type": type(exc).__name__, "kind": kind, "message": str(exc)}}
+
+
+def exit_with_parent(parent_pid: int) -> None:
+    """Process initializer: leave as soon as the service that started this process is gone, so a
+    killed server never leaves solver processes behind."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="armopt-parent-watch", daemon=True).start()
 
 
 def warm_up() -> bool:

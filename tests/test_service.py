@@ -294,7 +294,7 @@ def _screenshot(chromium: str, url: str, out: Path, profile: Path) -> None:
     cmd = [
         chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        f"--user-data-dir={profile}", "--window-size=1280,800", "--virtual-time-budget=15000", f"--screenshot={out}", url,
+        f"--user-data-dir={profile}", "--window-size=1280,800", "--virtual-time-budget=3000", f"--screenshot={out}", url,
     ]  # fmt: skip
     subprocess.run(cmd, check=True, capture_output=True, timeout=180)
 
