@@ -348,34 +348,28 @@ def plan(
     rng = np.random.default_rng(opts.seed)
     best: tuple[float, np.ndarray, OptResult, PlanStatus] | None = None
     inits = _initializations(robot, checker, q_start, goals, opts, rng)
+    T_check = T_goal if isinstance(goal, PoseGoal) else None
+
+    def attempt(Q0: np.ndarray, q_goal: np.ndarray) -> tuple[OptResult, PlanStatus, PathCheck]:
+        t0 = time.perf_counter()
+        res = _optimize(robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (t0 - t_start))
+        t1 = time.perf_counter()
+        status, check = _validate(robot, checker, res.Q, q_start, goal, T_check)
+        times["optimize"] += t1 - t0
+        times["validate"] += time.perf_counter() - t1
+        diag.iterations += res.iterations
+        diag.convexifications += res.convexifications
+        return res, status, check
+
     for init_name, Q0, q_goal in inits:
         if time.perf_counter() - t_start > opts.time_limit:
             break
-        t0 = time.perf_counter()
-        res = _optimize(
-            robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (time.perf_counter() - t_start)
-        )
-        times["optimize"] += time.perf_counter() - t0
-        diag.iterations += res.iterations
-        diag.convexifications += res.convexifications
-        t0 = time.perf_counter()
-        status, check = _validate(robot, checker, res.Q, q_start, goal, T_goal if isinstance(goal, PoseGoal) else None)
+        res, status, check = attempt(Q0, q_goal)
         if status is PlanStatus.COLLISION:
             # Repair: the hulls of long segments can miss a rotating link's arc; halve the segments.
-            fine = _subdivide(res.Q)
-            times["validate"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            res2 = _optimize(
-                robot, checker, q_start, q_goal, fine, opts, pose_term_args, callback, opts.time_limit - (time.perf_counter() - t_start)
-            )
-            times["optimize"] += time.perf_counter() - t0
-            diag.iterations += res2.iterations
-            diag.convexifications += res2.convexifications
-            t0 = time.perf_counter()
-            status2, check2 = _validate(robot, checker, res2.Q, q_start, goal, T_goal if isinstance(goal, PoseGoal) else None)
+            res2, status2, check2 = attempt(_subdivide(res.Q), q_goal)
             if status2 is PlanStatus.SUCCESS or check2.min_distance > check.min_distance:
                 res, status, check, init_name = res2, status2, check2, init_name + "+subdivided"
-        times["validate"] += time.perf_counter() - t0
         diag.attempts.append(Attempt(init_name, res.status.value, res.iterations, status, float(check.min_distance), res.time))
         score = check.min_distance if status is PlanStatus.COLLISION else -np.inf
         if best is None or status is PlanStatus.SUCCESS or score > best[0]:

@@ -4,7 +4,6 @@ SQPParameters, IKOptions), so the API mirrors them field for field instead of a 
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 import types
 import typing
@@ -52,8 +51,6 @@ def model_of(cls: type) -> type[BaseModel]:
             continue
         if isinstance(default, float) and not math.isfinite(default):
             tp, default = tp | None, None
-        if isinstance(default, enum.Enum):
-            default = default.value
         fields[f.name] = (tp, default)
     model = create_model(f"{cls.__name__}Model", __config__=_STRICT, __doc__=cls.__doc__, **fields)
     _MODELS[cls] = model
@@ -66,7 +63,7 @@ def _model_kwargs(d) -> dict:
         v = getattr(d, f.name)
         if isinstance(v, float) and not math.isfinite(v):
             v = None
-        out[f.name] = model_of(type(v))(**_model_kwargs(v)) if dataclasses.is_dataclass(v) else (v.value if isinstance(v, enum.Enum) else v)
+        out[f.name] = model_of(type(v))(**_model_kwargs(v)) if dataclasses.is_dataclass(v) else v
     return out
 
 
