@@ -39,7 +39,7 @@ def main() -> None:
     args = parser.parse_args()
     pin_to_one_core()
     try:
-        import tesseract_robotics  # noqa: F401
+        from tesseract_robotics import tesseract_environment  # noqa: F401  (the native part)
 
         print("tesseract-robotics-nanobind imports, but its TrajOpt comparison is not wired in this script yet")
     except Exception as exc:

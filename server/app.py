@@ -7,6 +7,7 @@ blocks health checks or other requests. Plans go to SQLite under the data direct
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import multiprocessing
 import os
@@ -24,7 +25,7 @@ from armopt_server.registry import RobotRegistry, robot_info
 from armopt_server.store import PlanStore
 from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 
 import armopt
 from armopt.errors import ArmoptError, UnknownNameError
@@ -35,6 +36,12 @@ logger = logging.getLogger("armopt.server")
 MAX_BODY = 200 * 1024 * 1024
 #: Seconds a solve may take beyond its own time limit before the request gives up.
 TIMEOUT_MARGIN = 30.0
+
+
+def _json(data: dict) -> Response:
+    """Encode once with json.dumps: the library's to_dict() is already JSON-ready, and FastAPI's
+    jsonable_encoder would walk every float of a trajectory again (measured: several ms a plan)."""
+    return Response(json.dumps(data, allow_nan=False), media_type="application/json")
 
 
 class Service:
@@ -261,14 +268,14 @@ def create_app(
     @app.post("/v1/plan")
     async def plan(req: PlanRequest):
         """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``)."""
-        return await svc.plan(req)
+        return _json(await svc.plan(req))
 
     @app.get("/v1/plans/{plan_id}")
     async def get_plan(plan_id: str):
         record = svc.store.get(plan_id)
         if record is None:
             raise HTTPException(404, f"no plan with id {plan_id!r}; GET /v1/plans lists them")
-        return record
+        return _json(record)
 
     @app.get("/v1/plans")
     async def list_plans(limit: int = Query(20, ge=1, le=500), offset: int = Query(0, ge=0)):
@@ -277,16 +284,16 @@ def create_app(
 
     @app.post("/v1/ik")
     async def ik(req: IKRequest):
-        return await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0)
+        return _json(await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0))
 
     @app.post("/v1/timing")
     async def timing(req: TimingRequest):
         spec = svc.registry.get(req.robot) if req.robot is not None else None
-        return await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=60.0)
+        return _json(await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=60.0))
 
     @app.post("/v1/check")
     async def check(req: CheckRequest):
-        return await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0)
+        return _json(await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0))
 
     @app.get("/v1/viewer")
     async def viewer_state():
