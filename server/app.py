@@ -12,6 +12,7 @@ import logging
 import multiprocessing
 import os
 import threading
+import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -153,20 +154,29 @@ class Service:
         bench = json.loads(scene_path(DEFAULT_SCENE).read_text())
         bench["robot"] = DEFAULT_ROBOT
         try:
-            await self.plan(PlanRequest.model_validate(bench))
+            await self.plan(PlanRequest.model_validate(bench))  # stored; the reply is not needed
         except HTTPException as exc:
             logger.warning("demo plan failed: %s", exc.detail)
 
-    async def plan(self, req: PlanRequest) -> dict:
+    async def plan(self, req: PlanRequest) -> tuple[str, dict[str, float]]:
+        """Run, store and return (as JSON text) one plan, with a breakdown of where the time went [s]."""
+        t0 = time.perf_counter()
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
-        body = req.model_dump(mode="json")
         timeout = req.options.time_limit + TIMEOUT_MARGIN
-        result = await self.run(worker.plan, spec, body, plan_id, self.progress, timeout=timeout)
-        created = self.store.put(plan_id, req.robot, body, result)
+        out = await self.run(worker.plan, spec, req, plan_id, self.progress, timeout=timeout)
+        t1 = time.perf_counter()
+        created = self.store.put(plan_id, req.robot, req.model_dump_json(), out["json"], success=out["success"], status=out["status"])
+        t2 = time.perf_counter()
         if self.viewer is not None:
             self.viewer.new_plan(plan_id)
-        return {"id": plan_id, "created": created, "robot": req.robot, **result}
+        head = json.dumps({"id": plan_id, "created": created, "robot": req.robot})
+        return head[:-1] + ", " + out["json"][1:], {
+            "solve": t1 - t0,
+            "worker": out["worker_time"],
+            "plan": out["plan_time"],
+            "store": t2 - t1,
+        }
 
 
 def create_app(
@@ -268,7 +278,9 @@ def create_app(
     @app.post("/v1/plan")
     async def plan(req: PlanRequest):
         """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``)."""
-        return _json(await svc.plan(req))
+        body, times = await svc.plan(req)
+        timing = ", ".join(f"{k};dur={v * 1000:.2f}" for k, v in times.items())
+        return Response(body, media_type="application/json", headers={"Server-Timing": timing})
 
     @app.get("/v1/plans/{plan_id}")
     async def get_plan(plan_id: str):

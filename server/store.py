@@ -34,20 +34,22 @@ class PlanStore:
         self._db.executescript(_SCHEMA)
         self._lock = threading.Lock()
 
-    def put(self, plan_id: str, robot: str, request: dict, result: dict) -> float:
+    def put(
+        self, plan_id: str, robot: str, request: dict | str, result: dict | str, *, success: bool | None = None, status: str | None = None
+    ) -> float:
+        """Store a plan. ``request`` and ``result`` are dicts or their JSON text; with text, pass
+        ``success`` and ``status`` too (they are columns, for listing without parsing)."""
         created = time.time()
+        if isinstance(result, dict):
+            success, status = result["success"], result["status"]
+        if success is None or status is None:
+            raise ValueError("put() with a JSON result needs success= and status=")
+        req = request if isinstance(request, str) else json.dumps(request, allow_nan=False)
+        res = result if isinstance(result, str) else json.dumps(result, allow_nan=False)
         with self._lock:
             self._db.execute(
                 "INSERT INTO plans (id, created, robot, success, status, request, result) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (
-                    plan_id,
-                    created,
-                    robot,
-                    int(result["success"]),
-                    result["status"],
-                    json.dumps(request, allow_nan=False),
-                    json.dumps(result, allow_nan=False),
-                ),
+                (plan_id, created, robot, int(success), status, req, res),
             )
         return created
 

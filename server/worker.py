@@ -3,6 +3,7 @@ comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) a
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -41,9 +42,10 @@ def warm_up() -> bool:
     return True
 
 
-def plan(spec: RobotSpec, body: dict, plan_id: str, progress=None) -> dict:
+def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, progress=None) -> dict:
+    t0 = time.perf_counter()
     try:
-        req = PlanRequest.model_validate(body)
+        req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
         robot = spec.load()
         goal_kind = req.goal_kind or ("joints" if req.goal.joints is not None else "pose")
         data = {"start": req.start, "joint_names": req.joint_names, "obstacles": req.obstacles, "goal": {}}
@@ -84,7 +86,16 @@ def plan(spec: RobotSpec, body: dict, plan_id: str, progress=None) -> dict:
         result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
         if progress is not None:
             progress.put({"plan_id": plan_id, "robot": spec.id, "done": True})
-        return result.to_dict()
+        out = result.to_dict()
+        # Encoded here, once: the service stores this string and sends it as the response.
+        text = json.dumps(out, allow_nan=False)
+        return {
+            "success": out["success"],
+            "status": out["status"],
+            "json": text,
+            "worker_time": time.perf_counter() - t0,
+            "plan_time": result.diagnostics.times["total"],
+        }
     except ArmoptError as exc:
         return _error(exc)
 
