@@ -12,8 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from armopt.transforms import rotation_about
-
 
 @dataclass(frozen=True)
 class _Joint:
@@ -54,6 +52,16 @@ class KinematicChain:
             )
         self.joints = joints
         self.n = len(joints)
+        # Local rotation of joint j at angle θ: P_R exp(θ[a]×) = A + sin θ · B + (1 − cos θ) · C.
+        self._A, self._B, self._C, self._t, self._slide = [], [], [], [], []
+        for jt in joints:
+            PR, Pt = jt.placement[:3, :3], jt.placement[:3, 3]
+            K = np.array([[0, -jt.axis[2], jt.axis[1]], [jt.axis[2], 0, -jt.axis[0]], [-jt.axis[1], jt.axis[0], 0]])
+            self._A.append(PR)
+            self._B.append(PR @ K if jt.revolute else np.zeros((3, 3)))
+            self._C.append(PR @ K @ K if jt.revolute else np.zeros((3, 3)))
+            self._t.append(Pt)
+            self._slide.append(np.zeros(3) if jt.revolute else PR @ jt.axis)
         self.frame_names = [f.name for f in model.frames]
         self.frame_joint = np.array([f.parentJoint - 1 for f in model.frames])
         self.frame_placement = np.array([np.asarray(f.placement.homogeneous) for f in model.frames])
@@ -68,17 +76,23 @@ class KinematicChain:
     def joint_poses(self, Q: np.ndarray) -> np.ndarray:
         """World poses of every joint frame, (k, n, 4, 4), for configurations Q (k, n)."""
         k = Q.shape[0]
-        out = np.empty((k, self.n, 4, 4))
+        out = np.zeros((k, self.n, 4, 4))
+        out[..., 3, 3] = 1.0
+        S, C1 = np.sin(Q), 1.0 - np.cos(Q)
         for j, jt in enumerate(self.joints):
-            M = np.broadcast_to(jt.placement, (k, 4, 4)) if jt.parent < 0 else out[:, jt.parent] @ jt.placement
-            motion = np.zeros((k, 4, 4))
-            motion[:, 3, 3] = 1.0
             if jt.revolute:
-                motion[:, :3, :3] = rotation_about(jt.axis, Q[:, j])
+                L = self._A[j] + S[:, j, None, None] * self._B[j] + C1[:, j, None, None] * self._C[j]
+                t = np.broadcast_to(self._t[j], (k, 3))
             else:
-                motion[:, 0, 0] = motion[:, 1, 1] = motion[:, 2, 2] = 1.0
-                motion[:, :3, 3] = Q[:, j, None] * jt.axis
-            out[:, j] = M @ motion
+                L = np.broadcast_to(self._A[j], (k, 3, 3))
+                t = self._t[j] + Q[:, j, None] * self._slide[j]
+            if jt.parent < 0:
+                out[:, j, :3, :3] = L
+                out[:, j, :3, 3] = t
+            else:
+                Rp = out[:, jt.parent, :3, :3]
+                out[:, j, :3, :3] = Rp @ L
+                out[:, j, :3, 3] = np.einsum("kij,kj->ki", Rp, t) + out[:, jt.parent, :3, 3]
         return out
 
     def frame_poses(self, Q: np.ndarray, frame_ids: np.ndarray, joint_poses: np.ndarray | None = None) -> np.ndarray:

@@ -350,40 +350,34 @@ def plan(
     inits = _initializations(robot, checker, q_start, goals, opts, rng)
     T_check = T_goal if isinstance(goal, PoseGoal) else None
 
-    def attempt(Q0: np.ndarray, q_goal: np.ndarray) -> tuple[OptResult, PlanStatus, PathCheck]:
+    def attempt(Q0: np.ndarray, q_goal: np.ndarray):
         t0 = time.perf_counter()
         res = _optimize(robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (t0 - t_start))
-        t1 = time.perf_counter()
-        status, check = _validate(robot, checker, res.Q, q_start, goal, T_check)
+        t1, timed = time.perf_counter(), times["timing"]
+        status, check, traj, method = _validate_and_time(robot, checker, res.Q, q_start, goal, T_check, opts, times)
         times["optimize"] += t1 - t0
-        times["validate"] += time.perf_counter() - t1
+        times["validate"] += time.perf_counter() - t1 - (times["timing"] - timed)
         diag.iterations += res.iterations
         diag.convexifications += res.convexifications
-        return res, status, check
+        return res, status, check, traj, method
 
     for init_name, Q0, q_goal in inits:
         if time.perf_counter() - t_start > opts.time_limit:
             break
-        res, status, check = attempt(Q0, q_goal)
+        res, status, check, traj, method = attempt(Q0, q_goal)
         if status is PlanStatus.COLLISION:
             # Repair: the hulls of long segments can miss a rotating link's arc; halve the segments.
-            res2, status2, check2 = attempt(_subdivide(res.Q), q_goal)
-            if status2 is PlanStatus.SUCCESS or check2.min_distance > check.min_distance:
-                res, status, check, init_name = res2, status2, check2, init_name + "+subdivided"
+            second = attempt(_subdivide(res.Q), q_goal)
+            if second[1] is PlanStatus.SUCCESS or second[2].min_distance > check.min_distance:
+                res, status, check, traj, method = second
+                init_name += "+subdivided"
         diag.attempts.append(Attempt(init_name, res.status.value, res.iterations, status, float(check.min_distance), res.time))
         score = check.min_distance if status is PlanStatus.COLLISION else -np.inf
         if best is None or status is PlanStatus.SUCCESS or score > best[0]:
             best = (score, res.Q, res, status)
-        if status is not PlanStatus.SUCCESS:
-            continue
-        diag.min_clearance = float(check.min_distance)
-        t0 = time.perf_counter()
-        traj, method, tcheck = _time(robot, checker, res.Q, opts)
-        times["timing"] += time.perf_counter() - t0
-        diag.timing = method
-        if traj is not None or opts.time_parameterization is TimeParameterization.NONE:
-            if tcheck is not None:
-                diag.min_clearance = min(diag.min_clearance, float(tcheck.min_distance))
+        if status is PlanStatus.SUCCESS:
+            diag.min_clearance = float(check.min_distance)
+            diag.timing = method
             return finish(
                 PlanStatus.SUCCESS,
                 f"validated after {len(diag.attempts)} initialization(s) ({init_name}); timing: {method}",
@@ -482,23 +476,56 @@ def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_
     return optimize(problem, Q0, params, callback)
 
 
-def _validate(robot, checker, Q, q_start, goal, T_goal) -> tuple[PlanStatus, PathCheck]:
-    """Independent checks of the optimizer's output: limits, start, goal, exact continuous collision."""
-    check = checker.check_path(Q)
+def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptions, times: dict):
+    """Independent checks of the optimizer's output, then its timing.
+
+    Both motions must be valid (the bench's definition of success): the joint-space polyline
+    through the waypoints (limits, start, goal, exact continuous collision check), and the timed
+    trajectory the controller executes. A spline is kept only if its exact position extremes stay
+    within the limits and its own exact continuous check passes; otherwise the polyline is timed
+    with phase-synchronized stops, which follow it exactly. Returns (status, the collision check of
+    the polyline — or of the spline when it is narrower — trajectory or None, timing method).
+    """
+    none = PathCheck(False)
     if not np.all(robot.within_limits(Q, 1e-9)):
-        return PlanStatus.JOINT_LIMITS, check
+        return PlanStatus.JOINT_LIMITS, none, None, "none"
     if np.max(np.abs(Q[0] - q_start)) > 1e-6:
-        return PlanStatus.GOAL_NOT_REACHED, check
+        return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
     if isinstance(goal, JointGoal):
         if np.max(np.abs(Q[-1] - np.asarray(goal.q, dtype=float))) > goal.tolerance:
-            return PlanStatus.GOAL_NOT_REACHED, check
+            return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
     else:
         ep, er = pose_errors(robot.fk(Q[-1], goal.frame), T_goal)
         if np.linalg.norm(ep) > goal.position_tolerance or np.linalg.norm(er) > goal.orientation_tolerance:
-            return PlanStatus.GOAL_NOT_REACHED, check
+            return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
+    check = checker.check_path(Q)
     if not check.collision_free:
-        return PlanStatus.COLLISION, check
-    return PlanStatus.SUCCESS, check
+        return PlanStatus.COLLISION, check, None, "none"
+    method = TimeParameterization(opts.time_parameterization)
+    if method is TimeParameterization.NONE:
+        return PlanStatus.SUCCESS, check, None, "none"
+    v = robot.velocity_limits * opts.velocity_scaling
+    a = robot.acceleration_limits * opts.acceleration_scaling
+    t0 = time.perf_counter()
+    if method is TimeParameterization.SPLINE:
+        traj = cubic_spline(Q, v, a)
+        traj.joint_names = list(robot.joint_names)
+        times["timing"] += time.perf_counter() - t0
+        lo, hi = traj.position_bounds()
+        if np.all(lo >= robot.lower - 1e-9) and np.all(hi <= robot.upper + 1e-9):
+            timed = checker.check_trajectory(traj)
+            if timed.collision_free:
+                return PlanStatus.SUCCESS, timed if timed.min_distance < check.min_distance else check, traj, "spline"
+        t0 = time.perf_counter()
+    traj = point_to_point(Q, v, a)  # phase-synchronized: exactly the polyline just validated
+    traj.joint_names = list(robot.joint_names)
+    times["timing"] += time.perf_counter() - t0
+    return (
+        PlanStatus.SUCCESS,
+        check,
+        traj,
+        "trapezoid" if method is TimeParameterization.TRAPEZOID else "trapezoid (the spline left the limits or cut a corner)",
+    )
 
 
 def _subdivide(Q: np.ndarray) -> np.ndarray:
@@ -506,25 +533,6 @@ def _subdivide(Q: np.ndarray) -> np.ndarray:
     out = np.empty((2 * len(Q) - 1, Q.shape[1]))
     out[0::2], out[1::2] = Q, mid
     return out
-
-
-def _time(robot, checker, Q, opts: PlanOptions):
-    """Time the waypoints; the timed motion is validated too (a spline may cut a corner)."""
-    method = TimeParameterization(opts.time_parameterization)
-    if method is TimeParameterization.NONE:
-        return None, "none", None
-    v = robot.velocity_limits * opts.velocity_scaling
-    a = robot.acceleration_limits * opts.acceleration_scaling
-    if method is TimeParameterization.SPLINE:
-        traj = cubic_spline(Q, v, a)
-        traj.joint_names = list(robot.joint_names)
-        check = checker.check_trajectory(traj)
-        if check.collision_free:
-            return traj, "spline", check
-    # Phase-synchronized stops at every waypoint: exactly the polyline already validated.
-    traj = point_to_point(Q, v, a)
-    traj.joint_names = list(robot.joint_names)
-    return traj, "trapezoid" if method is TimeParameterization.TRAPEZOID else "trapezoid (spline cut a corner)", None
 
 
 def as_goal(goal: object) -> JointGoal | PoseGoal:

@@ -101,21 +101,3 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         axis = rows / np.linalg.norm(rows, axis=-1, keepdims=True)
         w[near_pi] = axis * theta[near_pi][..., None]
     return w
-
-
-def rotation_about(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Rotation matrices (k, 3, 3) about a unit ``axis`` by ``angles`` (k,) [rad] (Rodrigues)."""
-    x, y, z = axis
-    c, s = np.cos(angles), np.sin(angles)
-    C = 1.0 - c
-    R = np.empty((len(angles), 3, 3))
-    R[:, 0, 0] = c + x * x * C
-    R[:, 0, 1] = x * y * C - z * s
-    R[:, 0, 2] = x * z * C + y * s
-    R[:, 1, 0] = y * x * C + z * s
-    R[:, 1, 1] = c + y * y * C
-    R[:, 1, 2] = y * z * C - x * s
-    R[:, 2, 0] = z * x * C - y * s
-    R[:, 2, 1] = z * y * C + x * s
-    R[:, 2, 2] = c + z * z * C
-    return R

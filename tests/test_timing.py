@@ -176,3 +176,18 @@ def test_ros_joint_trajectory_and_round_trip():
     np.testing.assert_allclose(again.sample(0.37)[0], t.sample(0.37)[0])
     with pytest.raises(armopt.InvalidInputError, match="2 joint names"):
         t.to_joint_trajectory(["a"])
+
+
+def test_position_bounds_are_exact_and_catch_overshoot(rng):
+    # Sharp turns make a cubic overshoot its knots; the exact bounds must contain every sample
+    # and be attained (within sampling resolution).
+    W = np.array([[0.0, 0.0], [1.0, 0.1], [1.05, 1.0], [0.0, 1.1], [0.0, 0.0]])
+    s = cubic_spline(W, 2.0, 4.0)
+    lo, hi = s.position_bounds()
+    _, q, _, _ = s.resample(1e-4)
+    assert np.all(q >= lo - 1e-12) and np.all(q <= hi + 1e-12)
+    np.testing.assert_allclose(q.min(axis=0), lo, atol=1e-6)
+    np.testing.assert_allclose(q.max(axis=0), hi, atol=1e-6)
+    assert hi[0] > 1.05 + 1e-4  # it does overshoot the largest knot
+    t = trapezoidal([0, 1], [2, -1], 1.0, 1.0)
+    np.testing.assert_allclose(t.position_bounds(), ([0, -1], [2, 1]), atol=1e-12)

@@ -93,6 +93,29 @@ class TimedTrajectory:
         vertex = np.abs(c[:, 1] + 2 * c[:, 2] * tau + 3 * c[:, 3] * tau * tau)
         return np.max(np.where(inside, np.maximum(peak, vertex), peak), axis=0)
 
+    def position_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (min, max) of every joint's position over the trajectory, each (n,).
+
+        A cubic between knots can pass beyond both knot values; its extremes are at the piece ends
+        or where the velocity (a quadratic) vanishes inside the piece.
+        """
+        c, h = self.coefficients, np.diff(self.breaks)[:, None]
+        ends = np.stack([c[:, 0], c[:, 0] + c[:, 1] * h + c[:, 2] * h**2 + c[:, 3] * h**3])  # (2, K, n)
+        lo, hi = ends.min(axis=(0, 1)), ends.max(axis=(0, 1))
+        a, b, cc = 3 * c[:, 3], 2 * c[:, 2], c[:, 1]  # q̇ = a τ² + b τ + cc
+        disc = b * b - 4 * a * cc
+        with np.errstate(divide="ignore", invalid="ignore"):
+            root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+            lin = np.where(b != 0, -cc / b, np.nan)
+            taus = [np.where(a != 0, (-b + root) / (2 * a), lin), np.where(a != 0, (-b - root) / (2 * a), lin)]
+        for tau in taus:
+            inside = (tau > 0) & (tau < h)
+            tau = np.where(inside, tau, 0.0)
+            q = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
+            lo = np.minimum(lo, np.where(inside, q, np.inf).min(axis=0))
+            hi = np.maximum(hi, np.where(inside, q, -np.inf).max(axis=0))
+        return lo, hi
+
     def peak_acceleration(self) -> np.ndarray:
         """Exact max |q̈| per joint, (n,) (acceleration is linear on each piece)."""
         c, h = self.coefficients, np.diff(self.breaks)[:, None]
