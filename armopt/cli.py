@@ -130,7 +130,6 @@ def _view(args: argparse.Namespace) -> int:
         import tempfile
         import uuid
 
-        from armopt_server.app import create_app  # noqa: F401  (server extras present)
         from armopt_server.registry import RobotRegistry
         from armopt_server.store import PlanStore
         from armopt_server.viewer import Viewer
@@ -146,7 +145,7 @@ def _view(args: argparse.Namespace) -> int:
         rid = f"file-{uuid.uuid4().hex[:6]}"
         from armopt_server.registry import RobotSpec
 
-        registry._specs[rid] = RobotSpec(rid, str(p.robot.source), None, tuple(str(d) for d in p.robot.package_dirs))
+        registry.add(RobotSpec(rid, str(p.robot.source), None, tuple(str(d) for d in p.robot.package_dirs)))
         pid = uuid.uuid4().hex[:12]
         store.put(pid, rid, {"obstacles": raw.get("obstacles", [])}, result.to_dict())
         viewer = Viewer("127.0.0.1", args.viewer_port, registry, store)

@@ -15,7 +15,7 @@ from enum import Enum
 
 import numpy as np
 
-from armopt._validate import as_float_array, positive_float
+from armopt._validate import positive_float
 from armopt.collision import CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
@@ -533,16 +533,3 @@ def _subdivide(Q: np.ndarray) -> np.ndarray:
     out = np.empty((2 * len(Q) - 1, Q.shape[1]))
     out[0::2], out[1::2] = Q, mid
     return out
-
-
-def as_goal(goal: object) -> JointGoal | PoseGoal:
-    """A goal from a :class:`JointGoal`/:class:`PoseGoal` or the bench format's ``goal`` dict."""
-    if isinstance(goal, JointGoal | PoseGoal):
-        return goal
-    if isinstance(goal, dict):
-        if "joints" in goal:
-            return JointGoal(as_float_array(goal["joints"], "goal.joints", (None,)))
-        if "pose" in goal:
-            p = goal["pose"]
-            return PoseGoal(p.get("frame"), p["position"], p.get("quaternion_wxyz", (1, 0, 0, 0)))
-    raise InvalidInputError("goal must be a JointGoal, a PoseGoal, or a dict with 'joints' or 'pose'")

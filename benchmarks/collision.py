@@ -2,10 +2,10 @@
 
     python benchmarks/collision.py [--problems DIR] [--waypoints 30] [--repeats 15]
 
-For every problem, two 30-waypoint trajectories are evaluated: the straight joint-space line from
-start to goal (it crosses obstacles, so many pairs are close: the hard case) and a collision-free
-"detour" (the line pushed away from obstacles is not available before the optimizer exists, so the
-second case is a short, clear motion around the start). Printed per scene: median time of
+For every problem, three 30-waypoint trajectories are evaluated: the straight joint-space line from
+start to goal (it crosses obstacles, so many pairs are close: the worst case), a short clear motion
+around the start, and the planner's own validated result resampled to 30 waypoints along its path
+(what the optimizer evaluates near convergence: close to obstacles, ~2 cm). Printed per scene: median time of
 ``trajectory_distances`` (discrete + swept), of discrete alone, pairs sent to the narrow phase, time
 per pair, and the exact continuous check (``check_path``).
 """
@@ -47,7 +47,14 @@ def main() -> None:
         line = np.linspace(p.start, p.goal_joints, args.waypoints)
         rng = np.random.default_rng(0)
         wiggle = p.start + 0.05 * np.sin(np.linspace(0, np.pi, args.waypoints))[:, None] * rng.normal(size=p.robot.n)
-        for kind, Q in (("line", line), ("near-start", wiggle)):
+        cases = [("line", line), ("near-start", wiggle)]
+        plan = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), checker=checker)
+        if plan.success:
+            W = plan.waypoints
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(W, axis=0), axis=1))])
+            u = np.linspace(0.0, s[-1], args.waypoints)
+            cases.append(("planned", np.stack([np.interp(u, s, W[:, j]) for j in range(W.shape[1])], axis=1)))
+        for kind, Q in cases:
             td = checker.trajectory_distances(Q)
             full = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q), args.repeats)
             disc = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q, swept=False), args.repeats)
@@ -55,7 +62,7 @@ def main() -> None:
             rows[(scene, kind)].append((full, disc, td.pairs_evaluated, exact, len(checker.obstacle_names)))
     print(f"armopt {armopt.__version__}: {args.waypoints}-waypoint Panda trajectories, one core, medians over problems")
     print(f"{'scene':18} {'trajectory':11} {'disc+swept':>11} {'discrete':>9} {'pairs':>6} {'µs/pair':>8} {'exact path':>11} {'obst':>5}")
-    for kind in ("line", "near-start"):
+    for kind in ("line", "near-start", "planned"):
         allrows = []
         for (scene, k), rs in sorted(rows.items()):
             if k != kind:
@@ -67,6 +74,8 @@ def main() -> None:
             print(
                 f"{scene:18} {kind:11} {full * 1e3:9.2f}ms {disc * 1e3:7.2f}ms {pairs:6.0f} {per_pair:8.1f} {exact * 1e3:9.2f}ms {obs:5.0f}"
             )
+        if not allrows:
+            continue
         a = np.vstack(allrows)
         print(
             f"{'ALL':18} {kind:11} {np.median(a[:, 0]) * 1e3:9.2f}ms {np.median(a[:, 1]) * 1e3:7.2f}ms {np.median(a[:, 2]):6.0f} "

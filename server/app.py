@@ -126,6 +126,9 @@ class Service:
             except Exception:  # the viewer must never take the service down
                 logger.exception("viewer could not show progress")
 
+    def remember(self, robot_id: str, robot: armopt.Robot) -> None:
+        self._robots[robot_id] = robot
+
     def robot(self, robot_id: str) -> armopt.Robot:
         if robot_id not in self._robots:
             self._robots[robot_id] = self.registry.get(robot_id).load()
@@ -272,7 +275,7 @@ def create_app(
         spec, robot = await loop.run_in_executor(
             None, lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link)
         )
-        svc._robots[spec.id] = robot
+        svc.remember(spec.id, robot)
         return robot_info(spec, robot)
 
     @app.post("/v1/plan")

@@ -54,6 +54,11 @@ class RobotRegistry:
                 raise UnknownNameError("robot", robot_id, self._specs)
             return spec
 
+    def add(self, spec: RobotSpec) -> None:
+        """Know a robot whose files already exist (no copy is made; not kept across restarts)."""
+        with self._lock:
+            self._specs[spec.id] = spec
+
     def ids(self) -> list[str]:
         with self._lock:
             return list(self._specs)

@@ -315,6 +315,8 @@ def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
             state = client.viewer_state()
             assert state["plan_id"] == result.id and "obstacle:board_middle" in state["nodes"]
             assert state["progress_messages"] >= 2
+            first = client.plans()["items"][-1]["id"]  # the demo plan, shown again on request
+            assert client.show(first)["plan_id"] == first and "obstacle:crate" in client.viewer_state()["nodes"]
         shot = tmp_path / "viewer.png"
         _screenshot(chromium, f"http://127.0.0.1:{viewer_port}/", shot, tmp_path / "profile")
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)

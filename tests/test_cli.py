@@ -1,0 +1,29 @@
+"""The armopt command, run as a user would."""
+
+import subprocess
+import sys
+
+from armopt.assets import scene_path
+
+
+def _run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "armopt.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_demo_prints_collision_figures():
+    r = _run("demo", "--repeats", "2")
+    assert r.returncode == 0, r.stderr
+    assert "min distance" in r.stdout and "collides on segment" in r.stdout
+
+
+def test_plan_a_problem_file_here():
+    r = _run("plan", str(scene_path("ur5e_table")))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("success") and "trajectory duration" in r.stdout
+
+
+def test_plan_reports_bad_files_with_exit_code_2(tmp_path):
+    bad = tmp_path / "p.json"
+    bad.write_text('{"start": [0]}')
+    r = _run("plan", str(bad))
+    assert r.returncode == 2 and "armopt: error:" in r.stderr and "goal" in r.stderr
