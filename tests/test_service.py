@@ -322,9 +322,12 @@ def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     assert img.shape[0] >= 700 and img.shape[1] >= 1200
     canvas = img[:, : int(img.shape[1] * 0.7)]  # left of the GUI panel
-    assert canvas.std() > 20, "the 3D canvas is blank"
-    # The bundled iiwa14's orange links (0.95, 0.45, 0.1) and the obstacles' blue-grey are drawn.
-    orange = (np.abs(canvas - [242, 115, 26]).max(axis=2) < 60).mean()
-    obstacle = (np.abs(canvas - [120, 140, 170]).max(axis=2) < 40).mean()
-    assert orange > 0.001, f"no robot colour in the picture ({orange:.4%})"
-    assert obstacle > 0.005, f"no obstacle colour in the picture ({obstacle:.4%})"
+    r, g, b = canvas[..., 0], canvas[..., 1], canvas[..., 2]
+    drawn = (np.abs(canvas - 255).max(axis=2) > 40).mean()
+    assert drawn > 0.02, f"the 3D canvas is blank ({drawn:.1%} drawn)"  # grid alone: ~0 %
+    # Hues, not exact colours (the lighting fades in): the iiwa14's orange links and the obstacles'
+    # blue-grey must both be in the picture.
+    orange = ((r - b > 60) & (r > g) & (g > b)).mean()
+    bluish = ((b - r >= 15) & (b < 245)).mean()
+    assert orange > 0.001, f"no robot colour in the picture ({orange:.3%})"
+    assert bluish > 0.01, f"no obstacle colour in the picture ({bluish:.3%})"

@@ -201,6 +201,7 @@ class CollisionChecker:
         self._self_pairs, self._self_lever = (
             self._self_collision_pairs() if self_collision else (np.zeros((0, 2), np.int64), np.zeros((0, robot.n)))
         )
+        self._self_fn = [coal.ComputeDistance(self._link_shapes[a], self._link_shapes[b]) for a, b in self._self_pairs.tolist()]
         self._scene_version = -1
         self._sync_scene()
 
@@ -221,6 +222,8 @@ class CollisionChecker:
         obs: list[Obstacle] = list(self.scene)
         self._obstacles = obs
         self._ob_shapes = [_coal_shape(ob) for ob in obs]
+        # One coal functor per link–obstacle pair (cheaper per call than coal.distance).
+        self._ob_fn = [[coal.ComputeDistance(shape, ob) for ob in self._ob_shapes] for shape in self._link_shapes]
         self._ob_tf = [coal.Transform3s(ob.T_world_obstacle[:3, :3].copy(), ob.T_world_obstacle[:3, 3].copy()) for ob in obs]
         O = len(obs)
         self._ob_R = np.array([ob.T_world_obstacle[:3, :3] for ob in obs]).reshape(O, 3, 3)
@@ -335,8 +338,14 @@ class CollisionChecker:
     # ------------------------------------------------------------------ narrow phase
     def _pair(self, shape1, tf1, shape2, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         res = self._res
-        res.clear()
+        res.clear()  # coal keeps the smaller of the stored and the new distance otherwise
         d = coal.distance(shape1, tf1, shape2, tf2, self._req, res)
+        return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
+
+    def _call(self, fn, tf1, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        res = self._res
+        res.clear()
+        d = fn(tf1, tf2, self._req, res)
         return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
 
     def _discrete(self, T: np.ndarray, max_distance: float) -> tuple[Contacts, int]:
@@ -354,17 +363,19 @@ class CollisionChecker:
         lb = self._obstacle_bounds(C)
         hits = np.nonzero(lb <= max_distance)
         calls = len(hits[0])
+        ob_fn, ob_tf = self._ob_fn, self._ob_tf
         for t, l, o in zip(*(h.tolist() for h in hits)):
-            d, p1, p2, n = self._pair(self._link_shapes[l], tf(t, l), self._ob_shapes[o], self._ob_tf[o])
+            d, p1, p2, n = self._call(ob_fn[l][o], tf(t, l), ob_tf[o])
             if d <= max_distance:
                 rows.append((t, l, o, False, d, p1, p2, n))
         if len(self._self_pairs):
             lbs = self._self_bounds(C)
             hits = np.nonzero(lbs <= max_distance)
             calls += len(hits[0])
+            pairs = self._self_pairs.tolist()
             for t, p in zip(*(h.tolist() for h in hits)):
-                a, b = self._self_pairs[p].tolist()
-                d, p1, p2, n = self._pair(self._link_shapes[a], tf(t, a), self._link_shapes[b], tf(t, b))
+                a, b = pairs[p]
+                d, p1, p2, n = self._call(self._self_fn[p], tf(t, a), tf(t, b))
                 if d <= max_distance:
                     rows.append((t, a, b, True, d, p1, p2, n))
         return _contacts(rows), calls
@@ -442,12 +453,13 @@ class CollisionChecker:
             if idx < self._L * O:
                 l, o = divmod(int(idx), O)
                 tf = coal.Transform3s(T[0, l, :3, :3], T[0, l, :3, 3])
-                d = self._pair(self._link_shapes[l], tf, self._ob_shapes[o], self._ob_tf[o])[0]
+                d = self._call(self._ob_fn[l][o], tf, self._ob_tf[o])[0]
             else:
-                a, b = self._self_pairs[int(idx) - self._L * O]
+                k = int(idx) - self._L * O
+                a, b = self._self_pairs[k]
                 tfa = coal.Transform3s(T[0, a, :3, :3], T[0, a, :3, 3])
                 tfb = coal.Transform3s(T[0, b, :3, :3], T[0, b, :3, 3])
-                d = self._pair(self._link_shapes[a], tfa, self._link_shapes[b], tfb)[0]
+                d = self._call(self._self_fn[k], tfa, tfb)[0]
             best = min(best, d)
         return float(best)
 
@@ -532,13 +544,13 @@ class CollisionChecker:
             d_obs = self._obstacle_bounds(C)  # (A, L, O) lower bounds, refined below where small
             for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= 0.05))):
                 tf = coal.Transform3s(T[a, l, :3, :3], T[a, l, :3, 3])
-                d_obs[a, l, o] = self._pair(self._link_shapes[l], tf, self._ob_shapes[o], self._ob_tf[o])[0]
+                d_obs[a, l, o] = self._call(self._ob_fn[l][o], tf, self._ob_tf[o])[0]
             d_self = self._self_bounds(C) if len(self._self_pairs) else np.zeros((len(idx), 0))
             for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= 0.05))):
                 i, j = self._self_pairs[p].tolist()
                 tfa = coal.Transform3s(T[a, i, :3, :3], T[a, i, :3, 3])
                 tfb = coal.Transform3s(T[a, j, :3, :3], T[a, j, :3, 3])
-                d_self[a, p] = self._pair(self._link_shapes[i], tfa, self._link_shapes[j], tfb)[0]
+                d_self[a, p] = self._call(self._self_fn[p], tfa, tfb)[0]
             link_clear = d_obs.min(axis=2) if O else np.full((len(idx), self._L), np.inf)
             clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
             if clear.size:
