@@ -123,6 +123,7 @@ class TrajectoryProblem:
         P = sum((c.P for c in parts), sp.csc_matrix((layout.size, layout.size)))
         q = sum((c.q for c in parts), np.zeros(layout.size))
         self.quadratic = Quadratic(sp.csc_matrix(P), q, float(sum(c.c for c in parts)))
+        self.quadratic_upper = sp.triu(self.quadratic.P, format="coo")  # what OSQP reads, built once
         self.quadratic_terms = quads
         self.row_terms = [t for t in terms if not hasattr(t, "P")]
 
@@ -170,7 +171,7 @@ def optimize(
                 break
             Q = x.reshape(L.T, L.n)
             rows = [(t.convex(Q), mu if t.mode is Mode.CONSTRAINT else 1.0) for t in problem.row_terms]
-            qp = ConvexQP(x, problem.quadratic, rows, problem.lower, problem.upper, p.qp_solver)
+            qp = ConvexQP(x, problem.quadratic, rows, problem.lower, problem.upper, p.qp_solver, problem.quadratic_upper)
             convexifications += 1
             merit = problem.merit(Q, mu)
             accepted = False

@@ -51,35 +51,40 @@ class ConvexQP:
         lower: np.ndarray,
         upper: np.ndarray,
         solver: str = DEFAULT_SOLVER,
+        P_upper: sp.coo_matrix | None = None,
     ):
         self.x0, self.quad, self.lower, self.upper = x0, quad, lower, upper
         self.solver = solver
         N = len(x0)
         self.rows = [(r, mult) for r, mult in rows if len(r)]
+        # A = [I_N 0; 0 I_M; G_k  −E_k ...] assembled from one set of COO triplets (E_k picks each
+        # block's slacks; an ABS row block appears twice, as +G and −G, on the same slacks).
         blocks, ubs, weights = [], [], []
         n_slack = 0
         for r, mult in self.rows:
             m = len(r)
             rhs = r.G @ x0 - r.g0
-            blocks.append((r.G, n_slack, m))
-            ubs.append(rhs)
+            blocks.append((r.G, n_slack, m, 1.0, rhs))
             if r.penalty is Penalty.ABS:
-                blocks.append((-r.G, n_slack, m))
-                ubs.append(-rhs)
+                blocks.append((r.G, n_slack, m, -1.0, -rhs))
             weights.append(mult * r.coeff)
             n_slack += m
-        self.n_slack = n_slack
         M = n_slack
-        # A = [I_N 0; 0 I_M; G_k  -E_k ...], E_k selects each block's slacks.
-        parts = [sp.hstack([sp.eye(N), sp.csr_matrix((N, M))]), sp.hstack([sp.csr_matrix((M, N)), sp.eye(M)])]
-        for G, offset, m in blocks:
-            E = sp.csr_matrix((np.ones(m), (np.arange(m), offset + np.arange(m))), shape=(m, M))
-            parts.append(sp.hstack([G, -E]))
-        self.A = sp.vstack(parts, format="csc")
+        ri, ci, vi = [np.arange(N + M)], [np.arange(N + M)], [np.ones(N + M)]
+        row0 = N + M
+        for G, offset, m, sign, rhs in blocks:
+            Gc = G.tocoo()
+            ri += [row0 + Gc.row, row0 + np.arange(m)]
+            ci += [Gc.col, N + offset + np.arange(m)]
+            vi += [sign * Gc.data, -np.ones(m)]
+            ubs.append(rhs)
+            row0 += m
+        self.n_slack = M
+        self.A = sp.csc_matrix((np.concatenate(vi), (np.concatenate(ri), np.concatenate(ci))), shape=(row0, N + M))
         self.u_rows = np.concatenate(ubs) if ubs else np.zeros(0)
         self.w = np.concatenate(weights) if weights else np.zeros(0)
-        P = sp.block_diag([quad.P, sp.csc_matrix((M, M))], format="csc")
-        self.P = sp.triu(P, format="csc")
+        Pu = P_upper if P_upper is not None else sp.triu(quad.P, format="coo")
+        self.P = sp.csc_matrix((Pu.data, (Pu.row, Pu.col)), shape=(N + M, N + M))
         self.c = np.concatenate([quad.q, self.w])
         self._solver: osqp.OSQP | None = None
 
