@@ -142,7 +142,7 @@ def _view(args: argparse.Namespace) -> int:
         data = Path(tempfile.mkdtemp(prefix="armopt-view-"))
         registry, store = RobotRegistry(data), PlanStore(data)
         raw = _load_bench(args.target)
-        rid = f"file-{uuid.uuid4().hex[:6]}"
+        rid = f"{p.robot.name}-{Path(args.target).stem}"
         from armopt_server.registry import RobotSpec
 
         registry.add(RobotSpec(rid, str(p.robot.source), None, tuple(str(d) for d in p.robot.package_dirs)))
