@@ -20,7 +20,6 @@ class _Joint:
     axis: np.ndarray  # unit axis in this joint's frame
     revolute: bool  # False: prismatic
     continuous: bool  # pinocchio stores (cos, sin) for continuous joints
-    r_ancestor: float = 0.0
 
 
 class KinematicChain:

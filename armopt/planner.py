@@ -84,7 +84,6 @@ class PlanOptions:
             and path length within 2 %, a third fewer QP solves).
         time_parameterization: a :class:`TimeParameterization`.
         velocity_scaling, acceleration_scaling: fractions (0, 1] of the robot's limits for timing.
-        sample_period: period of ``PlanResult.samples`` [s].
         time_limit: wall-clock budget for the whole plan [s].
         seed: seed of the random via points and IK restarts.
     """
@@ -102,7 +101,6 @@ class PlanOptions:
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
     velocity_scaling: float = 1.0
     acceleration_scaling: float = 1.0
-    sample_period: float = 0.01
     time_limit: float = 10.0
     seed: int = 0
 
@@ -403,7 +401,7 @@ def _check_options(o: PlanOptions) -> None:
         raise InvalidInputError(f"options must be armopt.PlanOptions; got {type(o).__name__}")
     if not isinstance(o.n_waypoints, int) or o.n_waypoints < 3:
         raise InvalidInputError(f"n_waypoints must be an integer >= 3; got {o.n_waypoints!r}")
-    for name in ("d_safe", "collision_coeff", "time_limit", "sample_period"):
+    for name in ("d_safe", "collision_coeff", "time_limit"):
         positive_float(getattr(o, name), name)
     if o.d_check < o.d_safe:
         raise InvalidInputError(f"d_check ({o.d_check}) must be >= d_safe ({o.d_safe})")

@@ -13,7 +13,6 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 import armopt
 from armopt.ik import IKOptions
-from armopt.sco import SQPParameters
 
 #: Largest arrays a request may carry.
 MAX_JOINTS = 64
@@ -53,6 +52,10 @@ def model_of(cls: type) -> type[BaseModel]:
             tp, default = tp | None, None
         fields[f.name] = (tp, default)
     model = create_model(f"{cls.__name__}Model", __config__=_STRICT, __doc__=cls.__doc__, **fields)
+    # A module attribute of its own name: pickle finds classes by name, and requests are pickled
+    # to the solver processes (a nested model without one fails there).
+    model.__module__ = __name__
+    globals()[model.__name__] = model
     _MODELS[cls] = model
     return model
 
@@ -97,7 +100,6 @@ def to_dataclass(cls: type, model: BaseModel | None):
 
 
 PlanOptionsModel = model_of(armopt.PlanOptions)
-SQPParametersModel = model_of(SQPParameters)
 IKOptionsModel = model_of(IKOptions)
 
 

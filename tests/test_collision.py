@@ -108,6 +108,7 @@ def test_swept_hull_distance_is_conservative_and_close(panda, rng):
         q1 = np.clip(q0 + rng.normal(scale=0.2, size=7), panda.lower, panda.upper)
         T = panda.link_poses(np.vstack([q0, q1]))
         td = checker.trajectory_distances(np.vstack([q0, q1]))
+        assert len(td.swept) > 0
         for k in range(len(td.swept)):
             l = td.swept.link[k]
             V = panda.collision_links[l].geometry.vertices
@@ -131,6 +132,7 @@ def test_stationary_segment_swept_equals_discrete_up_to_margin(panda, rng):
     checker = armopt.CollisionChecker(panda, scene, max_distance=10.0, self_collision=False)
     q = panda.random_configurations(1, rng)[0]
     td = checker.trajectory_distances(np.vstack([q, q]))
+    assert len(td.swept) > 0
     for k in range(len(td.swept)):
         l = td.swept.link[k]
         disc = td.discrete.distance[(td.discrete.waypoint == 0) & (td.discrete.link == l)][0]

@@ -158,8 +158,6 @@ def test_pose_goal_plan_on_a_bundled_robot(server):
 
 def test_health_answers_while_plans_run(server):
     base, _ = server
-    problem = _bench("cage/0002.json")
-    problem["robot"] = "ur5e"  # unknown joint names for this robot: answered fast, but keep one slow plan:
     slow = json.loads(scene_path("table").read_text())
     slow["robot"] = "iiwa14"
     slow["options"] = {"max_initializations": 8, "n_waypoints": 40}

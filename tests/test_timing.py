@@ -79,10 +79,13 @@ def test_random_trapezoids_stay_within_limits(sync, rng):
 def test_point_to_point_stops_at_every_waypoint(rng):
     W = rng.uniform(-1, 1, size=(5, 4))
     t = point_to_point(W, 1.0, 2.0)
+    at_waypoints = 0
     for b in t.breaks:
         q, qd, _ = t.sample(b)
         if any(np.allclose(q, w) for w in W):
+            at_waypoints += 1
             np.testing.assert_allclose(qd, 0, atol=1e-12)
+    assert at_waypoints == len(W)  # every waypoint is a break, passed at rest
     _dense_within(t, 1.0, 2.0)
 
 
