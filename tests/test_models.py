@@ -3,10 +3,11 @@
 import json
 import pickle
 
+from armopt_server.models import PlanRequest, to_dataclass
+
 import armopt
 from armopt.assets import scene_path
 from armopt.sco import SQPParameters
-from armopt_server.models import PlanRequest, to_dataclass
 
 
 def test_plan_request_pickles_with_nested_option_models():
