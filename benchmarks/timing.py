@@ -120,8 +120,12 @@ def main() -> None:
         s["ours"].append(_median_ms(lambda W=W: cubic_spline(W, VMAX, AMAX)))
         s["p2p"].append(_median_ms(lambda W=W: point_to_point(W, VMAX, AMAX)))
         if have_toppra:
-            s["ratio"].append(traj.duration / _toppra(traj, VMAX, AMAX).duration)
-            s["toppra"].append(_median_ms(lambda traj=traj: _toppra(traj, VMAX, AMAX), repeats=3))
+            optimal = _toppra(traj, VMAX, AMAX)
+            if optimal is None:  # toppra found the path infeasible on its grid: no ratio for it
+                s["toppra_failed"] = s.get("toppra_failed", 0) + 1
+            else:
+                s["ratio"].append(traj.duration / optimal.duration)
+                s["toppra"].append(_median_ms(lambda traj=traj: _toppra(traj, VMAX, AMAX), repeats=3))
         if have_ruckig:
             s["ruckig"].append(_median_ms(lambda W=W: _ruckig_chain(W, VMAX, AMAX)))
     print(f"armopt {armopt.__version__} timing, Franka limits, one core; medians (p95 for the ratio in brackets)")
@@ -134,6 +138,8 @@ def main() -> None:
             f"{kind:9} {len(s['ours']):4d} {sum(s['viol']):7d} of {sum(s['samples']) * 2:<8d} {ratio:>18} "
             f"{np.median(s['ours']):7.2f}ms {np.median(s['p2p']):6.2f}ms {tp:>9} {rk:>9}"
         )
+        if s.get("toppra_failed"):
+            print(f"          toppra returned no trajectory for {s['toppra_failed']} of these paths (left out of the ratio)")
 
 
 if __name__ == "__main__":

@@ -118,6 +118,21 @@ def test_cubic_spline_interpolates_is_c2_and_stays_within_limits(rng):
         assert max(np.max(s.peak_velocity() / v), np.max(s.peak_acceleration() / a)) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_piece_ratios_equal_densely_sampled_peaks(rng):
+    """The knot adjustment's per-piece ratios are the exact peaks, not bounds: dense sampling agrees."""
+    from armopt.timing.spline import _clamped_coefficients, _piece_ratios
+
+    v, a = np.linspace(1.5, 2.5, 7), np.linspace(3, 8, 7)
+    for W in _spline_paths(rng):
+        h = rng.uniform(0.05, 0.5, len(W) - 1)
+        c = _clamped_coefficients(W, h)
+        tau = np.linspace(0, 1, 4001)[None, :, None] * h[:, None, None]  # (K, S, 1)
+        qd = c[:, None, 1] + 2 * c[:, None, 2] * tau + 3 * c[:, None, 3] * tau**2
+        qdd = 2 * c[:, None, 2] + 6 * c[:, None, 3] * tau
+        dense = np.maximum((np.abs(qd) / v).max(axis=(1, 2)), np.sqrt((np.abs(qdd) / a).max(axis=(1, 2))))
+        np.testing.assert_allclose(_piece_ratios(c, h, v, a), dense, rtol=1e-6)
+
+
 def test_knot_adjustment_shortens_the_uniformly_scaled_spline(rng):
     W = next(iter(_spline_paths(rng)))
     plain = cubic_spline(W, 2.0, 5.0, iterations=0)
