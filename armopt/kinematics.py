@@ -61,6 +61,8 @@ class KinematicChain:
             self._C.append(PR @ K @ K if jt.revolute else np.zeros((3, 3)))
             self._t.append(Pt)
             self._slide.append(np.zeros(3) if jt.revolute else PR @ jt.axis)
+        self._A, self._B, self._C = (np.array(m).reshape(-1, 3, 3) for m in (self._A, self._B, self._C))
+        self._t, self._slide = np.array(self._t).reshape(-1, 3), np.array(self._slide).reshape(-1, 3)
         self.frame_names = [f.name for f in model.frames]
         self.frame_joint = np.array([f.parentJoint - 1 for f in model.frames])
         self.frame_placement = np.array([np.asarray(f.placement.homogeneous) for f in model.frames])
@@ -75,23 +77,19 @@ class KinematicChain:
     def joint_poses(self, Q: np.ndarray) -> np.ndarray:
         """World poses of every joint frame, (k, n, 4, 4), for configurations Q (k, n)."""
         k = Q.shape[0]
+        # Every joint's local motion at once, then one product per joint along the chain.
+        local_R = self._A + np.sin(Q)[:, :, None, None] * self._B + (1.0 - np.cos(Q))[:, :, None, None] * self._C
+        local_t = self._t + Q[:, :, None] * self._slide  # (k, n, 3); the slide is 0 for revolute joints
         out = np.zeros((k, self.n, 4, 4))
         out[..., 3, 3] = 1.0
-        S, C1 = np.sin(Q), 1.0 - np.cos(Q)
+        R, t = out[..., :3, :3], out[..., :3, 3]
         for j, jt in enumerate(self.joints):
-            if jt.revolute:
-                L = self._A[j] + S[:, j, None, None] * self._B[j] + C1[:, j, None, None] * self._C[j]
-                t = np.broadcast_to(self._t[j], (k, 3))
+            p = jt.parent
+            if p < 0:
+                R[:, j], t[:, j] = local_R[:, j], local_t[:, j]
             else:
-                L = np.broadcast_to(self._A[j], (k, 3, 3))
-                t = self._t[j] + Q[:, j, None] * self._slide[j]
-            if jt.parent < 0:
-                out[:, j, :3, :3] = L
-                out[:, j, :3, 3] = t
-            else:
-                Rp = out[:, jt.parent, :3, :3]
-                out[:, j, :3, :3] = Rp @ L
-                out[:, j, :3, 3] = np.einsum("kij,kj->ki", Rp, t) + out[:, jt.parent, :3, 3]
+                np.matmul(R[:, p], local_R[:, j], out=R[:, j])
+                t[:, j] = (R[:, p] @ local_t[:, j, :, None])[..., 0] + t[:, p]
         return out
 
     def frame_poses(self, Q: np.ndarray, frame_ids: np.ndarray, joint_poses: np.ndarray | None = None) -> np.ndarray:

@@ -161,6 +161,34 @@ def test_continuous_check_never_misses_a_collision_found_at_1mm_steps(dev_proble
                 assert not dense_hit
 
 
+def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):
+    """The continuous check's motion bound: from a probe, over a parameter offset δ either way, no
+    hull vertex of any link moves more than lin·|δ| + quad·δ²/2; and it is tighter than the
+    configuration-independent lever bound it refines."""
+    checker = armopt.CollisionChecker(panda, armopt.Scene())
+    chain = panda.chain
+    tighter = []
+    for _ in range(20):
+        q0 = rng.uniform(panda.lower, panda.upper)
+        dq = np.clip(q0 + rng.normal(scale=0.8, size=panda.n), panda.lower, panda.upper) - q0
+        qp = q0 + rng.uniform() * dq
+        Tj = chain.joint_poses(qp[None])
+        C = checker._centers(chain.frame_poses(qp[None], checker._link_frames, Tj))
+        lin, quad = (x[0] for x in checker._motion_coefficients(np.abs(dq)[None], Tj, C))
+        offsets = np.linspace(-1.0, 1.0, 401)
+        poses = panda.link_poses(qp + offsets[:, None] * dq)
+        for l, V in enumerate(checker._link_vertices):
+            world = poses[:, l, None, :3, :3] @ V[..., None]
+            world = world[..., 0] + poses[:, l, None, :3, 3]
+            moved = np.linalg.norm(world - world[200], axis=-1).max(axis=1)
+            bound = lin[l] * np.abs(offsets) + quad[l] * offsets**2 / 2
+            assert np.all(moved <= bound + 1e-12), checker.link_names[l]
+        lever = np.abs(dq) @ checker._motion_lever.T
+        moving = lever > 0
+        tighter.append(np.median(lin[moving] / lever[moving]))
+    assert np.median(tighter) < 0.9
+
+
 def test_check_path_reports_the_first_collision(panda):
     scene = armopt.Scene()
     scene.add_box("slab", (2.0, 2.0, 0.05), position=(0.0, 0.0, 0.9))

@@ -35,6 +35,9 @@ if TYPE_CHECKING:
 
 #: Default query distance [m]: pairs farther apart than this are not reported.
 DEFAULT_MAX_DISTANCE = 0.05
+#: Conservative advancement places each probe this fraction of the last cleared radius beyond
+#: the cleared prefix (the probe clears both ways; 1 − this is the slack for falling clearance).
+_LOOK_AHEAD = 0.6
 _SHAPE_CODE = {Shape.BOX: 0, Shape.SPHERE: 1, Shape.CYLINDER: 2, Shape.CAPSULE: 3, Shape.MESH: 4}
 
 
@@ -198,6 +201,13 @@ class CollisionChecker:
         self._res = coal.DistanceResult()
         self._identity = coal.Transform3s()
         self._motion_lever = self._motion_levers()
+        chain = robot.chain
+        self._strict_ancestors = (chain.ancestors & ~np.eye(chain.n, dtype=bool)).astype(float)  # [i, j]: j before i
+        self._joint_axes = np.array([jt.axis for jt in chain.joints]).reshape(-1, 3)
+        self._revolute = np.array([jt.revolute for jt in chain.joints], dtype=bool)
+        self._link_ancestors = np.array(
+            [chain.ancestors[j] if j >= 0 else np.zeros(chain.n, bool) for j in self._link_joint], dtype=float
+        ).reshape(-1, chain.n)
         self._self_pairs, self._self_lever = (
             self._self_collision_pairs() if self_collision else (np.zeros((0, 2), np.int64), np.zeros((0, robot.n)))
         )
@@ -527,19 +537,34 @@ class CollisionChecker:
     def _advance(self, configs, joint_speed: np.ndarray, tol: float, max_iterations: int) -> PathCheck:
         """Conservative advancement over S pieces at once. ``configs(idx, u)`` gives the
         configurations of pieces ``idx`` at parameters ``u`` in [0, 1]; ``joint_speed`` (S, n)
-        bounds |dq/du| per piece and joint."""
+        bounds |dq/du| per piece and joint.
+
+        Motion bound: over a parameter interval δ, a point of link l moves at most
+        Σⱼ sⱼ δ Rⱼ, with Rⱼ the largest distance of the link from joint j's axis during the interval.
+        Rⱼ is at most the configuration-independent lever, and at most its value at the probe
+        (from the link's bounding spheres) plus how far the joints after j can carry the link,
+        δ Σᵢ sᵢ leverᵢ. Both bounds hold in either direction, so a probe at u with clearance d
+        clears [u − δ, u + δ] where the bound reaches d. Probes are placed ahead of the cleared
+        prefix by a fraction of the last radius; when a probe's interval does not reach back to
+        the prefix (clearance fell), the next probe is at the prefix's end (the classic step).
+        A contact is reported only from a probe at the prefix's end: the first one on its piece.
+        """
         self._sync_scene()
+        chain = self.robot.chain
         S = len(joint_speed)
         speed_obs = joint_speed @ self._motion_lever.T  # (S, L): bound on link point speed per unit u
         speed_self = joint_speed @ self._self_lever.T  # (S, P)
-        u = np.zeros(S)
+        covered = np.zeros(S)  # [0, covered) of every piece is known to be free
+        probe = np.zeros(S)
         active = np.ones(S, dtype=bool)
         min_seen = np.inf
         O = len(self._obstacles)
         for it in range(1, max_iterations + 1):
             idx = np.flatnonzero(active)
-            Qs = configs(idx, u[idx])
-            T = self.robot.link_poses(Qs)
+            u = probe[idx]
+            Qs = configs(idx, u)
+            Tj = chain.joint_poses(Qs)
+            T = chain.frame_poses(Qs, self._link_frames, Tj)
             C = self._centers(T)
             d_obs = self._obstacle_bounds(C)  # (A, L, O) lower bounds, refined below where small
             for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= 0.05))):
@@ -555,9 +580,10 @@ class CollisionChecker:
             clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
             if clear.size:
                 min_seen = min(min_seen, float(clear.min()))
+            at_front = u <= covered[idx]
             hit = clear.min(axis=1, initial=np.inf) <= tol
-            if hit.any():
-                first = int(np.flatnonzero(hit)[np.argmin(idx[hit])])
+            if np.any(hit & at_front):
+                first = int(np.flatnonzero(hit & at_front)[np.argmin(idx[hit & at_front])])
                 s = int(idx[first])
                 col = int(np.argmin(clear[first]))
                 if col < self._L:
@@ -565,16 +591,47 @@ class CollisionChecker:
                 else:
                     a, b = self._self_pairs[col - self._L]
                     body = (self.link_names[a], self.link_names[b])
-                return PathCheck(False, s, float(u[s]), float(clear[first, col]), body, min_seen, it)
-            speeds = np.concatenate([speed_obs[idx], speed_self[idx]], axis=1)
+                return PathCheck(False, s, float(u[first]), float(clear[first, col]), body, min_seen, it)
+            # Radius δ each probe clears: per link the larger of the two bounds' solutions.
+            A1, B2 = self._motion_coefficients(joint_speed[idx], Tj, C)
+            dl = np.maximum(link_clear, 0.0)
             with np.errstate(divide="ignore", invalid="ignore"):
-                steps = np.where(speeds > 0, clear / speeds, np.inf)
-            u[idx] = u[idx] + steps.min(axis=1, initial=np.inf)
-            active[idx[u[idx] >= 1.0]] = False
+                r_lever = np.where(speed_obs[idx] > 0, dl / speed_obs[idx], np.inf)
+                disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)  # root of A1 δ + B2 δ² / 2 = d
+                r_local = np.where(A1 + disc > 0, 2.0 * dl / (A1 + disc), np.inf)
+                r_self = np.where(speed_self[idx] > 0, np.maximum(d_self, 0.0) / speed_self[idx], np.inf)
+            radius = np.minimum(np.maximum(r_lever, r_local).min(axis=1, initial=np.inf), r_self.min(axis=1, initial=np.inf))
+            radius[hit] = 0.0  # a look-ahead probe in contact: advance from the prefix instead
+            reaches = u - radius <= covered[idx]
+            cov = np.where(reaches, np.maximum(covered[idx], u + radius), covered[idx])
+            covered[idx] = cov
+            probe[idx] = np.minimum(np.where(reaches, cov + _LOOK_AHEAD * radius, cov), 1.0)
+            active[idx[cov >= 1.0]] = False
             if not active.any():
                 return PathCheck(True, min_distance=min_seen, iterations=it)
         s = int(np.flatnonzero(active)[0])
-        return PathCheck(False, s, float(u[s]), None, None, min_seen, max_iterations)
+        return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
+
+    def _motion_coefficients(self, joint_speed: np.ndarray, Tj: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lin, quad), each (A, L): while the joints move at most joint_speed (A, n) × δ from the
+        probes (joint poses Tj, sphere centres C), no point of link l moves more than
+        lin δ + quad δ² / 2. lin = Σⱼ sⱼ Rⱼ at the probe; quad = Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ bounds
+        how fast Rⱼ can grow (a prismatic joint's factor is constant)."""
+        lin = np.einsum("aj,alj->al", joint_speed, self._axis_distances(Tj, C))
+        after = np.einsum("ai,li,ij->alj", joint_speed, self._motion_lever, self._strict_ancestors)
+        quad = np.einsum("aj,alj->al", joint_speed * self._revolute, after)
+        return lin, quad
+
+    def _axis_distances(self, Tj: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """(A, L, n): bound on the distance of link l from joint j's axis (1 for a prismatic joint:
+        its speed factor), 0 where joint j does not move link l."""
+        axes = np.einsum("anij,nj->ani", Tj[:, :, :3, :3], self._joint_axes)  # (A, n, 3) world axes
+        rel = C[:, :, :, None, :] - Tj[:, None, None, :, :3, 3]  # (A, L, S, n, 3)
+        along = np.einsum("alsni,ani->alsn", rel, axes)
+        dist = np.sqrt(np.maximum(np.einsum("alsni,alsni->alsn", rel, rel) - along * along, 0.0))
+        R = (dist + self._sph_r[None, :, :, None]).max(axis=2)  # (A, L, n)
+        R[:, :, ~self._revolute] = 1.0
+        return R * self._link_ancestors
 
     def segment_in_collision(self, q0: object, q1: object, *, tolerance: float = 1e-4) -> bool:
         """True if any configuration on the straight joint-space segment q0 → q1 collides (exact, continuous)."""
