@@ -65,7 +65,6 @@ def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, 3].copy(), matrix_to_quat_wxyz(T[:3, :3])
 
 
-_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 _EYE3 = np.eye(3)
 
 
@@ -73,9 +72,12 @@ def as_transform(T: object, name: str = "T") -> np.ndarray:
     """Check that ``T`` is a finite 4×4 rigid transform (orthonormal rotation, last row 0 0 0 1)."""
     M = as_float_array(T, name, (4, 4))
     R = M[:3, :3]
-    if np.abs(M[3] - _LAST_ROW).max() > 1e-9 or np.abs(R.T @ R - _EYE3).max() > 1e-6:
+    G = R.T @ R - _EYE3
+    last = M[3].tolist()
+    if max(abs(last[0]), abs(last[1]), abs(last[2]), abs(last[3] - 1.0)) > 1e-9 or max(G.max(), -G.min()) > 1e-6:
         raise InvalidInputError(f"{name} must be a rigid 4×4 transform (orthonormal rotation, last row [0, 0, 0, 1])")
-    if np.linalg.det(R) < 0:
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
         raise InvalidInputError(f"{name} has a reflection (det R = -1); a rotation is required")
     return M
 

@@ -15,8 +15,9 @@ from armopt.ik.target import masked_errors, pose_errors, residual_and_jacobian
 
 #: Stored configurations tried as seeds per target before random ones.
 NEAREST_SEEDS = 16
-#: Rows left over when the batch hands them to the single-target solver.
-TAIL_ROWS = 20
+#: Rows left over when the batch hands them to the single-target solver: below this a batch
+#: iteration (~0.45 ms of numpy overhead) costs more than that many single LM iterations (~28 µs each).
+TAIL_ROWS = 8
 #: LM iterations one seed gets in a batch before that row moves on to its next seed.
 BATCH_SEED_ITERATIONS = 15
 
@@ -54,7 +55,7 @@ def solve_batch(
     weights=None,
     options: IKOptions | None = None,
     rng: np.random.Generator | int | None = 0,
-    max_seeds: int = 16,
+    max_seeds: int = 50,
 ) -> BatchIKResult:
     """Solve IK for every target in ``targets`` (k, 4, 4) at ``frame``.
 
@@ -135,7 +136,7 @@ def _lm(robot, fid, Q, Tt, W, opts: IKOptions, near, gen, max_seeds: int):
         conv = (pe <= opts.position_tolerance) & (oe <= opts.orientation_tolerance)
         exhausted = seeds_used > max_seeds
         act = np.flatnonzero(~conv & ~exhausted)
-        if len(act) <= max(TAIL_ROWS, m // 100):
+        if len(act) <= TAIL_ROWS:
             break  # the rest go to the single-target solver
         Ja, ra, Qa = J[act], r[act], Q[act]
         H = np.einsum("kij,kil->kjl", Ja, Ja) + lam[act, None, None] * eye
@@ -162,12 +163,8 @@ def _lm(robot, fid, Q, Tt, W, opts: IKOptions, near, gen, max_seeds: int):
         improved = cost < best_cost
         best_q[improved], best_cost[improved] = Q[improved], cost[improved]
         restart = act[(lam[act] > 1e6) | (seed_its[act] >= (opts.max_iterations or BATCH_SEED_ITERATIONS))]
-        restart = restart[
-            ~(
-                (masked_errors(ep[restart], er[restart], W[restart])[0] <= opts.position_tolerance)
-                & (masked_errors(ep[restart], er[restart], W[restart])[1] <= opts.orientation_tolerance)
-            )
-        ]
+        rp, ro = masked_errors(ep[restart], er[restart], W[restart])
+        restart = restart[(rp > opts.position_tolerance) | (ro > opts.orientation_tolerance)]
         if len(restart):
             s = seeds_used[restart]
             fresh = gen.uniform(robot.lower, robot.upper, size=(len(restart), n))

@@ -18,6 +18,9 @@ TABLE_SIZE = 8192
 #: Metres of position error that weigh as much as a unit difference in the rotation columns
 #: (0.4 gave the fewest restarts on random Panda targets among 0.05–0.4).
 ROTATION_SCALE = 0.4
+#: Approximate neighbours (each within (1 + eps) of the true k-th distance): a third of the
+#: query time of the exact search, and the same first seed for 99 % of random Panda targets.
+QUERY_EPS = 1.0
 
 _LOCK = threading.Lock()
 
@@ -37,7 +40,7 @@ class SeedTable:
 
     def nearest(self, T_target: np.ndarray, k: int = 1) -> np.ndarray:
         """(k, n) for one target (4, 4), or (m, k, n) for targets (m, 4, 4), nearest first."""
-        _, idx = self.tree.query(_features(T_target), k=k)
+        _, idx = self.tree.query(_features(T_target), k=k, eps=QUERY_EPS)
         return self.Q[idx] if k > 1 else self.Q[idx][..., None, :]
 
 

@@ -83,38 +83,52 @@ class PoseProblem:
         self.Rt_T = target.T_world_target[:3, :3].T.copy()
         self.pt = target.T_world_target[:3, 3].copy()
         self.w = target.weights
+        w = self.w.tolist()
+        self.weighted = any(x != 1.0 for x in w)
+        self.masked = any(x == 0.0 for x in w)
         self.mask_p = (target.weights[:3] > 0).astype(float)
         self.mask_r = (target.weights[3:] > 0).astype(float)
         self.lower, self.upper = robot.lower, robot.upper
         self.options = options
+        self.tol_p2, self.tol_r2 = options.position_tolerance**2, options.orientation_tolerance**2
         self.max_iterations = options.max_iterations or 30
-        self.direct = not any(j.continuous for j in robot.chain.joints)
+        self.direct = robot.chain.direct_q
+        self.n = robot.n
 
     def evaluate(self, q: np.ndarray, jacobian: bool = True):
         qp = q if self.direct else self.robot._pin_q(q)
         if jacobian:
-            pin.computeJointJacobians(self.model, self.data, qp)
+            # The frame Jacobian in the frame itself: [v; ω] = [Rᵀ J_v; Rᵀ J_ω] (world-aligned J = R·this).
+            pin.computeJointJacobians(self.model, self.data, qp)  # also the forward kinematics
+            M = pin.updateFramePlacement(self.model, self.data, self.fid)
+            Jl = pin.getFrameJacobian(self.model, self.data, self.fid, pin.LOCAL)
         else:
             pin.forwardKinematics(self.model, self.data, qp)
-        M = pin.updateFramePlacement(self.model, self.data, self.fid)
-        R, p = M.rotation, M.translation
-        ep = self.Rt_T @ (p - self.pt)
-        E = self.Rt_T @ R
+            M = pin.updateFramePlacement(self.model, self.data, self.fid)
+        E = self.Rt_T @ M.rotation
+        ep = self.Rt_T @ (M.translation - self.pt)
         er = pin.log3(E)
-        r = np.concatenate([ep, er]) * self.w
+        r = np.empty(6)
+        r[:3], r[3:] = ep, er
         if not jacobian:
-            return r, None, ep, er
-        Jf = pin.getFrameJacobian(self.model, self.data, self.fid, pin.LOCAL_WORLD_ALIGNED)
-        # Left perturbation of E by R_tᵀω equals a right one by Rᵀω: d log E = Jr⁻¹(e) Rᵀ J_ω dq.
-        J = np.vstack([self.Rt_T @ Jf[:3], pin.Jlog3(E) @ (R.T @ Jf[3:])]) * self.w[:, None]
+            return (r * self.w if self.weighted else r), None, ep, er
+        # d ep = R_tᵀ J_v dq = E (Rᵀ J_v) dq; left perturbation of E by R_tᵀω is a right one by
+        # Rᵀω, so d log E = Jr⁻¹(e) Rᵀ J_ω dq (Jlog3 is that right-Jacobian inverse).
+        J = np.empty((6, self.n))
+        np.matmul(E, Jl[:3], out=J[:3])
+        np.matmul(pin.Jlog3(E), Jl[3:], out=J[3:])
+        if self.weighted:
+            return r * self.w, J * self.w[:, None], ep, er
         return r, J, ep, er
 
     def errors(self, ep: np.ndarray, er: np.ndarray) -> tuple[float, float]:
         return math.sqrt(float(ep @ (ep * self.mask_p))), math.sqrt(float(er @ (er * self.mask_r)))
 
     def converged(self, ep, er) -> bool:
-        pe, oe = self.errors(ep, er)
-        return pe <= self.options.position_tolerance and oe <= self.options.orientation_tolerance
+        if self.masked:
+            pe, oe = self.errors(ep, er)
+            return pe <= self.options.position_tolerance and oe <= self.options.orientation_tolerance
+        return float(ep @ ep) <= self.tol_p2 and float(er @ er) <= self.tol_r2
 
     def result(self, q, r, ep, er, iterations, converged) -> SeedResult:
         pe, oe = self.errors(ep, er)
@@ -124,15 +138,16 @@ class PoseProblem:
 def levenberg_marquardt(problem: PoseProblem, q0: np.ndarray) -> SeedResult:
     """(JᵀJ + λI) Δq = −Jᵀr with adaptive λ; a step is kept only if the cost falls."""
     opt = problem.options
-    q = np.clip(q0, problem.lower, problem.upper)
+    lower, upper = problem.lower, problem.upper
+    q = np.clip(q0, lower, upper)
     r, J, ep, er = problem.evaluate(q)
     cost, lam, it = float(r @ r), opt.lm_damping, 0
     eye = np.eye(len(q))
     while it < problem.max_iterations:
         if problem.converged(ep, er):
             return problem.result(q, r, ep, er, it, True)
-        dq = _bounded_lm_step(J, r, lam, eye, q, problem.lower, problem.upper)
-        q_new = np.clip(q + dq, problem.lower, problem.upper)
+        dq = _bounded_lm_step(J, r, lam, eye, q, lower, upper)
+        q_new = np.clip(q + dq, lower, upper)
         r_new, J_new, ep_new, er_new = problem.evaluate(q_new)
         it += 1
         cost_new = float(r_new @ r_new)
@@ -150,8 +165,13 @@ def _bounded_lm_step(J, r, lam, eye, q, lower, upper) -> np.ndarray:
     """LM step with one active-set pass: joints on a limit that the step would push further out are
     held (their columns dropped) and the step is solved again for the rest, so a joint resting on its
     limit does not stall the others."""
-    dq = -np.linalg.solve(J.T @ J + lam * eye, J.T @ r)
-    blocked = ((q <= lower + 1e-12) & (dq < 0)) | ((q >= upper - 1e-12) & (dq > 0))
+    JT = J.T
+    dq = np.linalg.solve(JT @ J + lam * eye, JT @ r)
+    dq *= -1.0
+    at_lower, at_upper = q <= lower + 1e-12, q >= upper - 1e-12
+    if not (at_lower.any() or at_upper.any()):
+        return dq
+    blocked = (at_lower & (dq < 0)) | (at_upper & (dq > 0))
     if blocked.any():
         Jf = J * ~blocked
         dq = -np.linalg.solve(Jf.T @ Jf + lam * eye, Jf.T @ r)

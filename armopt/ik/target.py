@@ -46,8 +46,10 @@ class PoseTarget:
             T = pose_to_matrix(target[0], target[1])
         else:
             T = as_transform(target, "target")
-        w = np.ones(6) if weights is None else as_float_array(weights, "weights", (6,))
-        if np.any(w < 0) or not np.any(w > 0):
+        if weights is None:
+            return PoseTarget(T, np.ones(6))
+        w = as_float_array(weights, "weights", (6,))
+        if w.min() < 0 or w.max() <= 0:
             raise InvalidInputError(f"weights must be 6 non-negative numbers, not all zero; got {w.tolist()}")
         return PoseTarget(T, w)
 
