@@ -31,6 +31,7 @@ from armopt.sco import (
     TrajectoryProblem,
     optimize,
 )
+from armopt.sco.qp import check_solver
 from armopt.timing import TimedTrajectory, cubic_spline, point_to_point
 from armopt.transforms import pose_to_matrix
 
@@ -409,6 +410,9 @@ def _check_options(o: PlanOptions) -> None:
         v = positive_float(getattr(o, name), name)
         if v > 1.0:
             raise InvalidInputError(f"{name} must be in (0, 1]; got {v}")
+    if not isinstance(o.sqp, SQPParameters):
+        raise InvalidInputError(f"sqp must be armopt.sco.SQPParameters; got {type(o.sqp).__name__}")
+    check_solver(o.sqp.qp_solver)
     for enum, name in ((TimeParameterization, "time_parameterization"), (PoseGoalMode, "pose_goal")):
         try:
             enum(getattr(o, name))

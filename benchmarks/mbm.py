@@ -1,6 +1,6 @@
 """armopt.plan on MotionBenchMaker problems: validated success, plan time, path length, iterations.
 
-    python benchmarks/mbm.py [--problems DIR] [--goal joints|pose] [--limit N]
+    python benchmarks/mbm.py [--problems DIR] [--goal joints|pose] [--limit N] [--qp-solver NAME]
 
 Success is armopt's own independent validation (exact continuous collision check of the waypoint
 path and of the timed trajectory, joint limits, goal within 1e-3 rad or 5 mm / 0.05 rad), re-checked
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import defaultdict
+from dataclasses import replace
 
 import numpy as np
 from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
@@ -36,6 +37,7 @@ def main() -> None:
     parser.add_argument("--goal", choices=["joints", "pose"], default="joints")
     parser.add_argument("--limit", type=int, default=0, help="first N problems per scene (0: all)")
     parser.add_argument("--verbose", action="store_true", help="one line per problem")
+    parser.add_argument("--qp-solver", default="osqp", help="the SQP's QP backend: osqp (default) or a qpsolvers name, e.g. piqp")
     args = parser.parse_args()
     pin_to_one_core()
     try:
@@ -52,11 +54,13 @@ def main() -> None:
         files = [f for fs in per.values() for f in fs[: args.limit]]
     rows = defaultdict(list)
     failures = []
+    defaults = armopt.PlanOptions()
+    options = replace(defaults, sqp=replace(defaults.sqp, qp_solver=args.qp_solver))
     for f in files:
         p = armopt.load_problem(f)
         checker = armopt.CollisionChecker(p.robot, p.scene)
         t0 = time.perf_counter()
-        r = armopt.plan(p.robot, p.scene, p.start, _goal(p, args.goal), checker=checker)
+        r = armopt.plan(p.robot, p.scene, p.start, _goal(p, args.goal), options, checker=checker)
         dt = time.perf_counter() - t0
         ok = r.success
         if ok:  # re-check independently of the planner's own verdict
@@ -73,7 +77,7 @@ def main() -> None:
             print(
                 f"  {p.id:40} {r.status.value:18} {dt * 1e3:7.0f} ms  {r.diagnostics.iterations:3d} QPs  {len(r.diagnostics.attempts)} inits  {r.diagnostics.timing}"
             )
-    print(f"armopt {armopt.__version__}: plan with {args.goal} goals, one core")
+    print(f"armopt {armopt.__version__}: plan with {args.goal} goals, QP backend {args.qp_solver}, one core")
     print(f"{'scene':28} {'n':>3} {'success':>8} {'median':>8} {'p95':>8} {'path [rad]':>10} {'QPs':>5} {'inits':>5} {'duration':>8}")
     allr = []
     for scene, rs in sorted(rows.items()):

@@ -4,6 +4,7 @@ import pytest
 import armopt
 from armopt.assets import scene_path
 from armopt.ik.target import pose_errors
+from armopt.sco import SQPParameters
 from tests.conftest import slider
 
 
@@ -145,6 +146,7 @@ def test_trapezoid_timing_follows_the_validated_polyline():
         (dict(options=armopt.PlanOptions(velocity_scaling=1.5)), "velocity_scaling"),
         (dict(options=armopt.PlanOptions(d_check=0.001)), "d_check"),
         (dict(goal=armopt.PoseGoal("nowhere", [0.5, 0, 0.5])), "unknown frame"),
+        (dict(options=armopt.PlanOptions(sqp=SQPParameters(qp_solver="nosuch"))), "qp_solver must be 'osqp' or an installed"),
     ],
 )
 def test_bad_input_raises(iiwa, kwargs, message):

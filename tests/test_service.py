@@ -230,6 +230,7 @@ def test_every_kind_of_bad_input_gets_a_4xx_with_a_message(server):
         ("bad obstacle", dict(body=variant(obstacles=[{"name": "x", "shape": "cone"}])), 422, "shape must be one of"),
         ("bad option", dict(body=variant(options={"n_waypoints": 2})), 422, "n_waypoints"),
         ("unknown option", dict(body=variant(options={"warp_speed": True})), 422, "warp_speed"),
+        ("unknown QP backend", dict(body=variant(options={"sqp": {"qp_solver": "nosuch"}})), 422, "qp_solver must be"),
         ("no goal", dict(body=variant(goal={})), 422, "goal needs"),
         (
             "bad quaternion",

@@ -17,7 +17,7 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
-from armopt.sco.qp import ConvexQP
+from armopt.sco.qp import ConvexQP, check_solver
 from armopt.sco.terms import Layout, Mode, Quadratic
 
 
@@ -155,6 +155,7 @@ def optimize(
 ) -> OptResult:
     """Run the penalty SQP from Q0 (T, n); every iterate stays within the bounds."""
     p = params or SQPParameters()
+    check_solver(p.qp_solver)
     t0 = time.perf_counter()
     L = problem.layout
     x = np.clip(Q0.ravel().astype(float), problem.lower, problem.upper)

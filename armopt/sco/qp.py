@@ -15,6 +15,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from armopt.errors import InvalidInputError
 from armopt.sco.terms import Penalty, Quadratic, Rows, penalty_value
 
 #: OSQP settings: Tesseract's trajopt_sqp uses eps_abs 1e-4 / eps_rel 1e-6 with polish, adaptive
@@ -24,6 +25,19 @@ OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=Tr
 #: QP backends: "osqp" (its own API, factorization reused across the trust-region loop) or any
 #: solver ``qpsolvers`` has installed (e.g. "proxqp", "piqp", "clarabel", "daqp", "highs").
 DEFAULT_SOLVER = "osqp"
+
+
+def check_solver(name: object) -> str:
+    """``name`` if it is "osqp" or a backend ``qpsolvers`` has installed; otherwise InvalidInputError."""
+    if name == "osqp":
+        return name
+    import qpsolvers
+
+    if not isinstance(name, str) or name not in qpsolvers.available_solvers:
+        raise InvalidInputError(
+            f"qp_solver must be 'osqp' or an installed qpsolvers backend {sorted(qpsolvers.available_solvers)}; got {name!r}"
+        )
+    return name
 
 
 @dataclass
