@@ -45,6 +45,33 @@ def _json(data: dict) -> Response:
     return Response(json.dumps(data, allow_nan=False), media_type="application/json")
 
 
+class _Guard:
+    """The body-size limit, and the bearer token on every route but health. A plain ASGI
+    middleware: Starlette's ``@app.middleware("http")`` wraps every request in extra tasks and
+    streams (measured ~0.5 ms a request here)."""
+
+    def __init__(self, app, service: Service):
+        self.app, self.service = app, service
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = dict(scope["headers"])
+        size = headers.get(b"content-length", b"")
+        if size.isdigit() and int(size) > MAX_BODY:
+            response = JSONResponse({"detail": f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes"}, status_code=413)
+            return await response(scope, receive, send)
+        token = self.service.token
+        if token and scope["path"] != "/v1/health" and headers.get(b"authorization") != f"Bearer {token}".encode():
+            response = JSONResponse(
+                {"detail": "missing or wrong bearer token: send 'Authorization: Bearer <ARMOPT_TOKEN>'"},
+                status_code=401,
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+            return await response(scope, receive, send)
+        await self.app(scope, receive, send)
+
+
 class Service:
     """State shared by the routes: the pool, the store, the robots, the viewer."""
 
@@ -224,19 +251,7 @@ def create_app(
     )
     app.state.service = svc
 
-    @app.middleware("http")
-    async def guard(request: Request, call_next):
-        size = request.headers.get("content-length")
-        if size is not None and size.isdigit() and int(size) > MAX_BODY:
-            return JSONResponse({"detail": f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes"}, status_code=413)
-        if svc.token and request.url.path != "/v1/health":
-            if request.headers.get("authorization") != f"Bearer {svc.token}":
-                return JSONResponse(
-                    {"detail": "missing or wrong bearer token: send 'Authorization: Bearer <ARMOPT_TOKEN>'"},
-                    status_code=401,
-                    headers={"WWW-Authenticate": "Bearer"},
-                )
-        return await call_next(request)
+    app.add_middleware(_Guard, service=svc)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError):

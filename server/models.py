@@ -4,6 +4,7 @@ SQPParameters, IKOptions), so the API mirrors them field for field instead of a 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -81,12 +82,17 @@ def _convert(tp):
     return tp
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict:
+    return typing.get_type_hints(cls)  # resolves string annotations: ~0.1 ms a class, so once
+
+
 def to_dataclass(cls: type, model: BaseModel | None):
     """The dataclass ``cls`` from its generated model (``None`` fields keep the library default)."""
     if model is None:
         return cls()
     kwargs = {}
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     for f in dataclasses.fields(cls):
         v = getattr(model, f.name)
         if v is None and f.default is not None and f.default is not dataclasses.MISSING:
