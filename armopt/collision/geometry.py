@@ -68,8 +68,13 @@ class ConvexGeometry:
         return ConvexGeometry(vertices, faces, reduced, margin, center, radius, centers, radii)
 
     def coal_convex(self) -> coal.Convex:
-        """The exact hull as a coal shape (in the local frame)."""
-        return coal_convex(self.vertices, self.faces)
+        """The exact hull as a coal shape (in the local frame), built once per geometry (~0.5 ms
+        for a mesh link) and shared by every checker: distance queries only read it."""
+        shape = self.__dict__.get("_coal")
+        if shape is None:
+            shape = coal_convex(self.vertices, self.faces)
+            object.__setattr__(self, "_coal", shape)
+        return shape
 
 
 def coal_convex(vertices: np.ndarray, faces: np.ndarray) -> coal.Convex:
