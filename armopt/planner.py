@@ -76,7 +76,8 @@ class PlanOptions:
         collision_coeff: collision penalty coefficient [1/m].
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
         max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
-        ik_solutions: distinct IK solutions used as goals for a pose goal.
+        ik_solutions: distinct IK solutions used as goals for a pose goal: the first (LM from the
+            start) at once, the others only once the straight line to it has failed.
         pose_goal: a :class:`PoseGoalMode`: ``"fixed_ik"`` (default; measured on the dev problems,
             99 %+ vs 89 % with ``"constraint"``, whose free last waypoint loses to the collision terms
             in tight cages) or ``"constraint"``.
@@ -306,6 +307,7 @@ def plan(
 
     # Goals: one joint configuration, or IK solutions for a pose.
     pose_term_args = None
+    more_goals = None
     if isinstance(goal, JointGoal):
         q_goal = robot.check_configuration(goal.q, "goal.q")
         if q_goal.ndim != 1:
@@ -321,24 +323,32 @@ def plan(
         robot.frame_id(goal.frame)
         positive_float(goal.position_tolerance, "goal.position_tolerance")
         positive_float(goal.orientation_tolerance, "goal.orientation_tolerance")
-        t_ik = time.perf_counter()
-        ik = solve_ik(
-            robot,
-            T_goal,
-            goal.frame,
-            q0=q_start,
-            scene=checker,
-            n_solutions=opts.ik_solutions,
-            options=IKOptions(max_attempts=60),
-            rng=opts.seed,
-        )
-        times["ik"] = time.perf_counter() - t_ik
+
+        def ik_solutions(n: int):
+            t_ik = time.perf_counter()
+            ik = solve_ik(
+                robot, T_goal, goal.frame, q0=q_start, scene=checker, n_solutions=n, options=IKOptions(max_attempts=60), rng=opts.seed
+            )
+            times["ik"] += time.perf_counter() - t_ik
+            return ik
+
+        # One solution first (LM from the start: usually the nearest); the others only if the
+        # straight line to it fails (most plans never need them).
+        ik = ik_solutions(1)
         if not ik.success:
             why = "every IK solution is in collision" if ik.status.value == "in_collision" else "IK found no solution"
             return finish(
                 PlanStatus.GOAL_UNREACHABLE, f"pose goal unreachable: {why} (best position error {ik.position_error * 1000:.1f} mm)"
             )
-        goals = sorted(ik.solutions, key=lambda q: float(np.sum(np.abs(q - q_start))))
+        goals = [ik.solutions[0]]
+
+        def more_goals() -> list[np.ndarray]:
+            if opts.ik_solutions <= 1:
+                return []
+            distinct = IKOptions().distinct
+            extra = [q for q in ik_solutions(opts.ik_solutions).solutions if np.max(np.abs(q - goals[0])) > distinct]
+            return sorted(extra, key=lambda q: float(np.sum(np.abs(q - q_start))))[: opts.ik_solutions - 1]
+
         if PoseGoalMode(opts.pose_goal) is PoseGoalMode.CONSTRAINT:
             pose_term_args = (goal.frame, T_goal, goal.position_tolerance, goal.orientation_tolerance)
     else:
@@ -346,7 +356,7 @@ def plan(
 
     rng = np.random.default_rng(opts.seed)
     best: tuple[float, np.ndarray, OptResult, PlanStatus] | None = None
-    inits = _initializations(robot, checker, q_start, goals, opts, rng)
+    inits = _initializations(robot, checker, q_start, goals, opts, rng, more_goals)
     T_check = T_goal if isinstance(goal, PoseGoal) else None
 
     def attempt(Q0: np.ndarray, q_goal: np.ndarray):
@@ -438,11 +448,16 @@ def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
     return ", ".join(names[:5])
 
 
-def _initializations(robot, checker, q_start, goals, opts: PlanOptions, rng):
+def _initializations(robot, checker, q_start, goals: list, opts: PlanOptions, rng, more_goals=None):
     """Straight lines to every goal first, then lines through collision-free via points (made
-    lazily: most plans never need them)."""
+    lazily: most plans never need them). ``more_goals()``, if given, supplies further goals (other
+    IK solutions) once the first goal's straight line has been tried; ``goals`` grows by them."""
     T = opts.n_waypoints
-    for g in goals:
+    yield "straight", np.linspace(q_start, goals[0], T), goals[0]
+    extra = more_goals() if more_goals is not None else goals[1:]
+    if more_goals is not None:
+        goals.extend(extra)
+    for g in extra:
         yield "straight", np.linspace(q_start, g, T), g
     span = robot.upper - robot.lower
     made, tries = len(goals), 0

@@ -54,6 +54,22 @@ def test_bench_problem_pose_goal(dev_problem_files):
     assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
 
 
+@pytest.mark.parametrize("name, more", [("table_pick/0006", False), ("table_pick/0010", True)])
+def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_problem_files, monkeypatch, name, more):
+    import armopt.planner as planner
+
+    asked = []
+    real = planner.solve_ik
+    monkeypatch.setattr(planner, "solve_ik", lambda *a, **k: asked.append(k["n_solutions"]) or real(*a, **k))
+    p = armopt.load_problem(next(f for f in dev_problem_files if name in str(f)))
+    g = p.goal_pose
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), checker=checker)
+    _assert_valid(res, p, checker)
+    assert asked == ([1, armopt.PlanOptions().ik_solutions] if more else [1])
+    assert (len(res.diagnostics.attempts) > 1) == more
+
+
 def test_pose_goal_as_a_constraint_term(iiwa):
     p = armopt.load_problem(scene_path("table"))
     g = p.goal_pose
