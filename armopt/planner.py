@@ -60,6 +60,11 @@ class PoseGoalMode(str, Enum):
     CONSTRAINT = "constraint"  # the last waypoint is free; the pose error is an ℓ1 constraint with tolerance
 
 
+#: Contact repairs per initialization: each inserts the configuration where the exact check found a
+#: contact as a waypoint and optimizes again.
+REPAIRS = 3
+
+
 class TimeParameterization(str, Enum):
     SPLINE = "spline"  # C² cubic through the waypoints (validated; falls back to TRAPEZOID if it cuts a corner)
     TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
@@ -74,6 +79,9 @@ class PlanOptions:
         n_waypoints: T, waypoints including start and goal (TrajOpt used 11 for 7-DOF arms).
         d_safe: clearance the optimizer asks for [m]; d_check: pairs closer than this are linearized [m].
         collision_coeff: collision penalty coefficient [1/m].
+        swept_substeps: swept hulls per segment in the optimizer's continuous term (2: measured on
+            630 MotionBenchMaker problems outside the dev set, 99.0 % → 99.8 % success; a hull of a
+            segment's two end poses misses the arc of a rotating link).
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
         max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
         ik_solutions: distinct IK solutions used as goals for a pose goal: the first (LM from the
@@ -94,6 +102,7 @@ class PlanOptions:
     d_safe: float = 0.02
     d_check: float = 0.06
     collision_coeff: float = 20.0
+    swept_substeps: int = 2
     velocity_cost: float = 1.0
     acceleration_cost: float = 0.0
     max_initializations: int = 8
@@ -374,12 +383,13 @@ def plan(
         if time.perf_counter() - t_start > opts.time_limit:
             break
         res, status, check, traj, method = attempt(Q0, q_goal)
-        if status is PlanStatus.COLLISION:
-            # Repair: the hulls of long segments can miss a rotating link's arc; halve the segments.
-            second = attempt(_subdivide(res.Q), q_goal)
-            if second[1] is PlanStatus.SUCCESS or second[2].min_distance > check.min_distance:
-                res, status, check, traj, method = second
-                init_name += "+subdivided"
+        for _ in range(REPAIRS):
+            if status is not PlanStatus.COLLISION or check.segment is None or time.perf_counter() - t_start > opts.time_limit:
+                break
+            # Repair: the swept hull of a segment can miss a rotating link's arc. The exact check
+            # found where: make that configuration a waypoint, so the optimizer sees the contact.
+            res, status, check, traj, method = attempt(_insert_waypoint(res.Q, check.segment, check.fraction), q_goal)
+            init_name += "+repaired"
         diag.attempts.append(Attempt(init_name, res.status.value, res.iterations, status, float(check.min_distance), res.time))
         score = check.min_distance if status is PlanStatus.COLLISION else -np.inf
         if best is None or status is PlanStatus.SUCCESS or score > best[0]:
@@ -412,6 +422,8 @@ def _check_options(o: PlanOptions) -> None:
         raise InvalidInputError(f"options must be armopt.PlanOptions; got {type(o).__name__}")
     if not isinstance(o.n_waypoints, int) or o.n_waypoints < 3:
         raise InvalidInputError(f"n_waypoints must be an integer >= 3; got {o.n_waypoints!r}")
+    if not isinstance(o.swept_substeps, int) or not 1 <= o.swept_substeps <= 16:
+        raise InvalidInputError(f"swept_substeps must be an integer in [1, 16]; got {o.swept_substeps!r}")
     for name in ("d_safe", "collision_coeff", "time_limit"):
         positive_float(getattr(o, name), name)
     if o.d_check < o.d_safe:
@@ -482,7 +494,7 @@ def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_
     terms: list = [JointVelocityCost(layout, opts.velocity_cost)]
     if opts.acceleration_cost > 0:
         terms.append(JointAccelerationCost(layout, opts.acceleration_cost))
-    terms.append(CollisionTerm(layout, checker, opts.d_safe, opts.d_check, opts.collision_coeff))
+    terms.append(CollisionTerm(layout, checker, opts.d_safe, opts.d_check, opts.collision_coeff, substeps=opts.swept_substeps))
     if pose_term_args is None:
         lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound
     else:
@@ -545,8 +557,7 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
     )
 
 
-def _subdivide(Q: np.ndarray) -> np.ndarray:
-    mid = (Q[:-1] + Q[1:]) / 2
-    out = np.empty((2 * len(Q) - 1, Q.shape[1]))
-    out[0::2], out[1::2] = Q, mid
-    return out
+def _insert_waypoint(Q: np.ndarray, segment: int, fraction: float) -> np.ndarray:
+    """Q with the configuration at ``fraction`` of ``segment`` inserted as a waypoint."""
+    q = Q[segment] + fraction * (Q[segment + 1] - Q[segment])
+    return np.insert(Q, segment + 1, q, axis=0)

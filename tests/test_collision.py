@@ -96,6 +96,28 @@ def test_swept_check_catches_what_discrete_waypoints_miss():
     assert 0.3 < check.fraction < 0.5  # the box (half side 0.1) meets the wall at x = -0.11
 
 
+def test_substeps_catch_the_arc_that_the_two_pose_hull_misses(panda):
+    """Joint 1 swings the hand along an arc that bulges ~8 cm past the chord between its end poses;
+    a ball there is missed by the hull of the two poses and caught by the two half-segment hulls."""
+    q0, q1 = panda.named_states["ready"].copy(), panda.named_states["ready"].copy()
+    q0[0], q1[0] = -0.7, 0.7
+    hand = panda.fk((q0 + q1) / 2, "panda_hand")[:3, 3]
+    outward = np.array([hand[0], hand[1], 0.0]) / np.linalg.norm(hand[:2])
+    scene = armopt.Scene()
+    scene.add_sphere("ball", 0.03, position=hand + 0.06 * outward)
+    checker = armopt.CollisionChecker(panda, scene)
+    Q = np.vstack([q0, q1])
+    assert checker.min_distance(q0) > 0.01 and checker.min_distance(q1) > 0.01
+    assert min(checker.min_distance(q0 + u * (q1 - q0)) for u in np.linspace(0, 1, 101)) < 0  # it does collide
+    one = checker.trajectory_distances(Q, 1.0, substeps=1).swept
+    two = checker.trajectory_distances(Q, 1.0, substeps=2).swept
+    assert one.distance.min() > 0.01  # the chord hull is clear of the ball
+    assert two.distance.min() < 0
+    hit = np.argmin(two.distance)
+    assert (two.segment[hit], two.u0[hit], two.u1[hit]) in ((0, 0.0, 0.5), (0, 0.5, 1.0))
+    assert not checker.check_path(Q).collision_free
+
+
 def test_swept_hull_distance_is_conservative_and_close(panda, rng):
     scene = armopt.Scene()
     scene.add_box("block", (0.3, 0.3, 0.3), position=(0.5, 0.0, 0.5))

@@ -102,12 +102,24 @@ def test_impossible_motion_returns_failure_with_a_status():
     assert len(res.diagnostics.attempts) == 3 and "closest approach" in res.message
 
 
-def test_optimizer_budget_too_small_never_reports_success(dev_problem_files):
+def test_optimizer_budget_too_small_never_reports_success(dev_problem_files, monkeypatch):
+    import armopt.planner as planner
+
     p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_thin/0001" in str(f)))
     opts = armopt.PlanOptions(max_initializations=1, sqp=armopt.sco.SQPParameters(max_iterations=1))
+    monkeypatch.setattr(planner, "REPAIRS", 0)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts)
     assert not res.success and res.status is armopt.PlanStatus.COLLISION
     assert res.diagnostics.attempts and res.diagnostics.attempts[0].status is armopt.PlanStatus.COLLISION
+    # Contact repairs (one QP each here) add the colliding configurations as waypoints; whatever
+    # they reach is validated like any plan.
+    monkeypatch.setattr(planner, "REPAIRS", 3)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts)
+    assert "+repaired" in res.diagnostics.attempts[0].init
+    if res.success:
+        _assert_valid(res, p, armopt.CollisionChecker(p.robot, p.scene))
+    else:
+        assert res.status is armopt.PlanStatus.COLLISION
 
 
 def test_start_problems_are_statuses(iiwa):
@@ -159,6 +171,7 @@ def test_trapezoid_timing_follows_the_validated_polyline():
         (dict(goal=armopt.JointGoal([0.0] * 6)), "7 joint values"),
         (dict(goal="home"), "JointGoal or armopt.PoseGoal"),
         (dict(options=armopt.PlanOptions(n_waypoints=2)), "n_waypoints"),
+        (dict(options=armopt.PlanOptions(swept_substeps=0)), "swept_substeps"),
         (dict(options=armopt.PlanOptions(velocity_scaling=1.5)), "velocity_scaling"),
         (dict(options=armopt.PlanOptions(d_check=0.001)), "d_check"),
         (dict(goal=armopt.PoseGoal("nowhere", [0.5, 0, 0.5])), "unknown frame"),

@@ -186,10 +186,10 @@ def test_swept_rows_point_away_from_the_obstacle(dev_problem_files, rng):
         if np.linalg.norm(g) < 1e-9:
             continue
         Qn = Q - (1e-3 * g / np.linalg.norm(g)).reshape(Q.shape)
-        after = checker.trajectory_distances(Qn, 0.5)
-        sel = (after.swept.segment == sw.segment[k]) & (after.swept.link == sw.link[k]) & (after.swept.obstacle == sw.obstacle[k])
+        after = checker.trajectory_distances(Qn, 0.5, substeps=term.substeps).swept
+        sel = (after.segment == sw.segment[k]) & (after.u0 == sw.u0[k]) & (after.link == sw.link[k]) & (after.obstacle == sw.obstacle[k])
         if sel.any():
-            opened.append(after.swept.distance[sel][0] > sw.distance[k])
+            opened.append(after.distance[sel][0] > sw.distance[k])
     assert len(opened) > 5 and np.mean(opened) >= 0.9
 
 

@@ -80,7 +80,9 @@ class SweptContacts:
         distance: (m,) signed distance of the swept hull [m].
         point: (m, 3) witness point on the swept hull [m]; normal: (m, 3) as in :class:`Contacts`.
         point0, point1: (m, 3) the link's support points towards the obstacle at both waypoints.
-        alpha: (m,) share of the gradient that goes to the first waypoint, ‖p1 − p‖ / (‖p1 − p‖ + ‖p0 − p‖).
+        alpha: (m,) share of the gradient that goes to the first pose, ‖p1 − p‖ / (‖p1 − p‖ + ‖p0 − p‖).
+        u0, u1: (m,) where on the segment the hull's two poses are (0 and 1 without substeps; with
+            ``substeps=k``, sub-segment i spans [i/k, (i+1)/k]).
     """
 
     segment: np.ndarray
@@ -92,6 +94,13 @@ class SweptContacts:
     point0: np.ndarray
     point1: np.ndarray
     alpha: np.ndarray
+    u0: np.ndarray | None = None
+    u1: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.u0 is None:  # one hull per segment: its two waypoints
+            object.__setattr__(self, "u0", np.zeros(len(self.distance)))
+            object.__setattr__(self, "u1", np.ones(len(self.distance)))
 
     def __len__(self) -> int:
         return len(self.distance)
@@ -479,17 +488,42 @@ class CollisionChecker:
         contacts = self._discrete(self.robot.link_poses(Q), 0.0)[0]
         return bool(np.any(contacts.distance <= 0.0))
 
-    def trajectory_distances(self, Q: object, max_distance: float | None = None, *, swept: bool = True) -> TrajectoryDistances:
+    def trajectory_distances(
+        self, Q: object, max_distance: float | None = None, *, swept: bool = True, substeps: int = 1
+    ) -> TrajectoryDistances:
         """Discrete distances at every waypoint and swept-hull distances over every segment of Q (T, n).
 
         This is the call the optimizer makes each iteration: one FK for the whole trajectory, a
         vectorized broad phase, and coal only for the pairs within ``max_distance`` [m].
+        ``substeps=k`` sweeps k hulls per segment, between its configurations at u = i/k: the hull of
+        two poses misses the arc a rotating link bulges out by, and halving a segment quarters it.
         """
         Qa = self._configs(Q, single=False)
         md = self.max_distance if max_distance is None else positive_float(max_distance, "max_distance", allow_zero=True)
+        if not isinstance(substeps, int) or substeps < 1:
+            raise InvalidInputError(f"substeps must be a positive integer; got {substeps!r}")
         T = self.robot.link_poses(Qa)
         disc, n1 = self._discrete(T, md)
-        sw, n2 = self._swept(T, md) if swept else (_swept_contacts([]), 0)
+        if not swept:
+            sw, n2 = _swept_contacts([]), 0
+        elif substeps == 1:
+            sw, n2 = self._swept(T, md)
+        else:
+            sw, n2 = self._swept(self.robot.link_poses(substep_configurations(Qa, substeps)), md)
+            seg, sub = np.divmod(sw.segment, substeps)
+            sw = SweptContacts(
+                seg,
+                sw.link,
+                sw.obstacle,
+                sw.distance,
+                sw.point,
+                sw.normal,
+                sw.point0,
+                sw.point1,
+                sw.alpha,
+                sub / substeps,
+                (sub + 1) / substeps,
+            )
         min_wp = np.full(len(Qa), np.inf)
         np.minimum.at(min_wp, disc.waypoint, disc.distance)
         min_seg = np.full(max(len(Qa) - 1, 0), np.inf)
@@ -678,6 +712,13 @@ def _contacts(rows: list[tuple]) -> Contacts:
         return Contacts(zi, zi, zi, np.zeros(0, bool), np.zeros(0), z3, z3, z3)
     t, l, o, s, d, p1, p2, n = zip(*rows)
     return Contacts(np.array(t), np.array(l), np.array(o), np.array(s), np.array(d), np.array(p1), np.array(p2), np.array(n))
+
+
+def substep_configurations(Q: np.ndarray, k: int) -> np.ndarray:
+    """(k (T − 1) + 1, n): every waypoint and k − 1 evenly spaced configurations between each pair."""
+    u = np.arange(k) / k
+    inner = Q[:-1, None, :] + u[None, :, None] * (Q[1:] - Q[:-1])[:, None, :]
+    return np.vstack([inner.reshape(-1, Q.shape[1]), Q[-1:]])
 
 
 def _swept_contacts(rows: list[tuple]) -> SweptContacts:

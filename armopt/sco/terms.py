@@ -15,6 +15,7 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
+from armopt.collision.checker import substep_configurations
 from armopt.ik.solvers import IKOptions, PoseProblem
 from armopt.ik.target import PoseTarget
 
@@ -187,7 +188,7 @@ class PoseGoalTerm:
 class CollisionTerm:
     """max(0, d_safe − sd) for every pair closer than ``d_check``: discrete at every waypoint
     (obstacles and self-collision) and continuous over every segment (swept hulls, obstacles),
-    linearized as sd ≈ sd₀ + nᵀ J_p δq (swept: α to the first waypoint, 1 − α to the second).
+    linearized as sd ≈ sd₀ + nᵀ J_p δq (swept: α to the hull's first pose, 1 − α to its second).
 
     The swept distance comes from each link's rounded reduced hull, which under-reports the true
     hull distance by up to the link's ``reduced_margin``; swept rows therefore ask for
@@ -198,6 +199,10 @@ class CollisionTerm:
         d_safe: required clearance [m]; d_check: pairs farther than this are not linearized [m].
         coeff: penalty coefficient [1/m].
         swept: include the continuous (segment) rows.
+        substeps: swept hulls per segment, between its configurations at u = i / substeps: the hull
+            of a segment's two end poses misses the arc a rotating link bulges out by (measured:
+            fingers 25 mm past it on MotionBenchMaker shelves); two halves quarter that bulge.
+            A hull's gradient goes to both waypoints by where its poses are on the segment.
     """
 
     name = "collision"
@@ -211,9 +216,11 @@ class CollisionTerm:
         coeff: float = 20.0,
         mode: Mode = Mode.CONSTRAINT,
         swept: bool = True,
+        substeps: int = 2,
     ):
         self.layout, self.checker = layout, checker
         self.d_safe, self.d_check, self.coeff, self.mode, self.swept = d_safe, d_check, coeff, mode, swept
+        self.substeps = substeps
         self.chain = checker.robot.chain
         self._link_joint = np.array([c.joint for c in checker.robot.collision_links])
         margins = np.array([c.geometry.reduced_margin for c in checker.robot.collision_links])
@@ -223,7 +230,7 @@ class CollisionTerm:
     def distances(self, Q: np.ndarray):
         key = Q.tobytes()
         if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self.checker.trajectory_distances(Q, self.d_check, swept=self.swept))
+            self._cache = (key, self.checker.trajectory_distances(Q, self.d_check, swept=self.swept, substeps=self.substeps))
         return self._cache[1]
 
     def violations(self, Q: np.ndarray) -> np.ndarray:
@@ -266,8 +273,14 @@ class CollisionTerm:
             g0.append(self.d_safe - d.distance)
         k = len(sw)
         if k:
-            g_a = self._gradients(Tj, sw.segment, sw.link, sw.point0, sw.normal) * sw.alpha[:, None]
-            g_b = self._gradients(Tj, sw.segment + 1, sw.link, sw.point1, sw.normal) * (1 - sw.alpha)[:, None]
+            # The hull's poses are at u0, u1 of segment s: q(u) = (1 − u) q_s + u q_{s+1}.
+            steps = self.substeps
+            Ts = Tj if steps == 1 else self.chain.joint_poses(substep_configurations(Q, steps))
+            e = sw.segment * steps + np.rint(sw.u0 * steps).astype(np.int64)
+            first = self._gradients(Ts, e, sw.link, sw.point0, sw.normal) * sw.alpha[:, None]
+            second = self._gradients(Ts, e + 1, sw.link, sw.point1, sw.normal) * (1 - sw.alpha)[:, None]
+            g_a = first * (1 - sw.u0)[:, None] + second * (1 - sw.u1)[:, None]
+            g_b = first * sw.u0[:, None] + second * sw.u1[:, None]
             r = m + np.repeat(np.arange(k), 2 * n)
             c = np.concatenate(
                 [L.index(sw.segment[:, None], np.arange(n)[None]), L.index(sw.segment[:, None] + 1, np.arange(n)[None])], axis=1
