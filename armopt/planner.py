@@ -60,6 +60,9 @@ class PoseGoalMode(str, Enum):
     CONSTRAINT = "constraint"  # the last waypoint is free; the pose error is an ℓ1 constraint with tolerance
 
 
+#: IK seeds a pose goal may use to find a collision-free solution (in 630 MotionBenchMaker problems
+#: outside the dev set, three goals needed 61–141: their arm sits in a narrow pocket of the scene).
+IK_ATTEMPTS = 250
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
@@ -336,7 +339,14 @@ def plan(
         def ik_solutions(n: int):
             t_ik = time.perf_counter()
             ik = solve_ik(
-                robot, T_goal, goal.frame, q0=q_start, scene=checker, n_solutions=n, options=IKOptions(max_attempts=60), rng=opts.seed
+                robot,
+                T_goal,
+                goal.frame,
+                q0=q_start,
+                scene=checker,
+                n_solutions=n,
+                options=IKOptions(max_attempts=IK_ATTEMPTS),
+                rng=opts.seed,
             )
             times["ik"] += time.perf_counter() - t_ik
             return ik

@@ -7,7 +7,8 @@ start to goal (it crosses obstacles, so many pairs are close: the worst case), a
 around the start, and the planner's own validated result resampled to 30 waypoints along its path
 (what the optimizer evaluates near convergence: close to obstacles, ~2 cm). Printed per scene: median time of
 ``trajectory_distances`` (discrete + swept), of discrete alone, pairs sent to the narrow phase, time
-per pair, and the exact continuous check (``check_path``).
+per pair, the same with two swept hulls per segment (``substeps=2``, what the optimizer evaluates),
+and the exact continuous check (``check_path``).
 """
 
 from __future__ import annotations
@@ -59,9 +60,12 @@ def main() -> None:
             full = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q), args.repeats)
             disc = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q, swept=False), args.repeats)
             exact = _median_time(lambda Q=Q, checker=checker: checker.check_path(Q), max(3, args.repeats // 3))
-            rows[(scene, kind)].append((full, disc, td.pairs_evaluated, exact, len(checker.obstacle_names)))
+            halves = _median_time(lambda Q=Q, checker=checker: checker.trajectory_distances(Q, substeps=2), args.repeats)
+            rows[(scene, kind)].append((full, disc, td.pairs_evaluated, exact, len(checker.obstacle_names), halves))
     print(f"armopt {armopt.__version__}: {args.waypoints}-waypoint Panda trajectories, one core, medians over problems")
-    print(f"{'scene':18} {'trajectory':11} {'disc+swept':>11} {'discrete':>9} {'pairs':>6} {'µs/pair':>8} {'exact path':>11} {'obst':>5}")
+    print(
+        f"{'scene':18} {'trajectory':11} {'disc+swept':>11} {'discrete':>9} {'pairs':>6} {'µs/pair':>8} {'2 hulls':>9} {'exact path':>11} {'obst':>5}"
+    )
     for kind in ("line", "near-start", "planned"):
         allrows = []
         for (scene, k), rs in sorted(rows.items()):
@@ -69,17 +73,19 @@ def main() -> None:
                 continue
             a = np.array(rs)
             allrows.append(a)
-            full, disc, pairs, exact, obs = np.median(a, axis=0)
+            full, disc, pairs, exact, obs, halves = np.median(a, axis=0)
             per_pair = full / max(pairs, 1) * 1e6
             print(
-                f"{scene:18} {kind:11} {full * 1e3:9.2f}ms {disc * 1e3:7.2f}ms {pairs:6.0f} {per_pair:8.1f} {exact * 1e3:9.2f}ms {obs:5.0f}"
+                f"{scene:18} {kind:11} {full * 1e3:9.2f}ms {disc * 1e3:7.2f}ms {pairs:6.0f} {per_pair:8.1f} {halves * 1e3:7.2f}ms "
+                f"{exact * 1e3:9.2f}ms {obs:5.0f}"
             )
         if not allrows:
             continue
         a = np.vstack(allrows)
         print(
             f"{'ALL':18} {kind:11} {np.median(a[:, 0]) * 1e3:9.2f}ms {np.median(a[:, 1]) * 1e3:7.2f}ms {np.median(a[:, 2]):6.0f} "
-            f"{np.median(a[:, 0] / np.maximum(a[:, 2], 1)) * 1e6:8.1f} {np.median(a[:, 3]) * 1e3:9.2f}ms   (max disc+swept {a[:, 0].max() * 1e3:.2f} ms)"
+            f"{np.median(a[:, 0] / np.maximum(a[:, 2], 1)) * 1e6:8.1f} {np.median(a[:, 5]) * 1e3:7.2f}ms {np.median(a[:, 3]) * 1e3:9.2f}ms"
+            f"   (max disc+swept {a[:, 0].max() * 1e3:.2f} ms)"
         )
 
 

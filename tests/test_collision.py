@@ -181,6 +181,7 @@ def test_continuous_check_never_misses_a_collision_found_at_1mm_steps(dev_proble
                 assert not exact.collision_free, f"{problem.id}: continuous check missed a collision"
             if exact.collision_free:
                 assert not dense_hit
+                assert exact.min_distance > 1e-4  # it never calls free a motion where it saw a contact
 
 
 def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):

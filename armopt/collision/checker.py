@@ -19,7 +19,7 @@ per unit of joint motion, so no collision between waypoints can be missed (up to
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import coal
@@ -590,6 +590,7 @@ class CollisionChecker:
         speed_self = joint_speed @ self._self_lever.T  # (S, P)
         covered = np.zeros(S)  # [0, covered) of every piece is known to be free
         probe = np.zeros(S)
+        pending_u, pending = np.full(S, np.inf), {}  # per piece: its earliest look-ahead contact
         active = np.ones(S, dtype=bool)
         min_seen = np.inf
         O = len(self._obstacles)
@@ -617,15 +618,12 @@ class CollisionChecker:
             at_front = u <= covered[idx]
             hit = clear.min(axis=1, initial=np.inf) <= tol
             if np.any(hit & at_front):
-                first = int(np.flatnonzero(hit & at_front)[np.argmin(idx[hit & at_front])])
-                s = int(idx[first])
-                col = int(np.argmin(clear[first]))
-                if col < self._L:
-                    body = (self.link_names[col], self._obstacles[int(np.argmin(d_obs[first, col]))].name)
-                else:
-                    a, b = self._self_pairs[col - self._L]
-                    body = (self.link_names[a], self.link_names[b])
-                return PathCheck(False, s, float(u[first]), float(clear[first, col]), body, min_seen, it)
+                row = int(np.flatnonzero(hit & at_front)[np.argmin(idx[hit & at_front])])
+                return self._contact(int(idx[row]), float(u[row]), clear[row], d_obs[row], min_seen, it)
+            for row in np.flatnonzero(hit).tolist():  # look-ahead contacts: kept until the prefix gets there
+                s = int(idx[row])
+                if u[row] < pending_u[s]:
+                    pending_u[s], pending[s] = u[row], self._contact(s, float(u[row]), clear[row], d_obs[row], min_seen, it)
             # Radius δ each probe clears: per link the larger of the two bounds' solutions.
             A1, B2 = self._motion_coefficients(joint_speed[idx], Tj, C)
             dl = np.maximum(link_clear, 0.0)
@@ -639,12 +637,27 @@ class CollisionChecker:
             reaches = u - radius <= covered[idx]
             cov = np.where(reaches, np.maximum(covered[idx], u + radius), covered[idx])
             covered[idx] = cov
+            # The prefix passed a look-ahead contact without touching first: that contact is the first.
+            reached = idx[np.isfinite(pending_u[idx]) & (covered[idx] >= pending_u[idx])]
+            if len(reached):
+                return replace(pending[int(reached.min())], min_distance=min_seen, iterations=it)
             probe[idx] = np.minimum(np.where(reaches, cov + _LOOK_AHEAD * radius, cov), 1.0)
             active[idx[cov >= 1.0]] = False
             if not active.any():
                 return PathCheck(True, min_distance=min_seen, iterations=it)
         s = int(np.flatnonzero(active)[0])
         return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
+
+    def _contact(self, piece: int, u: float, clear: np.ndarray, d_obs: np.ndarray, min_seen: float, it: int) -> PathCheck:
+        """The verdict for a contact found at parameter u of ``piece`` (clear: (L + P,) clearances of
+        its links and self pairs there; d_obs: (L, O) its link–obstacle distances)."""
+        col = int(np.argmin(clear))
+        if col < self._L:
+            body = (self.link_names[col], self._obstacles[int(np.argmin(d_obs[col]))].name)
+        else:
+            a, b = self._self_pairs[col - self._L]
+            body = (self.link_names[a], self.link_names[b])
+        return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)
 
     def _motion_coefficients(self, joint_speed: np.ndarray, Tj: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lin, quad), each (A, L): while the joints move at most joint_speed (A, n) × δ from the
