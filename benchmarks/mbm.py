@@ -7,8 +7,12 @@ path and of the timed trajectory, joint limits, goal within 1e-3 rad or 5 mm / 0
 here: the script runs ``check_path`` and ``check_trajectory`` again on every successful result and
 counts a plan as a success only if both pass. One core; medians and p95 over problems.
 
-Peer: Tesseract's TrajOpt via ``tesseract-robotics-nanobind`` when it imports (on Debian 12 its
-libraries need GLIBCXX_3.4.31 and it does not; the script says so and runs armopt alone).
+Peer: Tesseract's TrajOpt via ``tesseract-robotics-nanobind`` when it imports. On Debian 12 it does
+not: its libraries need GLIBCXX_3.4.31 (GCC 13's libstdc++; Debian 12 ships GCC 12's, and Debian 13's
+needs glibc 2.38, this system has 2.36). The script says so and runs armopt alone.
+
+Problems armopt was never tuned on: ``benchmarks/mbm_import.py`` writes MotionBenchMaker problems
+11-100 of each scene (630) to ``/tmp/armopt_mbm_holdout``; pass that as ``--problems``.
 """
 
 from __future__ import annotations
