@@ -139,7 +139,7 @@ def _lm(robot, fid, Q, Tt, W, opts: IKOptions, near, gen, max_seeds: int):
         if len(act) <= TAIL_ROWS:
             break  # the rest go to the single-target solver
         Ja, ra, Qa = J[act], r[act], Q[act]
-        H = np.einsum("kij,kil->kjl", Ja, Ja) + lam[act, None, None] * eye
+        H = np.swapaxes(Ja, 1, 2) @ Ja + lam[act, None, None] * eye
         g = np.einsum("kij,ki->kj", Ja, ra)
         dq = -np.linalg.solve(H, g[..., None])[..., 0]
         # Active set, as in the single solver: hold joints that a step would push past their limit.
@@ -147,7 +147,7 @@ def _lm(robot, fid, Q, Tt, W, opts: IKOptions, near, gen, max_seeds: int):
         rows = np.flatnonzero(blocked.any(axis=1))
         if len(rows):
             Jb = Ja[rows] * ~blocked[rows, None, :]
-            Hb = np.einsum("kij,kil->kjl", Jb, Jb) + lam[act[rows], None, None] * eye
+            Hb = np.swapaxes(Jb, 1, 2) @ Jb + lam[act[rows], None, None] * eye
             dq[rows] = -np.linalg.solve(Hb, np.einsum("kij,ki->kj", Jb, ra[rows])[..., None])[..., 0]
             dq[rows] *= ~blocked[rows]
         Qn = np.clip(Qa + dq, robot.lower, robot.upper)
