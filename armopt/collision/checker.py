@@ -581,7 +581,9 @@ class CollisionChecker:
         clears [u − δ, u + δ] where the bound reaches d. Probes are placed ahead of the cleared
         prefix by a fraction of the last radius; when a probe's interval does not reach back to
         the prefix (clearance fell), the next probe is at the prefix's end (the classic step).
-        A contact is reported only from a probe at the prefix's end: the first one on its piece.
+        A contact (clearance ≤ tol) at a probe at the prefix's end is reported at once: the first one
+        on its piece. One at a look-ahead probe is kept, and reported when the prefix reaches it
+        without touching first; so a motion where any probe saw a contact is never called free.
         """
         self._sync_scene()
         chain = self.robot.chain
