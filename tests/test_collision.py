@@ -212,6 +212,30 @@ def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):
     assert np.median(tighter) < 0.9
 
 
+@pytest.mark.parametrize("look_ahead", [0.6, 1.9])
+def test_continuous_check_reports_the_first_contact_with_any_look_ahead(dev_problem_files, rng, monkeypatch, look_ahead):
+    """Far look-ahead probes land past contacts; the check must still report the first contact on
+    the segment (no later than the first dense sample in collision), never one beyond it."""
+    import armopt.collision.checker as checker_module
+
+    monkeypatch.setattr(checker_module, "_LOOK_AHEAD", look_ahead)
+    problem = armopt.load_problem(next(f for f in dev_problem_files if "cage/0003" in str(f)))
+    robot, checker = problem.robot, armopt.CollisionChecker(problem.robot, problem.scene)
+    found = 0
+    for _ in range(12):
+        q0 = problem.start
+        q1 = np.clip(q0 + rng.normal(scale=0.6, size=robot.n), robot.lower, robot.upper)
+        u = np.linspace(0, 1, 401)
+        hits = [k for k, v in enumerate(u) if checker.in_collision(q0 + v * (q1 - q0))]
+        exact = checker.check_path(np.vstack([q0, q1]))
+        if hits:
+            found += 1
+            assert not exact.collision_free and exact.fraction <= u[hits[0]] + 1e-9
+        elif exact.collision_free:
+            assert exact.min_distance > 1e-4
+    assert found >= 3
+
+
 def test_check_path_reports_the_first_collision(panda):
     scene = armopt.Scene()
     scene.add_box("slab", (2.0, 2.0, 0.05), position=(0.0, 0.0, 0.9))
