@@ -319,7 +319,7 @@ def plan(
 
     # Goals: one joint configuration, or IK solutions for a pose.
     pose_term_args = None
-    more_goals = None
+    more_goals = list  # a joint goal has no other solutions
     if isinstance(goal, JointGoal):
         q_goal = robot.check_configuration(goal.q, "goal.q")
         if q_goal.ndim != 1:
@@ -336,7 +336,7 @@ def plan(
         positive_float(goal.position_tolerance, "goal.position_tolerance")
         positive_float(goal.orientation_tolerance, "goal.orientation_tolerance")
 
-        def ik_solutions(n: int):
+        def goal_ik(n: int):
             t_ik = time.perf_counter()
             ik = solve_ik(
                 robot,
@@ -353,7 +353,7 @@ def plan(
 
         # One solution first (LM from the start: usually the nearest); the others only if the
         # straight line to it fails (most plans never need them).
-        ik = ik_solutions(1)
+        ik = goal_ik(1)
         if not ik.success:
             why = "every IK solution is in collision" if ik.status.value == "in_collision" else "IK found no solution"
             return finish(
@@ -365,7 +365,7 @@ def plan(
             if opts.ik_solutions <= 1:
                 return []
             distinct = IKOptions().distinct
-            extra = [q for q in ik_solutions(opts.ik_solutions).solutions if np.max(np.abs(q - goals[0])) > distinct]
+            extra = [q for q in goal_ik(opts.ik_solutions).solutions if np.max(np.abs(q - goals[0])) > distinct]
             return sorted(extra, key=lambda q: float(np.sum(np.abs(q - q_start))))[: opts.ik_solutions - 1]
 
         if PoseGoalMode(opts.pose_goal) is PoseGoalMode.CONSTRAINT:
@@ -470,15 +470,14 @@ def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
     return ", ".join(names[:5])
 
 
-def _initializations(robot, checker, q_start, goals: list, opts: PlanOptions, rng, more_goals=None):
+def _initializations(robot, checker, q_start, goals: list, opts: PlanOptions, rng, more_goals):
     """Straight lines to every goal first, then lines through collision-free via points (made
-    lazily: most plans never need them). ``more_goals()``, if given, supplies further goals (other
-    IK solutions) once the first goal's straight line has been tried; ``goals`` grows by them."""
+    lazily: most plans never need them). ``more_goals()`` supplies further goals (other IK
+    solutions) once the first goal's straight line has been tried; ``goals`` grows by them."""
     T = opts.n_waypoints
     yield "straight", np.linspace(q_start, goals[0], T), goals[0]
-    extra = more_goals() if more_goals is not None else goals[1:]
-    if more_goals is not None:
-        goals.extend(extra)
+    extra = more_goals()
+    goals.extend(extra)
     for g in extra:
         yield "straight", np.linspace(q_start, g, T), g
     span = robot.upper - robot.lower

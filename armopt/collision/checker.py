@@ -502,28 +502,16 @@ class CollisionChecker:
         md = self.max_distance if max_distance is None else positive_float(max_distance, "max_distance", allow_zero=True)
         if not isinstance(substeps, int) or substeps < 1:
             raise InvalidInputError(f"substeps must be a positive integer; got {substeps!r}")
-        T = self.robot.link_poses(Qa)
-        disc, n1 = self._discrete(T, md)
+        k = substeps if swept else 1
+        T_all = self.robot.link_poses(substep_configurations(Qa, k))  # every waypoint is every k-th pose
+        disc, n1 = self._discrete(T_all[::k], md)
         if not swept:
             sw, n2 = _swept_contacts([]), 0
-        elif substeps == 1:
-            sw, n2 = self._swept(T, md)
         else:
-            sw, n2 = self._swept(self.robot.link_poses(substep_configurations(Qa, substeps)), md)
-            seg, sub = np.divmod(sw.segment, substeps)
-            sw = SweptContacts(
-                seg,
-                sw.link,
-                sw.obstacle,
-                sw.distance,
-                sw.point,
-                sw.normal,
-                sw.point0,
-                sw.point1,
-                sw.alpha,
-                sub / substeps,
-                (sub + 1) / substeps,
-            )
+            sw, n2 = self._swept(T_all, md)
+            if k > 1:  # sub-segment h is part h mod k of segment h // k
+                seg, sub = np.divmod(sw.segment, k)
+                sw = replace(sw, segment=seg, u0=sub / k, u1=(sub + 1) / k)
         min_wp = np.full(len(Qa), np.inf)
         np.minimum.at(min_wp, disc.waypoint, disc.distance)
         min_seg = np.full(max(len(Qa) - 1, 0), np.inf)

@@ -255,7 +255,9 @@ class CollisionTerm:
     def convex(self, Q: np.ndarray) -> Rows:
         L, n = self.layout, self.layout.n
         td = self.distances(Q)
-        Tj = self.chain.joint_poses(Q)
+        steps = self.substeps
+        Ts = self.chain.joint_poses(substep_configurations(Q, steps))  # the swept hulls' poses
+        Tj = Ts[::steps]  # the waypoints'
         d, sw = td.discrete, td.swept
         rows, cols, vals, g0 = [], [], [], []
         m = len(d)
@@ -274,8 +276,6 @@ class CollisionTerm:
         k = len(sw)
         if k:
             # The hull's poses are at u0, u1 of segment s: q(u) = (1 − u) q_s + u q_{s+1}.
-            steps = self.substeps
-            Ts = Tj if steps == 1 else self.chain.joint_poses(substep_configurations(Q, steps))
             e = sw.segment * steps + np.rint(sw.u0 * steps).astype(np.int64)
             first = self._gradients(Ts, e, sw.link, sw.point0, sw.normal) * sw.alpha[:, None]
             second = self._gradients(Ts, e + 1, sw.link, sw.point1, sw.normal) * (1 - sw.alpha)[:, None]
