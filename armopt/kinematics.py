@@ -74,6 +74,18 @@ class KinematicChain:
             if jt.parent >= 0:
                 anc[j] |= anc[jt.parent]
         self.ancestors = anc
+        #: The chain as contiguous arrays, for the compiled IK kernels (:mod:`armopt.ik.kernel`).
+        self.kernel_arrays = (
+            np.array([jt.parent for jt in joints], dtype=np.int64),
+            np.ascontiguousarray(self._A),
+            np.ascontiguousarray(self._B),
+            np.ascontiguousarray(self._C),
+            np.ascontiguousarray(self._t),
+            np.ascontiguousarray(self._slide),
+            np.array([jt.axis for jt in joints], dtype=float).reshape(-1, 3),
+            np.array([jt.revolute for jt in joints], dtype=np.bool_),
+            anc,
+        )
 
     def joint_poses(self, Q: np.ndarray) -> np.ndarray:
         """World poses of every joint frame, (k, n, 4, 4), for configurations Q (k, n)."""

@@ -83,23 +83,28 @@ def as_transform(T: object, name: str = "T") -> np.ndarray:
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector ω with exp([ω]×) = R, for a batch (..., 3, 3); |ω| in [0, π]."""
+    """Rotation vector ω with exp([ω]×) = R, for a batch (..., 3, 3); |ω| in [0, π].
+
+    θ = atan2(sin, cos) from the antisymmetric and the trace parts (acos of the trace alone loses
+    half the digits near π: 8e-6 rad at θ = π − 1e-5); within 1e-6 of π the axis comes from the
+    symmetric part, its sign from the antisymmetric one.
+    """
     R = np.asarray(R, dtype=float)
     cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos)
     v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
-    sin = np.sin(theta)
+    sin = 0.5 * np.linalg.norm(v, axis=-1)
+    theta = np.arctan2(sin, cos)
     small = sin < 1e-6
     scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
     w = v * scale[..., None]
     near_pi = small & (cos < 0)
     if np.any(near_pi):
-        # θ ≈ π: axis from the diagonal of R = 2aaᵀ − I.
+        # θ ≈ π: R + Rᵀ = 2 cos I + 2 (1 − cos) aaᵀ; its row of the largest |aᵢ| is ∝ a.
         Rp = R[near_pi]
-        diag = np.clip((np.diagonal(Rp, axis1=-2, axis2=-1) + 1.0) / 2.0, 0.0, None)
-        axis = np.sqrt(diag)
-        i = np.argmax(axis, axis=-1)
+        i = np.argmax(np.diagonal(Rp, axis1=-2, axis2=-1), axis=-1)
         rows = Rp[np.arange(len(i)), i] + Rp[np.arange(len(i)), :, i]
+        rows[np.arange(len(i)), i] -= 2.0 * cos[near_pi]
         axis = rows / np.linalg.norm(rows, axis=-1, keepdims=True)
+        axis *= np.where(np.einsum("ki,ki->k", axis, v[near_pi]) < 0, -1.0, 1.0)[:, None]
         w[near_pi] = axis * theta[near_pi][..., None]
     return w

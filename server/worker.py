@@ -38,7 +38,10 @@ def exit_with_parent(parent_pid: int) -> None:
 
 
 def warm_up() -> bool:
-    """Import everything once, so the first real request does not pay for it."""
+    """Import everything and load the compiled IK kernels once, so the first real request does not pay for it."""
+    from armopt.ik import kernel
+
+    kernel.warm_up()
     return True
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from armopt.errors import InvalidInputError
 from armopt.ik.batch import BatchIKResult, solve_batch
 from armopt.ik.seeds import seed_table
-from armopt.ik.solvers import DEFAULT_ITERATIONS, SOLVERS, IKOptions, Method, PoseProblem
+from armopt.ik.solvers import DEFAULT_ITERATIONS, IKOptions, Method, PoseProblem
 from armopt.ik.target import PoseTarget, left_jacobian_inverse, pose_errors, residual_and_jacobian
 
 #: Stored configurations tried as seeds (nearest first) before random ones.
@@ -148,13 +148,12 @@ def solve_ik(
         checker = scene if isinstance(scene, CollisionChecker) else CollisionChecker(robot, scene)
     problem = PoseProblem(robot, fid, pose, opts)
     problem.max_iterations = opts.max_iterations or DEFAULT_ITERATIONS[meth.value]
-    solver = SOLVERS[meth]
     gen = np.random.default_rng(rng)
     best, solutions, iterations, collided = None, [], 0, 0
     attempts = 0
     for attempts in range(1, opts.max_attempts + 1):
         seed = near[attempts - 1] if attempts <= len(near) else gen.uniform(robot.lower, robot.upper)
-        res = solver(problem, seed)
+        res = problem.solve(meth, seed)
         iterations += res.iterations
         if best is None or res.cost < best.cost:
             best = res

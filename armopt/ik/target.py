@@ -89,10 +89,3 @@ def residual_and_jacobian(T: np.ndarray, J: np.ndarray, T_target: np.ndarray, w:
     Jr = left_jacobian_inverse(er) @ (RtT @ J[..., 3:, :])
     r = np.concatenate([ep, er], axis=-1) * w
     return r, np.concatenate([Jp, Jr], axis=-2) * w[..., :, None]
-
-
-def masked_errors(ep: np.ndarray, er: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Position [m] and orientation [rad] error norms over the components whose weight is > 0."""
-    pos = np.linalg.norm(np.where(w[..., :3] > 0, ep, 0.0), axis=-1)
-    rot = np.linalg.norm(np.where(w[..., 3:] > 0, er, 0.0), axis=-1)
-    return pos, rot
