@@ -116,7 +116,9 @@ class ConvexQP:
         if self.solver != "osqp":
             return self._solve_qpsolvers(l, u)
         if self._solver is None:
-            self._solver = osqp.OSQP()
+            # The built-in linear algebra, named: OSQP() alone probes for its CUDA and MKL modules
+            # with a failing import on every construction (~0.4 ms, 4 % of a plan).
+            self._solver = osqp.OSQP(algebra="builtin")
             self._solver.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
         else:
             self._solver.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
