@@ -14,14 +14,14 @@ import os
 import threading
 import time
 import uuid
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import asynccontextmanager
 from multiprocessing.managers import SyncManager
 from pathlib import Path
 
+import orjson
 from armopt_server import worker
 from armopt_server.models import CheckRequest, IKRequest, PlanRequest, RobotRegistration, TimingRequest
+from armopt_server.pool import ProcessPool, SolveTimeout, WorkerDied
 from armopt_server.registry import RobotRegistry, robot_info
 from armopt_server.store import PlanStore
 from fastapi import FastAPI, HTTPException, Query, Request
@@ -40,9 +40,9 @@ TIMEOUT_MARGIN = 30.0
 
 
 def _json(data: dict) -> Response:
-    """Encode once with json.dumps: the library's to_dict() is already JSON-ready, and FastAPI's
+    """Encode once with orjson: the library's to_dict() is already JSON-ready, and FastAPI's
     jsonable_encoder would walk every float of a trajectory again (measured: several ms a plan)."""
-    return Response(json.dumps(data, allow_nan=False), media_type="application/json")
+    return Response(orjson.dumps(data, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
 
 
 class _Guard:
@@ -83,7 +83,7 @@ class Service:
         self.demo = demo
         self.store: PlanStore | None = None
         self.registry: RobotRegistry | None = None
-        self.pool: ProcessPoolExecutor | None = None
+        self.pool: ProcessPool | None = None
         self.viewer = None
         self.progress = None
         self._manager = None
@@ -94,10 +94,8 @@ class Service:
         self.store = PlanStore(self.data_dir)
         self.registry = RobotRegistry(self.data_dir)
         ctx = multiprocessing.get_context("spawn")
-        self.pool = ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=ctx, initializer=worker.exit_with_parent, initargs=(os.getpid(),)
-        )
-        await asyncio.gather(*(asyncio.get_running_loop().run_in_executor(self.pool, worker.warm_up) for _ in range(self.workers)))
+        self.pool = ProcessPool(self.workers, [(worker.exit_with_parent, (os.getpid(),)), (worker.warm_up, ())])
+        await self.pool.broadcast(worker.warm_up)  # ready once every process has started and warmed up
         if self.viewer_port is not None:
             from armopt_server.viewer import Viewer
 
@@ -119,7 +117,7 @@ class Service:
         if self.progress is not None:
             steps.append(("progress", lambda: self.progress.put(None)))
         if self.pool is not None:
-            steps.append(("pool", self._stop_pool))
+            steps.append(("pool", self.pool.shutdown))
         if self._manager is not None:
             steps.append(("manager", self._manager.shutdown))
         if self.viewer is not None:
@@ -131,14 +129,6 @@ class Service:
                 step()
             except Exception:
                 logger.exception("stopping the %s failed", name)
-
-    def _stop_pool(self) -> None:
-        processes = list(getattr(self.pool, "_processes", {}).values())  # to end solves still running
-        self.pool.shutdown(wait=False, cancel_futures=True)
-        for proc in processes:
-            proc.join(timeout=2.0)
-            if proc.is_alive():
-                proc.terminate()
 
     def _drain_progress(self) -> None:
         while True:
@@ -162,15 +152,17 @@ class Service:
         return self._robots[robot_id]
 
     async def run(self, fn, *args, timeout: float) -> dict:
-        loop = asyncio.get_running_loop()
         try:
-            out = await asyncio.wait_for(loop.run_in_executor(self.pool, fn, *args), timeout)
-        except asyncio.TimeoutError:
+            out = await self.pool.call(fn, *args, timeout=timeout)
+        except SolveTimeout:
             raise HTTPException(
-                504, f"the solve did not finish within {timeout:.0f} s; lower options.time_limit or simplify the request"
+                504,
+                f"the solve did not finish within {timeout:.0f} s (its process was restarted); lower options.time_limit or simplify the request",
             ) from None
-        except BrokenProcessPool:
-            raise HTTPException(503, "a solver process died; the service must be restarted") from None
+        except WorkerDied:
+            raise HTTPException(
+                503, "the solver process died during this request; it has been restarted, so the request can be retried"
+            ) from None
         if "error" in out:
             err = out["error"]
             raise HTTPException(404 if err["kind"] == "not_found" else 422, f"{err['type']}: {err['message']}")

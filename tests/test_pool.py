@@ -1,0 +1,59 @@
+"""The service's solver pool: results, exceptions, time limits and dead processes, with real
+spawned processes (stdlib functions as the work, so nothing depends on this test module)."""
+
+import asyncio
+import math
+import os
+import time
+
+import pytest
+from armopt_server.pool import ProcessPool, SolveTimeout, WorkerDied
+
+
+def _run(coro_fn):
+    async def main():
+        pool = ProcessPool(2)
+        try:
+            return await coro_fn(pool)
+        finally:
+            pool.shutdown()
+
+    return asyncio.run(main())
+
+
+def test_results_exceptions_and_every_process_used():
+    async def body(pool):
+        pids = await pool.broadcast(os.getpid)
+        assert sorted(pids) == sorted(pool.pids) and os.getpid() not in pids
+        assert await pool.call(math.hypot, 3.0, 4.0) == 5.0
+        with pytest.raises(ValueError, match="math domain error"):
+            await pool.call(math.sqrt, -1.0)
+        assert await pool.call(math.hypot, 6.0, 8.0) == 10.0  # the raising process still serves
+
+    _run(body)
+
+
+def test_a_call_over_its_time_limit_is_abandoned_and_its_process_replaced():
+    async def body(pool):
+        before = set(pool.pids)
+        t0 = time.monotonic()
+        with pytest.raises(SolveTimeout):
+            await pool.call(time.sleep, 30.0, timeout=0.5)
+        assert time.monotonic() - t0 < 20.0  # did not wait for the sleep
+        after = set(pool.pids)
+        assert len(after) == 2 and len(after - before) == 1  # one fresh process, the other kept
+        assert sorted(await pool.broadcast(os.getpid)) == sorted(after)
+
+    _run(body)
+
+
+def test_a_process_that_dies_is_replaced():
+    async def body(pool):
+        with pytest.raises(WorkerDied):
+            await pool.call(os._exit, 3)
+        os.kill(pool.pids[0], 9)  # killed from outside while idle
+        await asyncio.sleep(0.5)
+        pids = await pool.broadcast(os.getpid)
+        assert len(set(pids)) == 2 and set(pids) == set(pool.pids)
+
+    _run(body)
