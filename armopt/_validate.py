@@ -21,7 +21,7 @@ def as_float_array(value: object, name: str, shape: Sequence[int | None]) -> np.
         raise InvalidInputError(f"{name} must be numeric with shape {_fmt(shape)}; got {value!r:.80}") from exc
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise InvalidInputError(f"{name} must have shape {_fmt(shape)}; got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidInputError(f"{name} must be finite; it contains NaN or inf")
     return arr
 

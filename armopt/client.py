@@ -16,6 +16,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import orjson
 
 from armopt.errors import ArmoptError
 from armopt.ik import IKResult
@@ -92,7 +93,7 @@ class Client:
                 message = r.text
             cls = {401: AuthenticationError, 404: NotFoundError}.get(r.status_code, BadRequestError if r.status_code < 500 else ServerError)
             raise cls(r.status_code, str(message))
-        return r.json()
+        return orjson.loads(r.content)
 
     # ----------------------------------------------------------------- API
     def health(self) -> dict:

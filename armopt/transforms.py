@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from armopt._validate import as_float_array
@@ -17,11 +19,11 @@ def quat_wxyz_to_matrix(quaternion_wxyz: object, *, name: str = "quaternion_wxyz
     Raises:
         InvalidInputError: not 4 finite numbers, zero, or far from unit norm.
     """
-    q = as_float_array(quaternion_wxyz, name, (4,))
-    norm = np.linalg.norm(q)
+    q = as_float_array(quaternion_wxyz, name, (4,)).tolist()  # (4 scalars: plain floats are faster)
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if not 0.99 <= norm <= 1.01:
-        raise InvalidInputError(f"{name} must be a unit quaternion (w, x, y, z); got norm {norm:.4g} for {q.tolist()}")
-    w, x, y, z = q / norm
+        raise InvalidInputError(f"{name} must be a unit quaternion (w, x, y, z); got norm {norm:.4g} for {q}")
+    w, x, y, z = (c / norm for c in q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

@@ -8,6 +8,8 @@ import threading
 import time
 from pathlib import Path
 
+import orjson
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS plans (
     id TEXT PRIMARY KEY,
@@ -58,7 +60,7 @@ class PlanStore:
             row = self._db.execute("SELECT id, created, robot, request, result FROM plans WHERE id = ?", (plan_id,)).fetchone()
         if row is None:
             return None
-        return {"id": row[0], "created": row[1], "robot": row[2], "request": json.loads(row[3]), **json.loads(row[4])}
+        return {"id": row[0], "created": row[1], "robot": row[2], "request": orjson.loads(row[3]), **orjson.loads(row[4])}
 
     def list(self, limit: int, offset: int) -> tuple[list[dict], int]:
         with self._lock:

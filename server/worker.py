@@ -3,12 +3,12 @@ comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) a
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 import time
 
 import numpy as np
+import orjson
 from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, to_dataclass
 from armopt_server.registry import RobotSpec
 
@@ -91,7 +91,7 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, progress=None)
             progress.put({"plan_id": plan_id, "robot": spec.id, "done": True})
         out = result.to_dict()
         # Encoded here, once: the service stores this string and sends it as the response.
-        text = json.dumps(out, allow_nan=False)
+        text = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY).decode()
         return {
             "success": out["success"],
             "status": out["status"],
