@@ -74,7 +74,7 @@ class KinematicChain:
             if jt.parent >= 0:
                 anc[j] |= anc[jt.parent]
         self.ancestors = anc
-        #: The chain as contiguous arrays, for the compiled IK kernels (:mod:`armopt.ik.kernel`).
+        #: The chain as contiguous arrays, for the compiled IK kernels (:mod:`armopt.kernels`).
         self.kernel_arrays = (
             np.array([jt.parent for jt in joints], dtype=np.int64),
             np.ascontiguousarray(self._A),

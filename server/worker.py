@@ -39,9 +39,9 @@ def exit_with_parent(parent_pid: int) -> None:
 
 def warm_up() -> bool:
     """Import everything and load the compiled IK kernels once, so the first real request does not pay for it."""
-    from armopt.ik import kernel
+    from armopt import kernels
 
-    kernel.warm_up()
+    kernels.warm_up()
     return True
 
 

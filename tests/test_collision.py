@@ -189,15 +189,12 @@ def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):
     hull vertex of any link moves more than lin·|δ| + quad·δ²/2; and it is tighter than the
     configuration-independent lever bound it refines."""
     checker = armopt.CollisionChecker(panda, armopt.Scene())
-    chain = panda.chain
     tighter = []
     for _ in range(20):
         q0 = rng.uniform(panda.lower, panda.upper)
         dq = np.clip(q0 + rng.normal(scale=0.8, size=panda.n), panda.lower, panda.upper) - q0
         qp = q0 + rng.uniform() * dq
-        Tj = chain.joint_poses(qp[None])
-        C = checker._centers(chain.frame_poses(qp[None], checker._link_frames, Tj))
-        lin, quad = (x[0] for x in checker._motion_coefficients(np.abs(dq)[None], Tj, C))
+        _, _, _, lin, quad = (x[0] for x in checker._probe(qp[None], np.abs(dq)[None]))  # what the check uses
         offsets = np.linspace(-1.0, 1.0, 401)
         poses = panda.link_poses(qp + offsets[:, None] * dq)
         for l, V in enumerate(checker._link_vertices):
@@ -322,3 +319,30 @@ def test_all_dev_problems_load_with_collision_free_starts_and_goals(dev_problem_
             assert problem.robot.within_limits(q)
             assert not checker.in_collision(q), f"{problem.id}: start/goal in collision"
             assert checker.min_distance(q) > 0
+
+
+def test_compiled_probe_geometry_equals_the_numpy_reference(panda, rng):
+    """The continuous check's compiled per-probe pass (link poses, sphere bounds to every obstacle
+    shape and between self pairs, motion coefficients) equals the numpy methods it replaces."""
+    import trimesh
+
+    scene = armopt.Scene()
+    scene.add_box("box", (0.3, 0.2, 0.4), (0.5, 0.1, 0.3), (0.9, 0.1, 0.3, 0.3))
+    scene.add_sphere("sphere", 0.1, (0.2, -0.5, 0.6))
+    scene.add_cylinder("cylinder", 0.05, 0.5, (-0.4, 0.2, 0.4), (0.8, 0.6, 0.0, 0.0))
+    scene.add_capsule("capsule", 0.07, 0.3, (0.1, 0.5, 0.9), (0.6, 0.0, 0.8, 0.0))
+    scene.add_mesh("mesh", trimesh.creation.icosphere(radius=0.15), (0.4, 0.4, 0.2))
+    checker = armopt.CollisionChecker(panda, scene)
+    chain = panda.chain
+    Q = panda.random_configurations(6, rng)
+    speed = np.abs(rng.normal(size=Q.shape))
+    T, d_obs, d_self, lin, quad = checker._probe(Q, speed)
+    Tj = chain.joint_poses(Q)
+    T_ref = chain.frame_poses(Q, checker._link_frames, Tj)
+    C = checker._centers(T_ref)
+    np.testing.assert_allclose(T, T_ref, atol=1e-12)
+    np.testing.assert_allclose(d_obs, checker._obstacle_bounds(C), atol=1e-12)
+    np.testing.assert_allclose(d_self, checker._self_bounds(C), atol=1e-12)
+    lin_ref, quad_ref = checker._motion_coefficients(speed, Tj, C)
+    np.testing.assert_allclose(lin, lin_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(quad, quad_ref, rtol=1e-12, atol=1e-12)

@@ -218,14 +218,14 @@ def test_compiled_residual_on_continuous_prismatic_chain_and_near_pi(rng):
 def test_so3_log_is_exact_near_pi(rng):
     """acos of the trace alone loses half the digits near π (8e-6 rad at π − 1e-5); both logs agree
     with pinocchio's to 1e-12 there, compiled and numpy, and give exp(log R) = R."""
-    from armopt.ik import kernel
+    from armopt import kernels
     from armopt.transforms import so3_log
 
     out = np.empty(3)
     for u in np.r_[rng.uniform(2, 12, 30), 16.0]:
         axis = rng.normal(size=3)
         R = pin.exp3(axis / np.linalg.norm(axis) * (np.pi - 10.0**-u))
-        kernel._log3(R, out)
+        kernels._log3(R, out)
         np.testing.assert_allclose(so3_log(R), out, atol=1e-12)
         np.testing.assert_allclose(pin.exp3(out), R, atol=1e-12)
         if u < 9:  # (nearer π, ω and −ω are both logs to within rounding)

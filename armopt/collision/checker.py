@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import coal
 import numpy as np
 
+from armopt import kernels
 from armopt._validate import positive_float
 from armopt.collision.geometry import REDUCED_HULL_VERTICES, SLAB_SPHERES, coal_convex
 from armopt.errors import InvalidInputError
@@ -221,6 +222,21 @@ class CollisionChecker:
             self._self_collision_pairs() if self_collision else (np.zeros((0, 2), np.int64), np.zeros((0, robot.n)))
         )
         self._self_fn = [coal.ComputeDistance(self._link_shapes[a], self._link_shapes[b]) for a, b in self._self_pairs.tolist()]
+        # The same data as contiguous arrays for the compiled probe geometry (armopt.kernels.probe_bounds).
+        self._kernel_links = (
+            chain.kernel_arrays,
+            np.ascontiguousarray(chain.frame_joint[self._link_frames], dtype=np.int64),
+            np.ascontiguousarray(chain.frame_placement[self._link_frames]),
+            np.ascontiguousarray(self._sph_c),
+            np.ascontiguousarray(self._sph_r),
+        )
+        self._kernel_motion = (
+            np.ascontiguousarray(self._self_pairs, dtype=np.int64),
+            np.ascontiguousarray(self._revolute),
+            np.ascontiguousarray(self._link_ancestors),
+            np.ascontiguousarray(self._motion_lever),
+            np.ascontiguousarray(self._strict_ancestors),
+        )
         self._scene_version = -1
         self._sync_scene()
 
@@ -263,6 +279,7 @@ class CollisionChecker:
         Rt = np.einsum("oji,oj->oi", self._ob_R, self._ob_t)
         self._ob_b = [Rt[:, i] for i in range(3)]
         self._ob_groups = [(c, np.flatnonzero(self._ob_code == c)) for c in range(5) if np.any(self._ob_code == c)]
+        self._kernel_obstacles = tuple(np.ascontiguousarray(x) for x in (self._ob_R, self._ob_t, self._ob_code, params))
         self._scene_version = self.scene.version
 
     def _motion_levers(self) -> np.ndarray:
@@ -574,7 +591,6 @@ class CollisionChecker:
         without touching first; so a motion where any probe saw a contact is never called free.
         """
         self._sync_scene()
-        chain = self.robot.chain
         S = len(joint_speed)
         speed_obs = joint_speed @ self._motion_lever.T  # (S, L): bound on link point speed per unit u
         speed_self = joint_speed @ self._self_lever.T  # (S, P)
@@ -587,15 +603,10 @@ class CollisionChecker:
         for it in range(1, max_iterations + 1):
             idx = np.flatnonzero(active)
             u = probe[idx]
-            Qs = configs(idx, u)
-            Tj = chain.joint_poses(Qs)
-            T = chain.frame_poses(Qs, self._link_frames, Tj)
-            C = self._centers(T)
-            d_obs = self._obstacle_bounds(C)  # (A, L, O) lower bounds, refined below where small
+            T, d_obs, d_self, A1, B2 = self._probe(configs(idx, u), joint_speed[idx])
             for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= 0.05))):
                 tf = coal.Transform3s(T[a, l, :3, :3], T[a, l, :3, 3])
                 d_obs[a, l, o] = self._call(self._ob_fn[l][o], tf, self._ob_tf[o])[0]
-            d_self = self._self_bounds(C) if len(self._self_pairs) else np.zeros((len(idx), 0))
             for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= 0.05))):
                 i, j = self._self_pairs[p].tolist()
                 tfa = coal.Transform3s(T[a, i, :3, :3], T[a, i, :3, 3])
@@ -615,7 +626,6 @@ class CollisionChecker:
                 if u[row] < pending_u[s]:
                     pending_u[s], pending[s] = u[row], self._contact(s, float(u[row]), clear[row], d_obs[row], min_seen, it)
             # Radius δ each probe clears: per link the larger of the two bounds' solutions.
-            A1, B2 = self._motion_coefficients(joint_speed[idx], Tj, C)
             dl = np.maximum(link_clear, 0.0)
             with np.errstate(divide="ignore", invalid="ignore"):
                 r_lever = np.where(speed_obs[idx] > 0, dl / speed_obs[idx], np.inf)
@@ -637,6 +647,29 @@ class CollisionChecker:
                 return PathCheck(True, min_distance=min_seen, iterations=it)
         s = int(np.flatnonzero(active)[0])
         return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
+
+    def _probe(self, Q: np.ndarray, joint_speed: np.ndarray):
+        """Link poses T (A, L, 4, 4), sphere lower bounds of the obstacle (A, L, O) and self-pair
+        (A, P) distances, and the motion coefficients (A, L) of :meth:`_motion_coefficients`, at
+        configurations Q (A, n) — one compiled pass (the numpy methods are its tested reference)."""
+        A = len(Q)
+        T = np.empty((A, self._L, 4, 4))
+        d_obs = np.empty((A, self._L, len(self._obstacles)))
+        d_self = np.empty((A, len(self._self_pairs)))
+        lin, quad = np.empty((A, self._L)), np.empty((A, self._L))
+        kernels.probe_bounds(
+            np.ascontiguousarray(Q, dtype=float),
+            np.ascontiguousarray(joint_speed, dtype=float),
+            *self._kernel_links,
+            *self._kernel_obstacles,
+            *self._kernel_motion,
+            T,
+            d_obs,
+            d_self,
+            lin,
+            quad,
+        )
+        return T, d_obs, d_self, lin, quad
 
     def _contact(self, piece: int, u: float, clear: np.ndarray, d_obs: np.ndarray, min_seen: float, it: int) -> PathCheck:
         """The verdict for a contact found at parameter u of ``piece`` (clear: (L + P,) clearances of

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from armopt import kernels
 from armopt._validate import as_float_array
 from armopt.errors import InvalidInputError
-from armopt.ik import kernel
 from armopt.ik.seeds import seed_table
 from armopt.ik.solvers import IKOptions
 
@@ -58,7 +58,7 @@ def solve_batch(
 ) -> BatchIKResult:
     """Solve IK for every target in ``targets`` (k, 4, 4) at ``frame``.
 
-    Every target runs the single-target LM (:mod:`armopt.ik.kernel`) from its seeds in turn: first
+    Every target runs the single-target LM (:mod:`armopt.kernels`) from its seeds in turn: first
     the stored configuration nearest its pose (or ``seeds``); a target that seed does not solve
     then gets the next-nearest stored ones, then random ones, up to ``max_seeds`` seeds in all.
 
@@ -125,7 +125,7 @@ class _Runner:
         m, o = len(rows), self.opts
         Q, conv, cost = np.empty((m, self.n)), np.empty(m, dtype=np.bool_), np.empty(m)
         pe, oe, its = np.empty(m), np.empty(m), np.empty(m, dtype=np.int64)
-        kernel.lm_batch(
+        kernels.lm_batch(
             np.ascontiguousarray(seeds, dtype=float),
             seeds.shape[1],
             self.chain,

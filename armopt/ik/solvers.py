@@ -3,7 +3,7 @@
 Each solver runs from one seed and reports whether it converged; :func:`armopt.solve_ik` adds
 restarts, distinct solutions and collision rejection around them. Joint limits hold at every
 iterate: each step is projected onto the limit box. The loops themselves are compiled
-(:mod:`armopt.ik.kernel`); this module holds their options and the per-target problem.
+(:mod:`armopt.kernels`); this module holds their options and the per-target problem.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from enum import Enum
 
 import numpy as np
 
-from armopt.ik import kernel
+from armopt import kernels
 from armopt.ik.target import PoseTarget
 
 
@@ -88,13 +88,13 @@ class PoseProblem:
         """(r (6,), J (6, n) or None, position error (3,), orientation error (3,)) at q."""
         r, J, ep, er = np.empty(6), np.empty((6, self.n)), np.empty(3), np.empty(3)
         q = np.ascontiguousarray(q, dtype=float)
-        kernel.evaluate(q, self.chain, self.fj, self.Fp, self.RtT, self.pt, self.w, jacobian, self._R, self._p, r, J, ep, er)
+        kernels.evaluate(q, self.chain, self.fj, self.Fp, self.RtT, self.pt, self.w, jacobian, self._R, self._p, r, J, ep, er)
         return r, (J if jacobian else None), ep, er
 
     def solve(self, method: Method, q0: np.ndarray, trace: np.ndarray | None = None) -> SeedResult:
         """Run ``method`` from ``q0``; ``trace`` (length > max_iterations) gets every evaluation's rᵀr."""
         o = self.options
-        q, ok, cost, pe, oe, it = kernel.solve_seed(
+        q, ok, cost, pe, oe, it = kernels.solve_seed(
             _CODES[method],
             np.ascontiguousarray(q0, dtype=float),
             self.chain,
@@ -115,4 +115,4 @@ class PoseProblem:
         return SeedResult(q, bool(ok), float(cost), float(pe), float(oe), int(it))
 
 
-_CODES = {Method.LM: kernel.LM, Method.GAUSS_NEWTON: kernel.GAUSS_NEWTON, Method.GRADIENT: kernel.GRADIENT}
+_CODES = {Method.LM: kernels.LM, Method.GAUSS_NEWTON: kernels.GAUSS_NEWTON, Method.GRADIENT: kernels.GRADIENT}

@@ -1,14 +1,18 @@
-"""The IK solvers' inner loops, compiled with numba: forward kinematics and the frame Jacobian of one
-serial chain, the pose residual and its Jacobian, and Levenberg–Marquardt, Gauss–Newton and
-gradient descent from one seed (plus LM over a whole batch of targets).
+"""armopt's compiled inner loops (numba): forward kinematics of one serial chain, the IK solvers,
+and the collision checker's per-probe geometry.
 
-An IK iteration is a few hundred flops on 7×7 matrices; in Python each numpy or pinocchio call
-costs more than the arithmetic (a single LM solve was ~0.3 ms, of which < 5 % was arithmetic).
-Compiled, a whole solve takes microseconds, single or batched.
+An IK iteration or a continuous-check probe is a few hundred flops on 3×3 and 7×7 matrices; in
+Python each numpy call costs more than its arithmetic (a single LM solve was ~0.3 ms, < 5 % of it
+arithmetic). Compiled, a whole IK solve takes microseconds.
 
-The chain arrays are :attr:`armopt.kinematics.KinematicChain.kernel_arrays`; the residual is the
-one of :mod:`armopt.ik.target` (tested equal). Compiled code is cached on disk by numba
-(``cache=True``), so only the first import on a machine pays the compilation (a few seconds).
+All kernels live in this one module on purpose: numba's on-disk cache (``cache=True``) is keyed
+by the source file of the function compiled, so a kernel calling into another file could keep
+stale machine code after that file changed. Only the first import on a machine pays the
+compilation (~15 s); :func:`warm_up` triggers it.
+
+``chain`` arguments are :attr:`armopt.kinematics.KinematicChain.kernel_arrays`; the arithmetic is
+that of :meth:`armopt.kinematics.KinematicChain.joint_poses`, :mod:`armopt.ik.target` and
+:class:`armopt.collision.CollisionChecker` (tested equal).
 """
 
 from __future__ import annotations
@@ -20,18 +24,15 @@ from numba import njit
 
 _JIT = dict(cache=True, nogil=True)
 
-#: Method codes of :func:`solve_seed` (the order of :class:`armopt.ik.Method`).
-LM, GAUSS_NEWTON, GRADIENT = 0, 1, 2
 
-
+# ----------------------------------------------------------------------------- kinematics
 @njit(**_JIT)
-def _frame(q, chain, fj, Fp, R, p, Rf, pf):
-    """Joint frames R (n, 3, 3), p (n, 3) and the frame's pose Rf, pf at q."""
+def joint_frames(q, chain, R, p):
+    """World rotation R (n, 3, 3) and origin p (n, 3) of every joint frame at q (n,)."""
     parent, A, B, C, t, slide = chain[0], chain[1], chain[2], chain[3], chain[4], chain[5]
-    n = q.shape[0]
     L = np.empty((3, 3))
     lt = np.empty(3)
-    for j in range(n):
+    for j in range(q.shape[0]):
         s, c1 = math.sin(q[j]), 1.0 - math.cos(q[j])
         for a in range(3):
             lt[a] = t[j, a] + q[j] * slide[j, a]
@@ -50,20 +51,30 @@ def _frame(q, chain, fj, Fp, R, p, Rf, pf):
                     for c in range(3):
                         acc += R[pj, a, c] * L[c, b]
                     R[j, a, b] = acc
+
+
+@njit(**_JIT)
+def frame_pose(R, p, fj, Fp, Rf, pf):
+    """Pose Rf (3, 3), pf (3,) of a frame with placement Fp (4, 4) on joint fj (−1: the world)."""
     if fj < 0:
         for a in range(3):
             pf[a] = Fp[a, 3]
             for b in range(3):
                 Rf[a, b] = Fp[a, b]
-    else:
-        for a in range(3):
-            pf[a] = p[fj, a]
-            for b in range(3):
-                pf[a] += R[fj, a, b] * Fp[b, 3]
-                acc = 0.0
-                for c in range(3):
-                    acc += R[fj, a, c] * Fp[c, b]
-                Rf[a, b] = acc
+        return
+    for a in range(3):
+        pf[a] = p[fj, a]
+        for b in range(3):
+            pf[a] += R[fj, a, b] * Fp[b, 3]
+            acc = 0.0
+            for c in range(3):
+                acc += R[fj, a, c] * Fp[c, b]
+            Rf[a, b] = acc
+
+
+# ----------------------------------------------------------------------------- IK
+#: Method codes of :func:`solve_seed` (the order of :class:`armopt.ik.Method`).
+LM, GAUSS_NEWTON, GRADIENT = 0, 1, 2
 
 
 @njit(**_JIT)
@@ -105,7 +116,8 @@ def evaluate(q, chain, fj, Fp, RtT, pt, w, jacobian, R, p, r, J, ep, er):
     n = q.shape[0]
     Rf = np.empty((3, 3))
     pf = np.empty(3)
-    _frame(q, chain, fj, Fp, R, p, Rf, pf)
+    joint_frames(q, chain, R, p)
+    frame_pose(R, p, fj, Fp, Rf, pf)
     E = np.empty((3, 3))
     for a in range(3):
         acc = 0.0
@@ -394,6 +406,134 @@ def lm_batch(seeds, n_seeds, chain, fj, Fp, targets, W, lower, upper, tol_p, tol
             if ok:
                 conv[i] = True
                 break
+
+
+# ----------------------------------------------------------------------------- collision
+
+
+@njit(**_JIT)
+def _obstacle_sd(x, y, z, code, prm):
+    """Signed distance of a point at local coordinates (x, y, z) to one obstacle (exact for
+    primitives; a mesh's bounding sphere: a lower bound), as ``CollisionChecker._obstacle_sd``."""
+    if code == 0:  # box
+        qx, qy, qz = abs(x) - prm[0], abs(y) - prm[1], abs(z) - prm[2]
+        ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+        return math.sqrt(ox * ox + oy * oy + oz * oz) + min(max(qx, qy, qz), 0.0)
+    if code == 1:  # sphere
+        return math.sqrt(x * x + y * y + z * z) - prm[0]
+    if code == 2:  # cylinder
+        dr = math.sqrt(x * x + y * y) - prm[0]
+        dz = abs(z) - prm[1]
+        a, b = max(dr, 0.0), max(dz, 0.0)
+        return math.sqrt(a * a + b * b) + min(max(dr, dz), 0.0)
+    if code == 3:  # capsule
+        zz = z - min(max(z, -prm[1]), prm[1])
+        return math.sqrt(x * x + y * y + zz * zz) - prm[0]
+    dx, dy, dz2 = x - prm[0], y - prm[1], z - prm[2]
+    return math.sqrt(dx * dx + dy * dy + dz2 * dz2) - prm[3]
+
+
+@njit(**_JIT)
+def probe_bounds(
+    Q,
+    speed,
+    chain,
+    link_fj,
+    link_Fp,
+    sph_c,
+    sph_r,
+    ob_R,
+    ob_t,
+    ob_code,
+    ob_prm,
+    pairs,
+    revolute,
+    link_anc,
+    lever,
+    strict_anc,
+    T,
+    d_obs,
+    d_self,
+    lin,
+    quad,
+):
+    """The geometry of one conservative-advancement step at configurations Q (A, n):
+
+    * T (A, L, 4, 4): link frame poses;
+    * d_obs (A, L, O): lower bounds of link–obstacle distances from the links' bounding spheres;
+    * d_self (A, P): the same for the self-collision ``pairs`` (P, 2);
+    * lin, quad (A, L): while the joints move at most speed (A, n) × δ from Q, no point of link l
+      moves more than lin δ + quad δ² / 2 (see ``CollisionChecker._motion_coefficients``).
+    """
+    A, n = Q.shape
+    L, S = sph_r.shape
+    O = ob_code.shape[0]
+    axis = chain[6]
+    R = np.empty((n, 3, 3))
+    p = np.empty((n, 3))
+    Rf = np.empty((3, 3))
+    pf = np.empty(3)
+    C = np.empty((L, S, 3))
+    aw = np.empty((n, 3))
+    for a in range(A):
+        joint_frames(Q[a], chain, R, p)
+        for j in range(n):
+            for c in range(3):
+                aw[j, c] = R[j, c, 0] * axis[j, 0] + R[j, c, 1] * axis[j, 1] + R[j, c, 2] * axis[j, 2]
+        for l in range(L):
+            frame_pose(R, p, link_fj[l], link_Fp[l], Rf, pf)
+            for r in range(3):
+                for c in range(3):
+                    T[a, l, r, c] = Rf[r, c]
+                T[a, l, r, 3] = pf[r]
+                T[a, l, 3, r] = 0.0
+            T[a, l, 3, 3] = 1.0
+            for s in range(S):
+                for r in range(3):
+                    C[l, s, r] = pf[r] + Rf[r, 0] * sph_c[l, s, 0] + Rf[r, 1] * sph_c[l, s, 1] + Rf[r, 2] * sph_c[l, s, 2]
+            for o in range(O):
+                best = np.inf
+                for s in range(S):
+                    d0, d1, d2 = C[l, s, 0] - ob_t[o, 0], C[l, s, 1] - ob_t[o, 1], C[l, s, 2] - ob_t[o, 2]
+                    x = ob_R[o, 0, 0] * d0 + ob_R[o, 1, 0] * d1 + ob_R[o, 2, 0] * d2
+                    y = ob_R[o, 0, 1] * d0 + ob_R[o, 1, 1] * d1 + ob_R[o, 2, 1] * d2
+                    z = ob_R[o, 0, 2] * d0 + ob_R[o, 1, 2] * d1 + ob_R[o, 2, 2] * d2
+                    best = min(best, _obstacle_sd(x, y, z, ob_code[o], ob_prm[o]) - sph_r[l, s])
+                d_obs[a, l, o] = best
+            # Motion bound: Σⱼ sⱼ Rⱼ with Rⱼ the spheres' largest distance from joint j's axis
+            # (1 for a prismatic joint), and its growth Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ.
+            acc_lin = 0.0
+            acc_quad = 0.0
+            for j in range(n):
+                if link_anc[l, j] == 0.0:
+                    continue
+                if revolute[j]:
+                    Rj = 0.0
+                    for s in range(S):
+                        r0, r1, r2 = C[l, s, 0] - p[j, 0], C[l, s, 1] - p[j, 1], C[l, s, 2] - p[j, 2]
+                        along = r0 * aw[j, 0] + r1 * aw[j, 1] + r2 * aw[j, 2]
+                        Rj = max(Rj, math.sqrt(max(r0 * r0 + r1 * r1 + r2 * r2 - along * along, 0.0)) + sph_r[l, s])
+                    after = 0.0
+                    for i in range(n):
+                        if strict_anc[i, j] != 0.0:
+                            after += speed[a, i] * lever[l, i]
+                    acc_quad += speed[a, j] * after
+                else:
+                    Rj = 1.0
+                acc_lin += speed[a, j] * Rj * link_anc[l, j]
+            lin[a, l] = acc_lin
+            quad[a, l] = acc_quad
+        # Self pairs need both links' spheres: after every link of this configuration.
+        for k in range(pairs.shape[0]):
+            la, lb = pairs[k, 0], pairs[k, 1]
+            best = np.inf
+            for s in range(S):
+                for t in range(S):
+                    e0 = C[la, s, 0] - C[lb, t, 0]
+                    e1 = C[la, s, 1] - C[lb, t, 1]
+                    e2 = C[la, s, 2] - C[lb, t, 2]
+                    best = min(best, math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - sph_r[la, s] - sph_r[lb, t])
+            d_self[a, k] = best
 
 
 def warm_up() -> None:
