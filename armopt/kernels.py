@@ -537,8 +537,8 @@ def probe_bounds(
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) every kernel for the argument types IK uses, on a
-    one-joint chain, so that the first real solve does not pay for it (the service calls this in
+    """Compile (or load from numba's cache) every kernel for the argument types armopt passes, on
+    a one-joint chain, so that the first real solve does not pay for it (the service calls this in
     each worker at start)."""
     eye = np.eye(3)[None]
     chain = (
@@ -567,3 +567,10 @@ def warm_up() -> None:
         np.empty(1, dtype=np.int64),
     )
     lm_batch(np.zeros((1, 1, 1)), 1, chain, 0, Fp, np.eye(4)[None], w[None], lo, hi, 1e-4, 1e-3, 1e-3, 2, Q, conv, cost, pe, oe, its)
+    one = np.ones((1, 1))
+    probe_bounds(
+        *(np.zeros((1, 1)), one, chain, np.zeros(1, dtype=np.int64), np.eye(4)[None], np.zeros((1, 1, 3)), one),
+        *(np.eye(3)[None], np.zeros((1, 3)), np.zeros(1, dtype=np.int64), np.ones((1, 4))),
+        *(np.zeros((0, 2), dtype=np.int64), np.array([True]), one, one, np.zeros((1, 1))),
+        *(np.empty((1, 1, 4, 4)), np.empty((1, 1, 1)), np.empty((1, 0)), np.empty((1, 1)), np.empty((1, 1))),
+    )
