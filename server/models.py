@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 import armopt
 from armopt.ik import IKOptions
+from armopt.timing.spline import DEFAULT_SUBDIVISIONS
 
 #: Largest arrays a request may carry.
 MAX_JOINTS = 64
@@ -171,6 +172,7 @@ class TimingRequest(BaseModel):
     vmax: Vector | FiniteFloat | None = None
     amax: Vector | FiniteFloat | None = None
     method: typing.Literal["spline", "trapezoid"] = "spline"
+    subdivisions: int = Field(DEFAULT_SUBDIVISIONS, ge=1, le=16, description="spline pieces per segment")
     velocity_scaling: FiniteFloat = Field(1.0, gt=0, le=1)
     acceleration_scaling: FiniteFloat = Field(1.0, gt=0, le=1)
     sample_period: FiniteFloat | None = Field(None, gt=0)

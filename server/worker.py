@@ -143,7 +143,7 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
             vmax, amax = req.vmax, req.amax
         vmax = np.asarray(vmax, dtype=float) * req.velocity_scaling
         amax = np.asarray(amax, dtype=float) * req.acceleration_scaling
-        traj = cubic_spline(W, vmax, amax) if req.method == "spline" else point_to_point(W, vmax, amax)
+        traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions) if req.method == "spline" else point_to_point(W, vmax, amax)
         traj.joint_names = names
         out = {
             "method": req.method,

@@ -138,7 +138,9 @@ def test_ik_timing_and_check_round_trips(server):
         W = np.linspace(iiwa.named_states["ready"], q, 5)
         traj = client.time_parameterize(W, robot="iiwa14")
         assert traj.duration > 0 and traj.max_violation(iiwa.velocity_limits, iiwa.acceleration_limits) <= 1e-9
-        np.testing.assert_allclose(traj.sample(traj.breaks)[0], W, atol=1e-9)
+        np.testing.assert_allclose(traj.sample(traj.breaks[::3])[0], W, atol=1e-9)  # 3 pieces per segment
+        one = client.time_parameterize(W, robot="iiwa14", subdivisions=1)
+        np.testing.assert_allclose(one.sample(one.breaks)[0], W, atol=1e-9)
         free = client.check("iiwa14", q=iiwa.named_states["ready"])
         assert free["in_collision"] is False and free["min_distance"] > 0
         box = [{"name": "block", "shape": "box", "size": [0.3, 0.3, 0.3], "position": iiwa.fk(q)[:3, 3].tolist()}]

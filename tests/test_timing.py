@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
+from scipy.interpolate import CubicSpline
 
 import armopt
 from armopt.timing import Sync, TimedTrajectory, cubic_spline, point_to_point, trapezoidal
+from armopt.timing.spline import DEFAULT_SUBDIVISIONS
 
 DEG = np.pi / 180
 
@@ -100,7 +102,8 @@ def test_cubic_spline_interpolates_is_c2_and_stays_within_limits(rng):
     for W in _spline_paths(rng):
         s = cubic_spline(W, v, a)
         q_knots, qd_knots, _ = s.sample(s.breaks)
-        np.testing.assert_allclose(q_knots, W, atol=1e-12)
+        np.testing.assert_allclose(q_knots[::DEFAULT_SUBDIVISIONS], W, atol=1e-12)  # the waypoints are every s-th knot
+        assert len(s.breaks) == DEFAULT_SUBDIVISIONS * (len(W) - 1) + 1
         np.testing.assert_allclose(qd_knots[[0, -1]], 0, atol=1e-12)
         # C²: left and right limits of q, q̇, q̈ agree at every interior knot.
         c, h = s.coefficients, np.diff(s.breaks)[:, None]
@@ -120,17 +123,23 @@ def test_cubic_spline_interpolates_is_c2_and_stays_within_limits(rng):
 
 def test_piece_ratios_equal_densely_sampled_peaks(rng):
     """The knot adjustment's per-piece ratios are the exact peaks, not bounds: dense sampling agrees."""
-    from armopt.timing.spline import _clamped_coefficients, _piece_ratios
+    from armopt.kernels import piece_ratios, spline_coefficients
 
     v, a = np.linspace(1.5, 2.5, 7), np.linspace(3, 8, 7)
     for W in _spline_paths(rng):
         h = rng.uniform(0.05, 0.5, len(W) - 1)
-        c = _clamped_coefficients(W, h)
+        c = np.empty((len(h), 4, 7))
+        spline_coefficients(W, h, c)
+        # The pieces interpolate W, with zero end velocities, C² at the knots (against scipy's spline).
+        ref = CubicSpline(np.concatenate([[0], np.cumsum(h)]), W, bc_type="clamped")
+        np.testing.assert_allclose(c[:, ::-1].transpose(1, 0, 2), ref.c, rtol=1e-9, atol=1e-9)
         tau = np.linspace(0, 1, 4001)[None, :, None] * h[:, None, None]  # (K, S, 1)
         qd = c[:, None, 1] + 2 * c[:, None, 2] * tau + 3 * c[:, None, 3] * tau**2
         qdd = 2 * c[:, None, 2] + 6 * c[:, None, 3] * tau
         dense = np.maximum((np.abs(qd) / v).max(axis=(1, 2)), np.sqrt((np.abs(qdd) / a).max(axis=(1, 2))))
-        np.testing.assert_allclose(_piece_ratios(c, h, v, a), dense, rtol=1e-6)
+        ratios = np.empty(len(h))
+        piece_ratios(c, h, v, a, ratios)
+        np.testing.assert_allclose(ratios, dense, rtol=1e-6)
 
 
 def test_knot_adjustment_shortens_the_uniformly_scaled_spline(rng):
@@ -148,7 +157,7 @@ def test_zero_length_moves_and_repeated_waypoints():
     np.testing.assert_allclose(q, [0.5, 0.5])
     np.testing.assert_allclose(qd, 0)
     s = cubic_spline([[0, 0], [0, 0], [1, 2], [1, 2], [1, 2], [0, 1]], 1.0, 1.0)
-    np.testing.assert_allclose(s.sample(s.breaks)[0], [[0, 0], [1, 2], [0, 1]], atol=1e-12)
+    np.testing.assert_allclose(s.sample(s.breaks[::DEFAULT_SUBDIVISIONS])[0], [[0, 0], [1, 2], [0, 1]], atol=1e-12)
     _dense_within(s, 1.0, 1.0)
     assert cubic_spline([[1.0, 2.0]] * 3, 1.0, 1.0).duration == 0.0
     # One joint still, the other moving.
@@ -177,6 +186,9 @@ def test_bad_waypoints_and_sync():
         cubic_spline([[0, 0], [np.nan, 1]], 1, 1)
     with pytest.raises(armopt.InvalidInputError, match="q1 must have shape"):
         trapezoidal([0, 0], [1, 1, 1], 1, 1)
+    for kw, message in (({"subdivisions": 0}, "subdivisions must be an integer >= 1"), ({"iterations": 2.5}, "iterations must be")):
+        with pytest.raises(armopt.InvalidInputError, match=message):
+            cubic_spline([[0, 0], [1, 1]], 1, 1, **kw)
     with pytest.raises(armopt.InvalidInputError, match="sync must be one of"):
         trapezoidal([0], [1], 1, 1, sync="fast")
 
