@@ -5,6 +5,8 @@
 1. Latency: every dev problem planned in-process (``armopt.plan``), then the same problem over
    HTTP (``POST /v1/plan`` through ``armopt.client``, one worker); the overhead is HTTP minus the
    server's own plan time for the same request, p50/p95 over problems.
+   Beside it, a tiny request through the solver pool sent back to back and after 100 ms idle: the
+   difference is what waking the sleeping processes costs on this machine, paid by every plan.
 2. Throughput: plans per second with 1 and 2 worker processes, 2 clients sending concurrently.
 
 The server runs as ``armopt serve`` in a subprocess on a free loopback port, with a temporary data dir.
@@ -103,6 +105,18 @@ def main() -> None:
             print(
                 f"  HTTP overhead        p50 {np.median(over):7.1f} ms   p95 {np.percentile(over, 95):7.1f} ms   (HTTP round trip minus the server's plan time)"
             )
+            # The same tiny pool request back to back and after the machine idled: on a VM whose idle
+            # vCPUs halt, every process and thread that slept during a solve pays a wake-up.
+            tiny = {"waypoints": [[0.0], [1.0]], "vmax": 1.0, "amax": 1.0}
+            with httpx.Client(timeout=60) as h:
+                for pause in (0.0, 0.1):
+                    ts = []
+                    for _ in range(30):
+                        time.sleep(pause)
+                        t0 = time.perf_counter()
+                        h.post(base + "/v1/timing", json=tiny).raise_for_status()
+                        ts.append(time.perf_counter() - t0)
+                    print(f"  tiny pool request    p50 {np.median(ts) * 1e3:7.1f} ms   after {pause * 1e3:.0f} ms idle")
         finally:
             proc.terminate()
             proc.wait()
