@@ -94,7 +94,10 @@ class PlanOptions:
             in tight cages) or ``"constraint"``.
         sqp: the optimizer's :class:`SQPParameters` (TrajOpt's defaults, except that it stops once
             the model promises less than 1 % improvement: measured on the dev problems, same success
-            and path length within 2 %, a third fewer QP solves).
+            and path length within 2 %, a third fewer QP solves; and it stops raising μ once a level
+            cut the largest violation by less than 1 %: on 630 held-out problems, 21 % fewer QP
+            solves, the same success and path length; typically a goal closer than d_safe to an
+            obstacle, whose violation no μ can remove).
         time_parameterization: a :class:`TimeParameterization`.
         velocity_scaling, acceleration_scaling: fractions (0, 1] of the robot's limits for timing.
         time_limit: wall-clock budget for the whole plan [s].
@@ -111,7 +114,7 @@ class PlanOptions:
     max_initializations: int = 8
     ik_solutions: int = 4
     pose_goal: PoseGoalMode = PoseGoalMode.FIXED_IK
-    sqp: SQPParameters = field(default_factory=lambda: SQPParameters(min_approx_improve_frac=0.01))
+    sqp: SQPParameters = field(default_factory=lambda: SQPParameters(min_approx_improve_frac=0.01, min_violation_decrease=0.01))
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
     velocity_scaling: float = 1.0
     acceleration_scaling: float = 1.0

@@ -101,6 +101,21 @@ def test_nonconvex_constraint_outside_a_circle(solver):
     np.testing.assert_allclose(res.Q.ravel(), [1.0, 0.0], atol=5e-3)
 
 
+def test_penalty_stops_rising_once_the_violation_does_not_fall():
+    # min x²  s.t.  x ≥ 1 with x fixed at 0 by its bounds: the violation (1) cannot change.
+    L = Layout(1, 1)
+    terms = [QuadraticTerm([[2.0]], [0.0]), FunctionConstraint("x>=1", lambda x: 1.0 - x[0], lambda x: np.array([-1.0]))]
+    fixed = np.zeros((1, 1))
+    always = _solve(L, terms, [0.0], "osqp", lower=fixed, upper=fixed)  # TrajOpt: raise μ to the limit
+    assert always.status is OptStatus.PENALTY_LIMIT and always.merit_coeff == pytest.approx(10.0 * 10.0**5)
+    early = _solve(L, terms, [0.0], "osqp", lower=fixed, upper=fixed, min_violation_decrease=0.01)
+    assert early.status is OptStatus.PENALTY_LIMIT and early.merit_coeff == pytest.approx(100.0)  # one increase showed no gain
+    assert early.iterations < always.iterations and early.violations == always.violations == {"x>=1": 1.0}
+    # A violation that does fall keeps the penalty rising until the constraint holds.
+    res = _solve(L, terms, [-3.0], "osqp", min_violation_decrease=0.01)
+    assert res.status is OptStatus.CONVERGED and res.feasible
+
+
 def test_merit_falls_on_accepted_steps_and_trust_region_shrinks_on_rejection(dev_problem_files):
     p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
     _, problem = _collision_problem(p)

@@ -35,6 +35,10 @@ class SQPParameters:
         trust_shrink_ratio, trust_expand_ratio: Δ ← Δ·ratio on rejection / acceptance [1].
         cnt_tolerance: a constraint holds when its violation is at most this.
         max_merit_coeff_increases: times μ may be raised; merit_coeff_increase_ratio: by this factor.
+        min_violation_decrease: stop raising μ once a level has cut the largest constraint violation
+            by less than this fraction of the previous level's (TrajOpt's default −inf: never). With
+            the relative convergence test, a violation the model cannot reduce stays exactly where it
+            is at every higher μ: each level then costs a convexification and a QP for nothing.
         initial_trust_box_size: Δ₀ [rad]; initial_merit_error_coeff: μ₀.
         max_time: wall-clock limit [s] (None: none).
         qp_solver: "osqp" or a ``qpsolvers`` backend name (see :mod:`armopt.sco.qp`).
@@ -50,6 +54,7 @@ class SQPParameters:
     cnt_tolerance: float = 1e-4
     max_merit_coeff_increases: int = 5
     merit_coeff_increase_ratio: float = 10.0
+    min_violation_decrease: float = -np.inf
     initial_trust_box_size: float = 0.1
     initial_merit_error_coeff: float = 10.0
     max_time: float | None = None
@@ -164,6 +169,7 @@ def optimize(
     history: list[IterationRecord] = []
     iterations = convexifications = 0
     status = OptStatus.ITERATION_LIMIT
+    previous = np.inf  # the largest violation at the end of the previous μ level
     for increase in range(p.max_merit_coeff_increases + 1):
         converged = False
         while iterations < p.max_iterations:
@@ -211,9 +217,11 @@ def optimize(
         if not converged:
             status = OptStatus.ITERATION_LIMIT
             break
-        if increase == p.max_merit_coeff_increases:
+        worst = max(violations.values())
+        if increase == p.max_merit_coeff_increases or worst > previous * (1.0 - p.min_violation_decrease):
             status = OptStatus.PENALTY_LIMIT
             break
+        previous = worst
         mu *= p.merit_coeff_increase_ratio
         trust = max(trust, p.min_trust_box_size / p.trust_shrink_ratio * 1.5)
     Q = x.reshape(L.T, L.n).copy()
