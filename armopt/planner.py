@@ -79,7 +79,10 @@ class PlanOptions:
     """Everything the planner can be told (each field has a default).
 
     Attributes:
-        n_waypoints: T, waypoints including start and goal (TrajOpt used 11 for 7-DOF arms).
+        n_waypoints: T, waypoints including start and goal (TrajOpt used 11 for 7-DOF arms). 8:
+            measured against 10 on the MotionBenchMaker problems (dev and 630 held out, joint and
+            pose goals), the same or higher success (held-out joint goals 99.8 → 100 %), 1 % shorter
+            paths, up to 9 % fewer QP solves and smaller QPs; contact repairs add waypoints where needed.
         d_safe: clearance the optimizer asks for [m]; d_check: pairs closer than this are linearized [m].
         collision_coeff: collision penalty coefficient [1/m].
         swept_substeps: swept hulls per segment in the optimizer's continuous term (2: measured on
@@ -104,7 +107,7 @@ class PlanOptions:
         seed: seed of the random via points and IK restarts.
     """
 
-    n_waypoints: int = 10
+    n_waypoints: int = 8
     d_safe: float = 0.02
     d_check: float = 0.06
     collision_coeff: float = 20.0

@@ -54,7 +54,7 @@ def test_bench_problem_pose_goal(dev_problem_files):
     assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
 
 
-@pytest.mark.parametrize("name, more", [("table_pick/0006", False), ("table_pick/0010", True)])
+@pytest.mark.parametrize("name, more", [("table_pick/0006", False), ("table_pick/0002", True)])
 def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_problem_files, monkeypatch, name, more):
     import armopt.planner as planner
 
