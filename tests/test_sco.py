@@ -119,7 +119,7 @@ def test_penalty_stops_rising_once_the_violation_does_not_fall():
 def test_merit_falls_on_accepted_steps_and_trust_region_shrinks_on_rejection(dev_problem_files):
     p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
     _, problem = _collision_problem(p)
-    params = SQPParameters()
+    params = SQPParameters(initial_trust_box_size=0.5)  # a large first box: some steps are rejected
     res = optimize(problem, np.linspace(p.start, p.goal_joints, 16), params)
     steps = [h for h in res.history if h.new_merit != h.merit or h.accepted]  # QP steps that were judged
     assert any(h.accepted for h in steps) and any(not h.accepted for h in steps), "expected accepted and rejected steps"

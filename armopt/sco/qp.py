@@ -20,8 +20,13 @@ from armopt.sco.terms import Penalty, Quadratic, Rows, penalty_value
 
 #: OSQP settings: Tesseract's trajopt_sqp uses eps_abs 1e-4 / eps_rel 1e-6 with polish, adaptive
 #: rho and warm start; here both tolerances are 1e-3 — on the dev problems that halved plan time
-#: with the same success (the SQP's trust region tolerates inexact subproblems).
-OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=True, warm_starting=True, verbose=False, max_iter=8000)
+#: with the same success. ADMM needs ~900 iterations on these LP-like QPs (a tail to 8000); at most
+#: 400 are run, and the last iterate is used when they run out. That is safe by construction: the
+#: SQP judges a step by the true merit against the convex model evaluated at the returned x (not
+#: by OSQP's objective or slacks), and a poor step shrinks the trust region. Measured against 8000
+#: (benchmarks/mbm.py, 8 waypoints): OSQP iterations −63 %, dev joint goals 100 % both, paths
+#: +2 %; 630 held out: joint goals 100 → 99.7 %, pose goals 100 % both.
+OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=True, warm_starting=True, verbose=False, max_iter=400)
 #: QP backends: "osqp" (its own API, factorization reused across the trust-region loop) or any
 #: solver ``qpsolvers`` has installed (e.g. "proxqp", "piqp", "clarabel", "daqp", "highs").
 DEFAULT_SOLVER = "osqp"
