@@ -23,15 +23,22 @@ from armopt.client import AuthenticationError, BadRequestError, Client, NotFound
 from tests.conftest import DEV_PROBLEMS, PANDA_DIR, need_bench
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _free_ports(k: int) -> list[int]:
+    """k distinct free loopback ports (all held open while choosing: a port closed and asked for
+    again can come back, and the REST server and the viewer then collide)."""
+    socks = [socket.socket() for _ in range(k)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 @contextmanager
 def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = False, demo: bool = False, workers: int = 1):
-    port = _free_port()
+    port, viewer_port = _free_ports(2)
     args = [
         sys.executable,
         "-m",
@@ -46,11 +53,10 @@ def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = F
         "--log-level",
         "warning",
     ]
-    viewer_port = None
     if viewer:
-        viewer_port = _free_port()
         args += ["--viewer-port", str(viewer_port)]
     else:
+        viewer_port = None
         args += ["--no-viewer"]
     if not demo:
         args += ["--no-demo"]
