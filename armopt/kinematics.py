@@ -51,7 +51,6 @@ class KinematicChain:
             )
         self.joints = joints
         self.n = len(joints)
-        self.direct_q = not any(j.continuous for j in joints)  # pinocchio's q is this chain's q
         # Local rotation of joint j at angle θ: P_R exp(θ[a]×) = A + sin θ · B + (1 − cos θ) · C.
         self._A, self._B, self._C, self._t, self._slide = [], [], [], [], []
         for jt in joints:

@@ -370,7 +370,7 @@ def plan(
         def more_goals() -> list[np.ndarray]:
             if opts.ik_solutions <= 1:
                 return []
-            distinct = IKOptions().distinct
+            distinct = IKOptions.distinct
             extra = [q for q in goal_ik(opts.ik_solutions).solutions if np.max(np.abs(q - goals[0])) > distinct]
             return sorted(extra, key=lambda q: float(np.sum(np.abs(q - q_start))))[: opts.ik_solutions - 1]
 

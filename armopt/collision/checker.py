@@ -213,8 +213,7 @@ class CollisionChecker:
         self._motion_lever = self._motion_levers()
         chain = robot.chain
         self._strict_ancestors = (chain.ancestors & ~np.eye(chain.n, dtype=bool)).astype(float)  # [i, j]: j before i
-        self._joint_axes = np.array([jt.axis for jt in chain.joints]).reshape(-1, 3)
-        self._revolute = np.array([jt.revolute for jt in chain.joints], dtype=bool)
+        self._joint_axes, self._revolute = chain.kernel_arrays[6], chain.kernel_arrays[7]
         self._link_ancestors = np.array(
             [chain.ancestors[j] if j >= 0 else np.zeros(chain.n, bool) for j in self._link_joint], dtype=float
         ).reshape(-1, chain.n)
@@ -232,7 +231,7 @@ class CollisionChecker:
         )
         self._kernel_motion = (
             np.ascontiguousarray(self._self_pairs, dtype=np.int64),
-            np.ascontiguousarray(self._revolute),
+            self._revolute,
             np.ascontiguousarray(self._link_ancestors),
             np.ascontiguousarray(self._motion_lever),
             np.ascontiguousarray(self._strict_ancestors),
