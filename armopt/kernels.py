@@ -1,5 +1,5 @@
 """armopt's compiled inner loops (numba): forward kinematics of one serial chain, the IK solvers,
-and the collision checker's per-probe geometry.
+the collision checker's per-probe geometry, and the spline timing's fit.
 
 An IK iteration or a continuous-check probe is a few hundred flops on 3×3 and 7×7 matrices; in
 Python each numpy call costs more than its arithmetic (a single LM solve was ~0.3 ms, < 5 % of it
@@ -12,7 +12,7 @@ compilation (~15 s); :func:`warm_up` triggers it.
 
 ``chain`` arguments are :attr:`armopt.kinematics.KinematicChain.kernel_arrays`; the arithmetic is
 that of :meth:`armopt.kinematics.KinematicChain.joint_poses`, :mod:`armopt.ik.target` and
-:class:`armopt.collision.CollisionChecker` (tested equal).
+:class:`armopt.collision.CollisionChecker` (tested equal); the spline's is tested against scipy.
 """
 
 from __future__ import annotations
@@ -251,6 +251,19 @@ def _lm_step(J, r, lam, q, lower, upper, dq):
 
 
 @njit(**_JIT)
+def _capped(scale, src, max_step, out):
+    """out = scale · src, shortened to norm ``max_step`` if longer (the step-size safeguard)."""
+    nrm = 0.0
+    for i in range(src.shape[0]):
+        out[i] = scale * src[i]
+        nrm += out[i] * out[i]
+    nrm = math.sqrt(nrm)
+    if nrm > max_step:
+        for i in range(src.shape[0]):
+            out[i] *= max_step / nrm
+
+
+@njit(**_JIT)
 def _clip(x, lower, upper, out):
     for i in range(x.shape[0]):
         out[i] = min(max(x[i], lower[i]), upper[i])
@@ -318,17 +331,10 @@ def solve_seed(method, q0, chain, fj, Fp, RtT, pt, w, lower, upper, tol_p, tol_r
             if gg < 1e-30:
                 break
             tries, shrink = 30, 0.5
-        if method != LM:
-            nrm = 0.0
-            base = g if method == GRADIENT else dq
-            scale = -alpha if method == GRADIENT else 1.0
-            for i in range(n):
-                dq[i] = scale * base[i]
-                nrm += dq[i] * dq[i]
-            nrm = math.sqrt(nrm)
-            if nrm > max_step:
-                for i in range(n):
-                    dq[i] *= max_step / nrm
+        if method == GAUSS_NEWTON:
+            _capped(1.0, dq, max_step, dq)
+        elif method == GRADIENT:
+            _capped(-alpha, g, max_step, dq)
         step = 1.0
         for _ in range(tries):
             for i in range(n):
@@ -357,15 +363,7 @@ def solve_seed(method, q0, chain, fj, Fp, RtT, pt, w, lower, upper, tol_p, tol_r
                 break
             if method == GRADIENT:
                 alpha /= 2.0
-                for i in range(n):
-                    dq[i] = -alpha * g[i]
-                nrm = 0.0
-                for i in range(n):
-                    nrm += dq[i] * dq[i]
-                nrm = math.sqrt(nrm)
-                if nrm > max_step:
-                    for i in range(n):
-                        dq[i] *= max_step / nrm
+                _capped(-alpha, g, max_step, dq)
             else:
                 step *= shrink
         if method == LM:
@@ -520,7 +518,7 @@ def probe_bounds(
                     acc_quad += speed[a, j] * after
                 else:
                     Rj = 1.0
-                acc_lin += speed[a, j] * Rj * link_anc[l, j]
+                acc_lin += speed[a, j] * Rj
             lin[a, l] = acc_lin
             quad[a, l] = acc_quad
         # Self pairs need both links' spheres: after every link of this configuration.
