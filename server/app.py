@@ -95,7 +95,7 @@ class Service:
         self.registry = RobotRegistry(self.data_dir)
         ctx = multiprocessing.get_context("spawn")
         self.pool = ProcessPool(self.workers, [(worker.exit_with_parent, (os.getpid(),)), (worker.warm_up, ())])
-        await self.pool.broadcast(worker.warm_up)  # ready once every process has started and warmed up
+        await self.pool.broadcast(os.getpid)  # answered once every process has run its initializers
         if self.viewer_port is not None:
             from armopt_server.viewer import Viewer
 

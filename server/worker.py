@@ -38,7 +38,8 @@ def exit_with_parent(parent_pid: int) -> None:
 
 
 def warm_up() -> bool:
-    """Import everything and load the compiled IK kernels once, so the first real request does not pay for it."""
+    """Import everything and load the compiled kernels once (a solver process's initializer), so the
+    first real request does not pay for it."""
     from armopt import kernels
 
     kernels.warm_up()
