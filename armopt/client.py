@@ -11,14 +11,16 @@ from __future__ import annotations
 import base64
 import dataclasses
 import enum
+import json as _json
 import math
 from pathlib import Path
+from urllib.parse import urlencode
 
-import httpx
 import numpy as np
 import orjson
+import urllib3
 
-from armopt.errors import ArmoptError
+from armopt.errors import ArmoptError, InvalidInputError
 from armopt.ik import IKResult
 from armopt.planner import JointGoal, PlanOptions, PlanResult, PoseGoal
 from armopt.timing import TimedTrajectory
@@ -59,7 +61,7 @@ class RemotePlan(PlanResult):
 
 
 class Client:
-    """Talks to an armopt server.
+    """Talks to an armopt server; safe to share between threads (connections are pooled and kept alive).
 
     Args:
         base_url: e.g. ``"http://127.0.0.1:8000"``.
@@ -68,8 +70,26 @@ class Client:
     """
 
     def __init__(self, base_url: str = "http://127.0.0.1:8000", token: str | None = None, timeout: float = 120.0):
-        headers = {"Authorization": f"Bearer {token}"} if token else {}
-        self._http = httpx.Client(base_url=base_url.rstrip("/"), headers=headers, timeout=timeout)
+        self.base_url = str(base_url).rstrip("/")
+        if not self.base_url.startswith(("http://", "https://")):
+            raise ArmoptError(f"base_url must start with http:// or https://, like 'http://127.0.0.1:8000'; got {base_url!r}")
+        headers = {"Content-Type": "application/json"}
+        if token:
+            headers["Authorization"] = f"Bearer {token}"
+        # urllib3 rather than httpx: its request path is far shorter (httpcore and the pure-Python
+        # h11 parser cost ~2 ms a request here once the process has slept through a plan).
+        # A POST is never sent twice: only failures to connect are retried.
+        try:
+            self._http = urllib3.connection_from_url(
+                self.base_url,
+                headers=headers,
+                timeout=urllib3.Timeout(connect=min(timeout, 10.0), read=timeout),
+                retries=urllib3.Retry(connect=2, read=0, redirect=0, status=0, other=0),
+                maxsize=8,
+                block=False,
+            )
+        except (urllib3.exceptions.HTTPError, ValueError) as exc:
+            raise ArmoptError(f"base_url must be like 'http://127.0.0.1:8000'; got {base_url!r} ({exc})") from None
 
     def close(self) -> None:
         self._http.close()
@@ -81,19 +101,30 @@ class Client:
         self.close()
 
     # ----------------------------------------------------------------- transport
-    def _request(self, method: str, path: str, **kw):
+    def _request(self, method: str, path: str, json=None, params: dict | None = None):
+        body = None
+        if json is not None:
+            try:  # the standard encoder: orjson would send NaN as null, which an optional field takes as "default"
+                body = _json.dumps(json, allow_nan=False, separators=(",", ":")).encode()
+            except (TypeError, ValueError) as exc:
+                raise InvalidInputError(
+                    f"the request for {path} cannot be sent as JSON: {exc} (NaN and infinity are not allowed)"
+                ) from None
+        if params:
+            path += "?" + urlencode(params)
         try:
-            r = self._http.request(method, path, **kw)
-        except httpx.HTTPError as exc:
-            raise ConnectionFailed(f"cannot reach {self._http.base_url}{path}: {exc}") from exc
-        if r.status_code >= 400:
+            r = self._http.urlopen(method, path, body=body, redirect=False)
+        except urllib3.exceptions.HTTPError as exc:
+            raise ConnectionFailed(f"cannot reach {self.base_url}{path}: {exc}") from exc
+        if r.status >= 400:
+            text = r.data.decode(errors="replace")
             try:
-                message = r.json().get("detail", r.text)
-            except ValueError:
-                message = r.text
-            cls = {401: AuthenticationError, 404: NotFoundError}.get(r.status_code, BadRequestError if r.status_code < 500 else ServerError)
-            raise cls(r.status_code, str(message))
-        return orjson.loads(r.content)
+                message = orjson.loads(r.data).get("detail", text)
+            except (orjson.JSONDecodeError, AttributeError):
+                message = text
+            cls = {401: AuthenticationError, 404: NotFoundError}.get(r.status, BadRequestError if r.status < 500 else ServerError)
+            raise cls(r.status, str(message))
+        return orjson.loads(r.data)
 
     # ----------------------------------------------------------------- API
     def health(self) -> dict:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import pytest
 
 import armopt
 from armopt.assets import scene_path
-from armopt.client import AuthenticationError, BadRequestError, Client, NotFoundError
+from armopt.client import AuthenticationError, BadRequestError, Client, ConnectionFailed, NotFoundError
 from tests.conftest import DEV_PROBLEMS, PANDA_DIR, need_bench
 
 
@@ -278,6 +279,21 @@ def test_every_kind_of_bad_input_gets_a_4xx_with_a_message(server):
         Client(base).get_plan("nope")
     with pytest.raises(BadRequestError, match="7 joint values"):
         Client(base).plan("iiwa14", [0.0] * 3, armopt.JointGoal([0.0] * 7))
+    # NaN is refused by the client itself (JSON has no NaN; sent as null, an optional field would take its default).
+    with pytest.raises(armopt.InvalidInputError, match="NaN"):
+        Client(base).plan("iiwa14", [0.0] * 7, armopt.JointGoal([0.0] * 7), options={"time_limit": float("nan")})
+    # Connection reuse: the pooled connection serves many requests, from several threads at once.
+    client = Client(base)
+    with ThreadPoolExecutor(4) as ex:
+        assert all(h["status"] == "ok" for h in ex.map(lambda _: client.health(), range(40)))
+
+
+def test_the_client_says_when_no_server_answers():
+    (port,) = _free_ports(1)
+    with pytest.raises(ConnectionFailed, match=f"cannot reach http://127.0.0.1:{port}/v1/health"):
+        Client(f"http://127.0.0.1:{port}", timeout=5).health()
+    with pytest.raises(armopt.ArmoptError, match="base_url"):
+        Client("no-scheme-here:abc")
 
 
 def _need_chromium() -> str:
