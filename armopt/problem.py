@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,17 +16,25 @@ from armopt.robot import Robot
 from armopt.scene import Scene
 
 _ROBOT_CACHE: dict[tuple, Robot] = {}
+_RESOLVED: dict[tuple, tuple] = {}  # load_robot's arguments -> their resolved paths
 _CACHE_LOCK = threading.Lock()
 
 
 def load_robot(urdf: str | Path, srdf: str | Path | None = None, package_dirs=(), base_link=None, tip_link=None) -> Robot:
     """:meth:`Robot.from_urdf`, cached by resolved paths (and the files' modification times)."""
-    paths = [Path(urdf).resolve()] + ([Path(srdf).resolve()] if srdf else [])
+    args = (str(urdf), None if srdf is None else str(srdf), tuple(map(str, package_dirs)), base_link, tip_link)
+    with _CACHE_LOCK:
+        resolved = _RESOLVED.get(args)
+    if resolved is None:  # resolving walks every path component: done once per spelling of the paths
+        paths = tuple(str(Path(p).resolve()) for p in (urdf, srdf) if p)
+        resolved = (paths, tuple(str(Path(p).resolve()) for p in package_dirs))
+        with _CACHE_LOCK:
+            _RESOLVED[args] = resolved
     try:
-        stamp = tuple(p.stat().st_mtime_ns for p in paths)
+        stamp = tuple(os.stat(p).st_mtime_ns for p in resolved[0])
     except OSError:
         stamp = ()
-    key = (tuple(map(str, paths)), stamp, tuple(str(Path(p).resolve()) for p in package_dirs), base_link, tip_link)
+    key = (resolved, stamp, base_link, tip_link)
     with _CACHE_LOCK:
         robot = _ROBOT_CACHE.get(key)
         if robot is None:

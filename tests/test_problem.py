@@ -1,4 +1,5 @@
 import json
+import os
 
 import numpy as np
 import pytest
@@ -53,3 +54,17 @@ def test_unreadable_file(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(armopt.ProblemFileError, match="cannot read problem"):
         armopt.load_problem(bad)
+
+
+def test_load_robot_cache_follows_the_files(tmp_path, monkeypatch):
+    urdf, srdf = armopt.assets.robot_paths("ur5e")
+    copy = tmp_path / "ur5e.urdf"
+    copy.write_text(urdf.read_text())
+    first = armopt.load_robot(copy, srdf, [urdf.parent])
+    monkeypatch.chdir(tmp_path)
+    assert armopt.load_robot("ur5e.urdf", str(srdf), [str(urdf.parent)]) is first  # another spelling, same files
+    stat = copy.stat()
+    copy.write_text(urdf.read_text().replace('name="ur5e"', 'name="ur5e_edited"', 1))
+    os.utime(copy, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    second = armopt.load_robot(copy, srdf, [urdf.parent])
+    assert second is not first and second.name != first.name
