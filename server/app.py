@@ -14,6 +14,7 @@ import os
 import threading
 import time
 import uuid
+from collections.abc import Awaitable, Callable
 from contextlib import asynccontextmanager
 from multiprocessing.managers import SyncManager
 from pathlib import Path
@@ -27,6 +28,7 @@ from armopt_server.store import PlanStore
 from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from starlette.background import BackgroundTask
 
 import armopt
 from armopt.errors import ArmoptError, UnknownNameError
@@ -176,29 +178,40 @@ class Service:
         bench = json.loads(scene_path(DEFAULT_SCENE).read_text())
         bench["robot"] = DEFAULT_ROBOT
         try:
-            await self.plan(PlanRequest.model_validate(bench))  # stored; the reply is not needed
+            _, _, keep = await self.plan(PlanRequest.model_validate(bench))  # the reply is not needed
+            await keep()
         except HTTPException as exc:
             logger.warning("demo plan failed: %s", exc.detail)
 
-    async def plan(self, req: PlanRequest) -> tuple[str, dict[str, float]]:
-        """Run, store and return (as JSON text) one plan, with a breakdown of where the time went [s]."""
+    async def plan(self, req: PlanRequest) -> tuple[str, dict[str, float], Callable[[], Awaitable[None]]]:
+        """Run one plan: its response (JSON text), where the time went [s], and ``keep``, which stores
+        it and shows it in the viewer.
+
+        The route sends the response first and then awaits ``keep`` without yielding to the event
+        loop in between, so no other request (a ``GET /v1/plans/{id}`` that follows at once) can run
+        before the plan is stored, and the client does not wait for the write.
+        """
         t0 = time.perf_counter()
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + TIMEOUT_MARGIN
         out = await self.run(worker.plan, spec, req, plan_id, self.progress, timeout=timeout)
-        t1 = time.perf_counter()
-        created = self.store.put(plan_id, req.robot, req.model_dump_json(), out["json"], success=out["success"], status=out["status"])
-        t2 = time.perf_counter()
-        if self.viewer is not None:
-            self.viewer.new_plan(plan_id)
+        created = time.time()
+
+        async def keep() -> None:
+            try:
+                self.store.put(
+                    plan_id, req.robot, req.model_dump_json(), out["json"], success=out["success"], status=out["status"], created=created
+                )
+            except Exception:
+                logger.exception("plan %s could not be stored", plan_id)
+                return
+            if self.viewer is not None:
+                self.viewer.new_plan(plan_id)
+
         head = json.dumps({"id": plan_id, "created": created, "robot": req.robot})
-        return head[:-1] + ", " + out["json"][1:], {
-            "solve": t1 - t0,
-            "worker": out["worker_time"],
-            "plan": out["plan_time"],
-            "store": t2 - t1,
-        }
+        times = {"solve": time.perf_counter() - t0, "worker": out["worker_time"], "plan": out["plan_time"]}
+        return head[:-1] + ", " + out["json"][1:], times, keep
 
 
 def create_app(
@@ -288,9 +301,9 @@ def create_app(
     @app.post("/v1/plan")
     async def plan(req: PlanRequest):
         """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``)."""
-        body, times = await svc.plan(req)
+        body, times, keep = await svc.plan(req)
         timing = ", ".join(f"{k};dur={v * 1000:.2f}" for k, v in times.items())
-        return Response(body, media_type="application/json", headers={"Server-Timing": timing})
+        return Response(body, media_type="application/json", headers={"Server-Timing": timing}, background=BackgroundTask(keep))
 
     @app.get("/v1/plans/{plan_id}")
     async def get_plan(plan_id: str):

@@ -37,11 +37,20 @@ class PlanStore:
         self._lock = threading.Lock()
 
     def put(
-        self, plan_id: str, robot: str, request: dict | str, result: dict | str, *, success: bool | None = None, status: str | None = None
+        self,
+        plan_id: str,
+        robot: str,
+        request: dict | str,
+        result: dict | str,
+        *,
+        success: bool | None = None,
+        status: str | None = None,
+        created: float | None = None,
     ) -> float:
-        """Store a plan. ``request`` and ``result`` are dicts or their JSON text; with text, pass
-        ``success`` and ``status`` too (they are columns, for listing without parsing)."""
-        created = time.time()
+        """Store a plan (``created``: its Unix time, default now). ``request`` and ``result`` are dicts
+        or their JSON text; with text, pass ``success`` and ``status`` too (they are columns, for
+        listing without parsing)."""
+        created = time.time() if created is None else created
         if isinstance(result, dict):
             success, status = result["success"], result["status"]
         if success is None or status is None:

@@ -113,6 +113,8 @@ def test_plan_a_bench_problem_through_the_client_and_fetch_it_after_a_restart(tm
             result = client.plan_problem(problem, "panda_mbm")
             assert result.success, result.message
             assert result.id and isinstance(result.trajectory, armopt.TimedTrajectory)
+            # Stored before the server reads another request (it is written just after the reply).
+            assert client.get_plan(result.id).created == pytest.approx(result.created)
             listed = client.plans()
             assert listed["total"] == 1 and listed["items"][0]["id"] == result.id
     # Validate the returned motion here, independently of the server.
@@ -163,6 +165,7 @@ def test_pose_goal_plan_on_a_bundled_robot(server):
     with Client(base) as client:
         result = client.plan_problem(problem, "iiwa14", goal_kind="pose")
         assert result.success, result.message
+        assert client.get_plan(result.id).status == result.status
 
 
 def test_health_answers_while_plans_run(server):
