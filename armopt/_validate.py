@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,6 +25,19 @@ def as_float_array(value: object, name: str, shape: Sequence[int | None]) -> np.
     if not np.isfinite(arr).all():
         raise InvalidInputError(f"{name} must be finite; it contains NaN or inf")
     return arr
+
+
+def as_float_list(value: object, name: str, n: int) -> list[float]:
+    """``value`` as ``n`` finite Python floats: :func:`as_float_array` with a fast path for the short
+    lists of a pose or a size (a scene of obstacles has a few per obstacle)."""
+    if isinstance(value, list | tuple) and len(value) == n:
+        try:
+            out = [float(v) for v in value]
+        except (TypeError, ValueError):
+            out = None
+        if out is not None and all(map(math.isfinite, out)):
+            return out
+    return as_float_array(value, name, (n,)).tolist()
 
 
 def as_positive_vector(value: object, name: str, n: int) -> np.ndarray:

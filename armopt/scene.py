@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from armopt._validate import as_float_array, positive_float
+from armopt._validate import as_float_array, as_float_list, positive_float
 from armopt.errors import ArmoptError, SceneError, UnknownNameError
 from armopt.transforms import matrix_to_pose, pose_to_matrix
 
@@ -89,10 +89,10 @@ class Scene:
         self, name: str, size, position=(0.0, 0.0, 0.0), quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), *, replace: bool = False
     ) -> Obstacle:
         """Add a box with full side lengths ``size`` (3,) [m], centred at ``position``."""
-        s = _checked(lambda: as_float_array(size, f"box {name!r} size", (3,)))
-        if np.any(s <= 0):
-            raise SceneError(f"box {name!r} size must be three positive side lengths [m]; got {s.tolist()}")
-        return self._insert(Obstacle(name, Shape.BOX, _pose(name, position, quaternion_wxyz), size=s), replace)
+        s = _checked(lambda: as_float_list(size, f"box {name!r} size", 3))
+        if min(s) <= 0:
+            raise SceneError(f"box {name!r} size must be three positive side lengths [m]; got {s}")
+        return self._insert(Obstacle(name, Shape.BOX, _pose(name, position, quaternion_wxyz), size=np.array(s)), replace)
 
     def add_sphere(self, name: str, radius: float, position=(0.0, 0.0, 0.0), *, replace: bool = False) -> Obstacle:
         """Add a sphere of ``radius`` [m] centred at ``position``."""
@@ -232,18 +232,11 @@ class Scene:
             raise SceneError(f"{where} must be an object with name, shape, position, ...; got {type(ob).__name__}")
         name = ob.get("name", f"obstacle_{index if index is not None else len(self)}")
         shape = ob.get("shape")
-        valid = [s.value for s in Shape]
-        if shape not in valid:
-            raise SceneError(f"{where} ({name!r}): shape must be one of {valid}; got {shape!r}")
+        need = _NEEDS.get(shape) if isinstance(shape, str) else None
+        if need is None:
+            raise SceneError(f"{where} ({name!r}): shape must be one of {list(_NEEDS)}; got {shape!r}")
         pos = ob.get("position", (0.0, 0.0, 0.0))
         quat = ob.get("quaternion_wxyz", (1.0, 0.0, 0.0, 0.0))
-        need = {
-            "box": ("size",),
-            "sphere": ("radius",),
-            "cylinder": ("radius", "length"),
-            "capsule": ("radius", "length"),
-            "mesh": ("vertices",),
-        }[shape]
         missing = [k for k in need if k not in ob]
         if missing:
             raise SceneError(f"{where} ({name!r}): a {shape} needs {', '.join(need)}; missing {', '.join(missing)}")
@@ -264,6 +257,16 @@ class Scene:
 
     def __repr__(self) -> str:
         return f"Scene({len(self)} obstacles: {self.names[:8]}{'...' if len(self) > 8 else ''})"
+
+
+#: What each shape of the bench format needs besides its pose.
+_NEEDS = {
+    Shape.BOX.value: ("size",),
+    Shape.SPHERE.value: ("radius",),
+    Shape.CYLINDER.value: ("radius", "length"),
+    Shape.CAPSULE.value: ("radius", "length"),
+    Shape.MESH.value: ("vertices",),
+}
 
 
 def _checked(fn):

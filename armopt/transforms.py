@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from armopt._validate import as_float_array
+from armopt._validate import as_float_array, as_float_list
 from armopt.errors import InvalidInputError
 
 
@@ -19,18 +19,20 @@ def quat_wxyz_to_matrix(quaternion_wxyz: object, *, name: str = "quaternion_wxyz
     Raises:
         InvalidInputError: not 4 finite numbers, zero, or far from unit norm.
     """
-    q = as_float_array(quaternion_wxyz, name, (4,)).tolist()  # (4 scalars: plain floats are faster)
+    return np.array(_rotation_rows(quaternion_wxyz, name))
+
+
+def _rotation_rows(quaternion_wxyz: object, name: str) -> list[list[float]]:
+    q = as_float_list(quaternion_wxyz, name, 4)  # (4 scalars: plain floats are faster)
     norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if not 0.99 <= norm <= 1.01:
         raise InvalidInputError(f"{name} must be a unit quaternion (w, x, y, z); got norm {norm:.4g} for {q}")
     w, x, y, z = (c / norm for c in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
 
 
 def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
@@ -55,10 +57,9 @@ def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
 
 def pose_to_matrix(position: object, quaternion_wxyz: object = (1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
     """4×4 transform from a position [m] and a (w, x, y, z) quaternion."""
-    T = np.eye(4)
-    T[:3, :3] = quat_wxyz_to_matrix(quaternion_wxyz)
-    T[:3, 3] = as_float_array(position, "position", (3,))
-    return T
+    r = _rotation_rows(quaternion_wxyz, "quaternion_wxyz")
+    p = as_float_list(position, "position", 3)
+    return np.array([r[0] + [p[0]], r[1] + [p[1]], r[2] + [p[2]], [0.0, 0.0, 0.0, 1.0]])
 
 
 def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
