@@ -11,12 +11,10 @@ import json
 import logging
 import multiprocessing
 import os
-import threading
 import time
 import uuid
 from collections.abc import Awaitable, Callable
 from contextlib import asynccontextmanager
-from multiprocessing.managers import SyncManager
 from pathlib import Path
 
 import orjson
@@ -87,26 +85,23 @@ class Service:
         self.registry: RobotRegistry | None = None
         self.pool: ProcessPool | None = None
         self.viewer = None
-        self.progress = None
-        self._manager = None
-        self._drain: threading.Thread | None = None
         self._robots: dict[str, armopt.Robot] = {}
 
     async def start(self) -> None:
         self.store = PlanStore(self.data_dir)
         self.registry = RobotRegistry(self.data_dir)
-        ctx = multiprocessing.get_context("spawn")
-        self.pool = ProcessPool(self.workers, [(worker.exit_with_parent, (os.getpid(),)), (worker.warm_up, ())])
-        await self.pool.broadcast(os.getpid)  # answered once every process has run its initializers
+        initializers = [(worker.exit_with_parent, (os.getpid(),)), (worker.warm_up, ())]
         if self.viewer_port is not None:
-            from armopt_server.viewer import Viewer
+            from armopt_server.viewer import ViewerProcess
 
-            self.viewer = Viewer(self.viewer_host or "127.0.0.1", self.viewer_port, self.registry, self.store)
-            self._manager = SyncManager(ctx=ctx)
-            self._manager.start(worker.exit_with_parent, (os.getpid(),))
-            self.progress = self._manager.Queue()
-            self._drain = threading.Thread(target=self._drain_progress, name="armopt-progress", daemon=True)
-            self._drain.start()
+            self.viewer = ViewerProcess(
+                self.viewer_host or "127.0.0.1", self.viewer_port, self.data_dir, multiprocessing.get_context("spawn"), os.getpid()
+            )
+            initializers.append((worker.send_progress_to, (self.viewer.queue,)))
+        self.pool = ProcessPool(self.workers, initializers)
+        await self.pool.broadcast(os.getpid)  # answered once every process has run its initializers
+        if self.viewer is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.viewer.wait_ready)
         if self.demo and self.store.latest_id() is None:
             await self.demo_plan()
         if self.viewer is not None and self.store.latest_id() is not None:
@@ -116,12 +111,8 @@ class Service:
     async def stop(self) -> None:
         """Stop everything, each step on its own: one failing must not leave processes behind."""
         steps = []
-        if self.progress is not None:
-            steps.append(("progress", lambda: self.progress.put(None)))
         if self.pool is not None:
             steps.append(("pool", self.pool.shutdown))
-        if self._manager is not None:
-            steps.append(("manager", self._manager.shutdown))
         if self.viewer is not None:
             steps.append(("viewer", self.viewer.close))
         if self.store is not None:
@@ -132,18 +123,14 @@ class Service:
             except Exception:
                 logger.exception("stopping the %s failed", name)
 
-    def _drain_progress(self) -> None:
-        while True:
-            try:
-                msg = self.progress.get()
-            except (EOFError, OSError):
-                return
-            if msg is None:
-                return
-            try:
-                self.viewer.progress(msg)
-            except Exception:  # the viewer must never take the service down
-                logger.exception("viewer could not show progress")
+    async def viewer_call(self, method: str, *args):
+        """``state``/``show`` on the viewer process, off the event loop."""
+        if self.viewer is None:
+            raise HTTPException(404, "the viewer is not running (start with --viewer-port)")
+        try:
+            return await asyncio.get_running_loop().run_in_executor(None, getattr(self.viewer, method), *args)
+        except (TimeoutError, RuntimeError) as exc:
+            raise HTTPException(503, f"the viewer is not answering: {exc}") from None
 
     def remember(self, robot_id: str, robot: armopt.Robot) -> None:
         self._robots[robot_id] = robot
@@ -195,7 +182,7 @@ class Service:
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + TIMEOUT_MARGIN
-        out = await self.run(worker.plan, spec, req, plan_id, self.progress, timeout=timeout)
+        out = await self.run(worker.plan, spec, req, plan_id, self.viewer is not None, timeout=timeout)
         created = time.time()
 
         async def keep() -> None:
@@ -332,18 +319,15 @@ def create_app(
 
     @app.get("/v1/viewer")
     async def viewer_state():
-        """What the viewer shows (for scripts and tests)."""
-        if svc.viewer is None:
-            raise HTTPException(404, "the viewer is not running (start with --viewer-port)")
-        return svc.viewer.state()
+        """What the viewer shows (for scripts and tests); it reflects every plan answered before."""
+        return await svc.viewer_call("state")
 
     @app.post("/v1/viewer/show/{plan_id}")
     async def viewer_show(plan_id: str):
-        if svc.viewer is None:
-            raise HTTPException(404, "the viewer is not running (start with --viewer-port)")
-        if not svc.viewer.show(plan_id):
+        state = await svc.viewer_call("show", plan_id)
+        if state is None:
             raise HTTPException(404, f"no plan with id {plan_id!r}")
-        return svc.viewer.state()
+        return state
 
     return app
 

@@ -50,9 +50,19 @@ class RobotRegistry:
     def get(self, robot_id: str) -> RobotSpec:
         with self._lock:
             spec = self._specs.get(robot_id)
+            if spec is None:  # registered since (by another process sharing the data dir, e.g. the viewer's)
+                spec = self._from_disk(robot_id)
             if spec is None:
                 raise UnknownNameError("robot", robot_id, self._specs)
             return spec
+
+    def _from_disk(self, robot_id: str) -> RobotSpec | None:
+        meta = self.root / robot_id / "robot.json"
+        if "/" in robot_id or robot_id.startswith(".") or not meta.is_file():
+            return None
+        spec = RobotSpec(**json.loads(meta.read_text()))
+        self._specs[spec.id] = spec
+        return spec
 
     def add(self, spec: RobotSpec) -> None:
         """Know a robot whose files already exist (no copy is made; not kept across restarts)."""

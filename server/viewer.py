@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -247,3 +248,109 @@ class Viewer:
     def close(self) -> None:
         self._stop.set()
         self.server.stop()
+
+
+class ViewerProcess:
+    """The :class:`Viewer` in a process of its own, so that drawing plans and the 20 Hz animation
+    never hold the API process's GIL or event loop (in-process, they added ~15 ms to back-to-back
+    plan requests).
+
+    Everything for the viewer goes through one queue, in order: plans to show (from the service),
+    the optimizer's iterates (straight from the solver processes) and ``state``/``show`` requests,
+    which are answered on a pipe. Create it in the service's process; ``queue`` is handed to the
+    solver processes when they start.
+    """
+
+    def __init__(self, host: str, port: int, data_dir: Path, ctx, parent_pid: int):
+        self.port = port
+        self.queue = ctx.Queue()
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._lock = threading.Lock()
+        self._seq = 0
+        self.process = ctx.Process(
+            target=_viewer_main, args=(host, port, str(data_dir), self.queue, child, parent_pid), daemon=True, name="armopt-viewer"
+        )
+        self.process.start()
+        child.close()
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        """Block until the viewer serves its page. Raises RuntimeError if it could not start."""
+        kind, detail = self._reply(timeout, expect=0)
+        if kind != "ready":
+            raise RuntimeError(f"the viewer could not start on port {self.port}: {detail}")
+
+    def new_plan(self, plan_id: str) -> None:
+        self.queue.put(("new_plan", plan_id))
+
+    def state(self, timeout: float = 10.0) -> dict:
+        return self._call("state", None, timeout)
+
+    def show(self, plan_id: str, timeout: float = 10.0) -> dict | None:
+        """Show a stored plan; its state, or None if there is no such plan."""
+        return self._call("show", plan_id, timeout)
+
+    def _call(self, kind: str, arg, timeout: float):
+        with self._lock:
+            self._seq += 1
+            self.queue.put((kind, (self._seq, arg)))
+            kind, value = self._reply(timeout, expect=self._seq)
+        if kind == "error":
+            raise RuntimeError(f"the viewer failed: {value}")
+        return value
+
+    def _reply(self, timeout: float, expect: int):
+        deadline = time.monotonic() + timeout
+        while True:  # a reply to an earlier call that timed out is skipped
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._conn.poll(left):
+                raise TimeoutError(f"the viewer did not answer within {timeout:.0f} s")
+            try:
+                seq, kind, value = self._conn.recv()
+            except (EOFError, OSError):
+                raise RuntimeError("the viewer process has ended") from None
+            if seq == expect:
+                return kind, value
+
+    def close(self) -> None:
+        try:
+            self.queue.put(None)
+        except (OSError, ValueError):
+            pass
+        self.process.join(5.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(1.0)
+        self.queue.close()
+        self._conn.close()
+
+
+def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: int) -> None:
+    """The viewer process: serve the page, then handle the queue until told to stop."""
+    from armopt_server.worker import exit_with_parent
+
+    exit_with_parent(parent_pid)
+    try:
+        viewer = Viewer(host, port, RobotRegistry(Path(data_dir)), PlanStore(Path(data_dir)))
+    except Exception as exc:  # e.g. the port is taken
+        conn.send((0, "error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send((0, "ready", None))
+    while True:
+        msg = queue.get()
+        if msg is None:
+            break
+        kind, arg = msg
+        try:
+            if kind == "progress":
+                viewer.progress(arg)
+            elif kind == "new_plan":
+                viewer.new_plan(arg)
+            elif kind == "state":
+                conn.send((arg[0], "state", viewer.state()))
+            elif kind == "show":
+                conn.send((arg[0], "show", viewer.state() if viewer.show(arg[1]) else None))
+        except Exception as exc:  # the viewer must never stop over one bad message
+            logger.exception("the viewer could not handle %r", kind)
+            if kind in ("state", "show"):
+                conn.send((arg[0], "error", f"{type(exc).__name__}: {exc}"))
+    viewer.close()

@@ -37,6 +37,16 @@ def exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="armopt-parent-watch", daemon=True).start()
 
 
+#: Where live progress goes (the viewer's queue), set by :func:`send_progress_to` when the process starts.
+_PROGRESS = None
+
+
+def send_progress_to(queue) -> None:
+    """Process initializer: plans asked for live progress put their iterates on ``queue``."""
+    global _PROGRESS
+    _PROGRESS = queue
+
+
 def warm_up() -> bool:
     """Import everything and load the compiled kernels once (a solver process's initializer), so the
     first real request does not pay for it."""
@@ -46,8 +56,10 @@ def warm_up() -> bool:
     return True
 
 
-def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, progress=None) -> dict:
+def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = False) -> dict:
+    """Plan; with ``live``, the iterates also go to the viewer (at most 20 a second)."""
     t0 = time.perf_counter()
+    progress = _PROGRESS if live else None
     try:
         req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
         robot = spec.load()
@@ -76,20 +88,12 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, progress=None)
                 now = time.monotonic()
                 if now - last[0] >= 0.05:  # at most 20 updates a second
                     last[0] = now
-                    progress.put(
-                        {
-                            "plan_id": plan_id,
-                            "robot": spec.id,
-                            "iteration": record.iteration,
-                            "merit": record.new_merit,
-                            "waypoints": Q.tolist(),
-                            "obstacles": req.obstacles,
-                        }
-                    )
+                    message = {"plan_id": plan_id, "robot": spec.id, "iteration": record.iteration, "merit": record.new_merit}
+                    progress.put(("progress", {**message, "waypoints": Q.tolist()}))
 
         result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
         if progress is not None:
-            progress.put({"plan_id": plan_id, "robot": spec.id, "done": True})
+            progress.put(("progress", {"plan_id": plan_id, "robot": spec.id, "done": True}))
         out = result.to_dict()
         # Encoded here, once: the service stores this string and sends it as the response.
         text = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY).decode()
