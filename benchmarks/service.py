@@ -4,7 +4,8 @@
 
 1. Latency: every dev problem planned in-process (``armopt.plan``), then the same problem over
    HTTP (``POST /v1/plan`` through ``armopt.client``, one worker); the overhead is HTTP minus the
-   server's own plan time for the same request, p50/p95 over problems.
+   server's own plan time for the same request, p50/p95 over problems. Once without the viewer and
+   once with it (as ``armopt serve`` runs by default).
    Beside it, a tiny request through the solver pool sent back to back and after 100 ms idle: the
    difference is what waking the sleeping processes costs on this machine, paid by every plan.
 2. Throughput: plans per second with 1 and 2 worker processes, 2 clients sending concurrently.
@@ -25,12 +26,11 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-import httpx
 import numpy as np
 from _common import BENCH, DEV_PROBLEMS, problem_files
 
 import armopt
-from armopt.client import Client
+from armopt.client import Client, ConnectionFailed
 
 
 def _port() -> int:
@@ -39,8 +39,9 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def _start(data: Path, workers: int):
+def _start(data: Path, workers: int, viewer: bool = False):
     port = _port()
+    view = ["--viewer-port", str(_port())] if viewer else ["--no-viewer"]
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -53,7 +54,7 @@ def _start(data: Path, workers: int):
             str(data),
             "--workers",
             str(workers),
-            "--no-viewer",
+            *view,
             "--no-demo",
             "--log-level",
             "warning",
@@ -64,9 +65,9 @@ def _start(data: Path, workers: int):
     base = f"http://127.0.0.1:{port}"
     for _ in range(600):
         try:
-            if httpx.get(base + "/v1/health", timeout=1).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
+            Client(base, timeout=1).health()
+            return proc, base
+        except ConnectionFailed:
             time.sleep(0.2)
     proc.kill()
     raise SystemExit("server did not start")
@@ -83,43 +84,48 @@ def main() -> None:
     files = [f for fs in per.values() for f in fs[: args.limit]]
     panda = BENCH / "robots" / "panda_mbm"
     with tempfile.TemporaryDirectory() as tmp:
-        proc, base = _start(Path(tmp) / "d1", 1)
-        try:
-            client = Client(base)
-            client.register_robot("panda_mbm", panda / "panda.urdf", panda / "panda.srdf", panda)
-            local, remote, server_side = [], [], []
-            for f in files:
-                p = armopt.load_problem(f)
-                t0 = time.perf_counter()
-                armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints))
-                local.append(time.perf_counter() - t0)
-                body = json.loads(f.read_text())
-                t0 = time.perf_counter()
-                r = client.plan_problem(body, "panda_mbm")
-                remote.append(time.perf_counter() - t0)
-                server_side.append(r.diagnostics.times["total"])
-            over = (np.array(remote) - np.array(server_side)) * 1e3
-            print(f"armopt {armopt.__version__} service, {len(files)} dev problems, 1 worker")
-            print(f"  in-process plan      p50 {np.median(local) * 1e3:7.1f} ms   p95 {np.percentile(local, 95) * 1e3:7.1f} ms")
-            print(f"  over HTTP            p50 {np.median(remote) * 1e3:7.1f} ms   p95 {np.percentile(remote, 95) * 1e3:7.1f} ms")
-            print(
-                f"  HTTP overhead        p50 {np.median(over):7.1f} ms   p95 {np.percentile(over, 95):7.1f} ms   (HTTP round trip minus the server's plan time)"
-            )
-            # The same tiny pool request back to back and after the machine idled: on a VM whose idle
-            # vCPUs halt, every process and thread that slept during a solve pays a wake-up.
-            tiny = {"waypoints": [[0.0], [1.0]], "vmax": 1.0, "amax": 1.0}
-            with httpx.Client(timeout=60) as h:
+        print(f"armopt {armopt.__version__} service, {len(files)} dev problems, 1 worker")
+        for viewer in (False, True):
+            proc, base = _start(Path(tmp) / f"d{int(viewer)}", 1, viewer)
+            try:
+                client = Client(base)
+                client.register_robot("panda_mbm", panda / "panda.urdf", panda / "panda.srdf", panda)
+                local, remote, server_side = [], [], []
+                for f in files:
+                    p = armopt.load_problem(f)
+                    t0 = time.perf_counter()
+                    armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints))
+                    local.append(time.perf_counter() - t0)
+                    body = json.loads(f.read_text())
+                    t0 = time.perf_counter()
+                    r = client.plan_problem(body, "panda_mbm")
+                    remote.append(time.perf_counter() - t0)
+                    server_side.append(r.diagnostics.times["total"])
+                over = (np.array(remote) - np.array(server_side)) * 1e3
+                tag = "viewer on" if viewer else "no viewer"
+                if not viewer:
+                    print(f"  in-process plan      p50 {np.median(local) * 1e3:7.1f} ms   p95 {np.percentile(local, 95) * 1e3:7.1f} ms")
+                print(
+                    f"  over HTTP            p50 {np.median(remote) * 1e3:7.1f} ms   p95 {np.percentile(remote, 95) * 1e3:7.1f} ms   ({tag})"
+                )
+                print(
+                    f"  HTTP overhead        p50 {np.median(over):7.1f} ms   p95 {np.percentile(over, 95):7.1f} ms   ({tag}: HTTP round trip minus the server's plan time)"
+                )
+                if viewer:
+                    continue
+                # The same tiny pool request back to back and after the machine idled: on a VM whose idle
+                # vCPUs halt, every process and thread that slept during a solve pays a wake-up.
                 for pause in (0.0, 0.1):
                     ts = []
                     for _ in range(30):
                         time.sleep(pause)
                         t0 = time.perf_counter()
-                        h.post(base + "/v1/timing", json=tiny).raise_for_status()
+                        client.time_parameterize([[0.0], [1.0]], vmax=1.0, amax=1.0)
                         ts.append(time.perf_counter() - t0)
                     print(f"  tiny pool request    p50 {np.median(ts) * 1e3:7.1f} ms   after {pause * 1e3:.0f} ms idle")
-        finally:
-            proc.terminate()
-            proc.wait()
+            finally:
+                proc.terminate()
+                proc.wait()
         for workers in (1, 2):
             proc, base = _start(Path(tmp) / f"t{workers}", workers)
             try:
@@ -130,13 +136,13 @@ def main() -> None:
                 lock, queue = threading.Lock(), list(bodies) * 2
 
                 def run(lock=lock, queue=queue, base=base):
-                    with httpx.Client(timeout=300) as h:
+                    with Client(base, timeout=300) as c:
                         while True:
                             with lock:
                                 if not queue:
                                     return
                                 body = queue.pop()
-                            h.post(base + "/v1/plan", json=body).raise_for_status()
+                            c.plan_problem(body, "panda_mbm")
 
                 t0 = time.perf_counter()
                 threads = [threading.Thread(target=run) for _ in range(2)]
