@@ -7,7 +7,6 @@ blocks health checks or other requests. Plans go to SQLite under the data direct
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import multiprocessing
 import os
@@ -158,11 +157,9 @@ class Service:
         return out
 
     async def demo_plan(self) -> None:
-        import json
-
         from armopt.assets import DEFAULT_ROBOT, DEFAULT_SCENE, scene_path
 
-        bench = json.loads(scene_path(DEFAULT_SCENE).read_text())
+        bench = orjson.loads(scene_path(DEFAULT_SCENE).read_bytes())
         bench["robot"] = DEFAULT_ROBOT
         try:
             _, _, keep = await self.plan(PlanRequest.model_validate(bench))  # the reply is not needed
@@ -170,8 +167,8 @@ class Service:
         except HTTPException as exc:
             logger.warning("demo plan failed: %s", exc.detail)
 
-    async def plan(self, req: PlanRequest) -> tuple[str, dict[str, float], Callable[[], Awaitable[None]]]:
-        """Run one plan: its response (JSON text), where the time went [s], and ``keep``, which stores
+    async def plan(self, req: PlanRequest) -> tuple[bytes, dict[str, float], Callable[[], Awaitable[None]]]:
+        """Run one plan: its response (JSON), where the time went [s], and ``keep``, which stores
         it and shows it in the viewer.
 
         The route sends the response first and then awaits ``keep`` without yielding to the event
@@ -188,7 +185,13 @@ class Service:
         async def keep() -> None:
             try:
                 self.store.put(
-                    plan_id, req.robot, req.model_dump_json(), out["json"], success=out["success"], status=out["status"], created=created
+                    plan_id,
+                    req.robot,
+                    req.model_dump_json(),
+                    out["json"].decode(),
+                    success=out["success"],
+                    status=out["status"],
+                    created=created,
                 )
             except Exception:
                 logger.exception("plan %s could not be stored", plan_id)
@@ -196,9 +199,9 @@ class Service:
             if self.viewer is not None:
                 self.viewer.new_plan(plan_id)
 
-        head = json.dumps({"id": plan_id, "created": created, "robot": req.robot})
+        head = orjson.dumps({"id": plan_id, "created": created, "robot": req.robot})
         times = {"solve": time.perf_counter() - t0, "worker": out["worker_time"], "plan": out["plan_time"]}
-        return head[:-1] + ", " + out["json"][1:], times, keep
+        return b"".join((head[:-1], b",", memoryview(out["json"])[1:])), times, keep
 
 
 def create_app(

@@ -95,8 +95,8 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
         if progress is not None:
             progress.put(("progress", {"plan_id": plan_id, "robot": spec.id, "done": True}))
         out = result.to_dict()
-        # Encoded here, once: the service stores this string and sends it as the response.
-        text = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+        # Encoded here, once: the service sends these bytes as the response and stores them.
+        text = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
         return {
             "success": out["success"],
             "status": out["status"],
