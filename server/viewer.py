@@ -215,15 +215,16 @@ class Viewer:
             vis.update_cfg(np.array([q[index[n]] if n in index else 0.0 for n in names]))
 
     def _animate(self) -> None:
-        """Play the selected plan: the robot moves at 20 Hz; the slider (a display) follows at 5 Hz."""
+        """Play the selected plan while a browser is connected: the robot moves at 20 Hz; the slider
+        (a display) follows at 5 Hz."""
         last = time.monotonic()
         frame = 0
         while not self._stop.wait(1 / 20):
             now = time.monotonic()
             dt, last = now - last, now
             traj = self._traj
-            if traj is None or not self.play.value or traj.duration <= 0:
-                continue
+            if traj is None or not self.play.value or traj.duration <= 0 or not self.server.get_clients():
+                continue  # (with no browser connected, there is no one to draw for)
             self._clock = getattr(self, "_clock", 0.0) + dt * self.speed.value
             if self._clock > traj.duration + 0.5:  # rest half a second at the goal, then again
                 self._clock = 0.0
