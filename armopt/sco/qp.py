@@ -127,7 +127,7 @@ class ConvexQP:
             self._solver.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
         else:
             self._solver.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)  # the status is read below (unnamed, OSQP warns on every solve)
         x = res.x[: len(self.x0)] if res.x is not None else None
         status = str(res.info.status)
         if x is None or not np.all(np.isfinite(x)):
