@@ -150,7 +150,7 @@ def _view(args: argparse.Namespace) -> int:
         store.put(pid, rid, {"obstacles": raw.get("obstacles", [])}, result.to_dict())
         viewer = Viewer("127.0.0.1", args.viewer_port, registry, store)
         viewer.show(pid)
-        print(f"viewer: http://127.0.0.1:{args.viewer_port}/  (Ctrl-C to quit)")
+        print(f"viewer: http://127.0.0.1:{viewer.port}/  (Ctrl-C to quit)")
         try:
             threading.Event().wait()
         except KeyboardInterrupt:

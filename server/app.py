@@ -10,6 +10,8 @@ import asyncio
 import logging
 import multiprocessing
 import os
+import signal
+import sys
 import time
 import uuid
 from collections.abc import Awaitable, Callable
@@ -105,7 +107,8 @@ class Service:
             await self.demo_plan()
         if self.viewer is not None and self.store.latest_id() is not None:
             self.viewer.new_plan(self.store.latest_id())
-        logger.info("armopt service ready: %d workers, data in %s", self.workers, self.data_dir)
+        where = f"; viewer at http://{self.viewer_host or '127.0.0.1'}:{self.viewer.port}" if self.viewer is not None else ""
+        logger.info("armopt service ready: %d workers, data in %s%s", self.workers, self.data_dir, where)
 
     async def stop(self) -> None:
         """Stop everything, each step on its own: one failing must not leave processes behind."""
@@ -348,4 +351,8 @@ def serve(
     import uvicorn
 
     app = create_app(data_dir, workers=workers, viewer_host=host, viewer_port=viewer_port, demo=demo)
+    # uvicorn re-raises SIGTERM once it has shut down gracefully. Leave through Python then, so that
+    # exit handlers run (multiprocessing's unlink the viewer queue's semaphores; killed by the signal,
+    # the process would leave that to its resource tracker, which warns of a leak).
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     uvicorn.run(app, host=host, port=port, log_level=log_level)

@@ -32,7 +32,9 @@ class Viewer:
     def __init__(self, host: str, port: int, registry: RobotRegistry, store: PlanStore):
         self.registry, self.store = registry, store
         self.server = viser.ViserServer(host=host, port=port, label="armopt", verbose=False)
-        self.port = port
+        self.port = self.server.get_port()  # Viser takes the next free port if this one is in use
+        if self.port != port:
+            logger.warning("viewer port %d is in use; the viewer is on port %d", port, self.port)
         self._lock = threading.RLock()
         self._urdfs: dict[str, tuple[ViserUrdf, armopt.Robot, list[str]]] = {}
         self._nodes: dict[str, object] = {}
@@ -279,6 +281,7 @@ class ViewerProcess:
         kind, detail = self._reply(timeout, expect=0)
         if kind != "ready":
             raise RuntimeError(f"the viewer could not start on port {self.port}: {detail}")
+        self.port = detail  # where it listens (Viser moves on when the port is in use)
 
     def new_plan(self, plan_id: str) -> None:
         self.queue.put(("new_plan", plan_id))
@@ -335,7 +338,7 @@ def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: i
     except Exception as exc:  # e.g. the port is taken
         conn.send((0, "error", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send((0, "ready", None))
+    conn.send((0, "ready", viewer.port))
     while True:
         msg = queue.get()
         if msg is None:

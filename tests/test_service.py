@@ -81,13 +81,29 @@ def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = F
                 raise RuntimeError(f"server did not come up:\n{Path(log.name).read_text()[-3000:]}")
             time.sleep(0.2)
         yield base, viewer_port
-    finally:
+        # A clean stop: SIGTERM ends the service, its solver and viewer processes, with nothing in the log.
+        children = _children(proc.pid)
         proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
+        assert proc.wait(timeout=20) in (0, 128 + 15, -15)
+        deadline = time.monotonic() + 5
+        while any(Path(f"/proc/{c}").exists() for c in children) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [c for c in children if Path(f"/proc/{c}").exists()], "processes left behind"
+        text = Path(log.name).read_text()
+        assert "Traceback" not in text and "leaked" not in text, text[-3000:]
+    finally:
+        if proc.poll() is None:
             proc.kill()
+            proc.wait()
         log.close()
+
+
+def _children(pid: int) -> list[int]:
+    """Child process ids (Linux; empty elsewhere)."""
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
 
 
 @pytest.fixture(scope="module")
@@ -357,3 +373,20 @@ def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
     bluish = ((b - r >= 15) & (b < 245)).mean()
     assert orange > 0.001, f"no robot colour in the picture ({orange:.3%})"
     assert bluish > 0.01, f"no obstacle colour in the picture ({bluish:.3%})"
+
+
+def test_the_viewer_reports_the_port_it_really_got(tmp_path):
+    from armopt_server.registry import RobotRegistry
+    from armopt_server.store import PlanStore
+    from armopt_server.viewer import Viewer
+
+    (taken,) = _free_ports(1)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", taken))
+        s.listen()
+        viewer = Viewer("127.0.0.1", taken, RobotRegistry(tmp_path), PlanStore(tmp_path))
+        try:
+            assert viewer.port != taken and viewer.state()["port"] == viewer.port  # Viser moved on
+            assert httpx.get(f"http://127.0.0.1:{viewer.port}/", timeout=10).status_code == 200
+        finally:
+            viewer.close()
