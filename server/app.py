@@ -182,7 +182,8 @@ class Service:
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + TIMEOUT_MARGIN
-        out = await self.run(worker.plan, spec, req, plan_id, self.viewer is not None, timeout=timeout)
+        live = self.viewer is not None and self.viewer.alive  # the solver sends its iterates to the viewer
+        out = await self.run(worker.plan, spec, req, plan_id, live, timeout=timeout)
         created = time.time()
 
         async def keep() -> None:

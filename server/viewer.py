@@ -283,17 +283,27 @@ class ViewerProcess:
             raise RuntimeError(f"the viewer could not start on port {self.port}: {detail}")
         self.port = detail  # where it listens (Viser moves on when the port is in use)
 
+    @property
+    def alive(self) -> bool:
+        """False once the viewer process has ended (then nothing is sent to it: no one would read it)."""
+        return self.process.is_alive()
+
     def new_plan(self, plan_id: str) -> None:
-        self.queue.put(("new_plan", plan_id))
+        if self.alive:
+            self.queue.put(("new_plan", plan_id))
 
     def state(self, timeout: float = 10.0) -> dict:
-        return self._call("state", None, timeout)
+        """What the viewer shows, and its process id."""
+        return {**self._call("state", None, timeout), "pid": self.process.pid}
 
     def show(self, plan_id: str, timeout: float = 10.0) -> dict | None:
         """Show a stored plan; its state, or None if there is no such plan."""
-        return self._call("show", plan_id, timeout)
+        state = self._call("show", plan_id, timeout)
+        return None if state is None else {**state, "pid": self.process.pid}
 
     def _call(self, kind: str, arg, timeout: float):
+        if not self.alive:
+            raise RuntimeError(f"the viewer process has ended (exit code {self.process.exitcode}); restart the service")
         with self._lock:
             self._seq += 1
             self.queue.put((kind, (self._seq, arg)))
@@ -335,7 +345,7 @@ def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: i
     exit_with_parent(parent_pid)
     try:
         viewer = Viewer(host, port, RobotRegistry(Path(data_dir)), PlanStore(Path(data_dir)))
-    except Exception as exc:  # e.g. the port is taken
+    except Exception as exc:  # e.g. the host cannot be bound
         conn.send((0, "error", f"{type(exc).__name__}: {exc}"))
         return
     conn.send((0, "ready", viewer.port))

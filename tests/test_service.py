@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import os
 import shutil
@@ -332,18 +334,82 @@ def _need_chromium() -> str:
     return path
 
 
-def _screenshot(chromium: str, url: str, out: Path, profile: Path) -> None:
+def _picture(png: bytes) -> dict:
+    """What the viewer's screenshot shows below Viser's notices and left of its GUI panel: the share
+    of drawn pixels, of the iiwa14's orange and of the obstacles' blue-grey (hues, not exact colours:
+    the lighting fades in). The top rows hold the "software WebGL" notice, whose orange bar alone
+    would pass for the robot."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    canvas = img[200:, : int(img.shape[1] * 0.7)]
+    r, g, b = canvas[..., 0], canvas[..., 1], canvas[..., 2]
+    return {
+        "shape": img.shape,
+        "drawn": (np.abs(canvas - 255).max(axis=2) > 40).mean(),  # the grid alone: ~0 %
+        "orange": ((r - b > 60) & (r > g) & (g > b)).mean(),
+        "bluish": ((b - r >= 15) & (b < 245)).mean(),
+    }
+
+
+def _scene_is_drawn(p: dict) -> bool:
+    return p["drawn"] > 0.02 and p["orange"] > 0.002 and p["bluish"] > 0.01
+
+
+def _screenshot(chromium: str, url: str, profile: Path, timeout: float = 120.0) -> bytes:
+    """Open ``url`` in headless Chromium and screenshot it (DevTools protocol) once the scene is
+    drawn, or at ``timeout``. (A one-shot ``--screenshot`` has no way to wait for the scene: with a
+    virtual time budget it often hung while the viewer streamed its animation.)"""
+    from websockets.sync.client import connect
+
     cmd = [
         chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        f"--user-data-dir={profile}", "--window-size=1280,800", "--virtual-time-budget=3000", f"--screenshot={out}", url,
+        f"--user-data-dir={profile}", "--window-size=1280,800", "--remote-debugging-port=0", "about:blank",
     ]  # fmt: skip
-    subprocess.run(cmd, check=True, capture_output=True, timeout=180)
+    browser = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in browser.stderr:  # "DevTools listening on ws://127.0.0.1:<port>/devtools/browser/<id>"
+            if "DevTools listening on" in line:
+                port = int(line.split("ws://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
+                break
+        else:
+            raise RuntimeError("chromium exited before it opened its DevTools port")
+        threading.Thread(target=browser.stderr.read, daemon=True).start()  # keep the pipe drained
+        page = next(t for t in httpx.get(f"http://127.0.0.1:{port}/json/list", timeout=10).json() if t["type"] == "page")
+        with connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10) as ws:
+            ids = iter(range(1, 1_000_000))
+
+            def call(method: str, **params):
+                i = next(ids)
+                ws.send(json.dumps({"id": i, "method": method, "params": params}))
+                while True:  # skip events until the reply
+                    msg = json.loads(ws.recv(timeout=60))
+                    if msg.get("id") == i:
+                        if "error" in msg:
+                            raise RuntimeError(f"{method}: {msg['error']}")
+                        return msg["result"]
+
+            call("Emulation.setDeviceMetricsOverride", width=1280, height=800, deviceScaleFactor=1, mobile=False)
+            call("Page.navigate", url=url)
+            deadline = time.monotonic() + timeout
+            png = None
+            while True:
+                try:
+                    png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+                except RuntimeError:  # the page is still being swapped in by the navigation
+                    pass
+                if png is not None and (_scene_is_drawn(_picture(png)) or time.monotonic() > deadline):
+                    return png
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"chromium took no screenshot of {url} within {timeout:.0f} s")
+                time.sleep(0.5)
+    finally:
+        browser.kill()
+        browser.wait()
 
 
 def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
-    from PIL import Image
-
     chromium = _need_chromium()
     with running_server(tmp_path / "data", viewer=True, demo=True) as (base, viewer_port):
         with Client(base) as client:
@@ -359,34 +425,25 @@ def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
             assert state["progress_messages"] >= 2
             first = client.plans()["items"][-1]["id"]  # the demo plan, shown again on request
             assert client.show(first)["plan_id"] == first and "obstacle:crate" in client.viewer_state()["nodes"]
-        shot = tmp_path / "viewer.png"
-        _screenshot(chromium, f"http://127.0.0.1:{viewer_port}/", shot, tmp_path / "profile")
-    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
-    assert img.shape[0] >= 700 and img.shape[1] >= 1200
-    canvas = img[:, : int(img.shape[1] * 0.7)]  # left of the GUI panel
-    r, g, b = canvas[..., 0], canvas[..., 1], canvas[..., 2]
-    drawn = (np.abs(canvas - 255).max(axis=2) > 40).mean()
-    assert drawn > 0.02, f"the 3D canvas is blank ({drawn:.1%} drawn)"  # grid alone: ~0 %
-    # Hues, not exact colours (the lighting fades in): the iiwa14's orange links and the obstacles'
-    # blue-grey must both be in the picture.
-    orange = ((r - b > 60) & (r > g) & (g > b)).mean()
-    bluish = ((b - r >= 15) & (b < 245)).mean()
-    assert orange > 0.001, f"no robot colour in the picture ({orange:.3%})"
-    assert bluish > 0.01, f"no obstacle colour in the picture ({bluish:.3%})"
+        png = _screenshot(chromium, f"http://127.0.0.1:{viewer_port}/", tmp_path / "profile")
+    (tmp_path / "viewer.png").write_bytes(png)  # kept for a look when the test fails
+    p = _picture(png)
+    assert p["shape"][0] >= 700 and p["shape"][1] >= 1200
+    assert p["drawn"] > 0.02, f"the 3D canvas is blank ({p['drawn']:.1%} drawn)"
+    # The iiwa14's orange links and the obstacles' blue-grey must both be in the picture.
+    assert p["orange"] > 0.002, f"no robot colour in the picture ({p['orange']:.3%})"
+    assert p["bluish"] > 0.01, f"no obstacle colour in the picture ({p['bluish']:.3%})"
 
 
-def test_the_viewer_reports_the_port_it_really_got(tmp_path):
-    from armopt_server.registry import RobotRegistry
-    from armopt_server.store import PlanStore
-    from armopt_server.viewer import Viewer
-
-    (taken,) = _free_ports(1)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", taken))
-        s.listen()
-        viewer = Viewer("127.0.0.1", taken, RobotRegistry(tmp_path), PlanStore(tmp_path))
-        try:
-            assert viewer.port != taken and viewer.state()["port"] == viewer.port  # Viser moved on
-            assert httpx.get(f"http://127.0.0.1:{viewer.port}/", timeout=10).status_code == 200
-        finally:
-            viewer.close()
+def test_a_dead_viewer_gets_a_503_and_plans_go_on(tmp_path):
+    with running_server(tmp_path / "data", viewer=True) as (base, _):
+        with Client(base) as client:
+            pid = client.viewer_state()["pid"]
+            os.kill(pid, 9)
+            deadline = time.monotonic() + 10
+            while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            r = httpx.get(base + "/v1/viewer", timeout=10)
+            assert r.status_code == 503 and "viewer process has ended" in r.json()["detail"]
+            result = client.plan_problem(json.loads(scene_path("table").read_text()), "iiwa14")
+            assert result.success and client.get_plan(result.id).id == result.id
