@@ -48,7 +48,7 @@ class NotFoundError(ServerError):
 
 
 class ConnectionFailed(ArmoptError):
-    """The server could not be reached."""
+    """The server could not be reached, or did not answer within the client's timeout."""
 
 
 @dataclasses.dataclass
@@ -79,7 +79,9 @@ class Client:
         # urllib3 rather than httpx: its request path is far shorter (httpcore and the pure-Python
         # h11 parser cost ~2 ms a request here once the process has slept through a plan).
         # A POST is never sent twice: only failures to connect are retried.
+        self._timeout = timeout
         try:
+            self._prefix = (urllib3.util.parse_url(self.base_url).path or "").rstrip("/")  # e.g. behind a proxy
             self._http = urllib3.connection_from_url(
                 self.base_url,
                 headers=headers,
@@ -113,9 +115,14 @@ class Client:
         if params:
             path += "?" + urlencode(params)
         try:
-            r = self._http.urlopen(method, path, body=body, redirect=False)
+            r = self._http.urlopen(method, self._prefix + path, body=body, redirect=False)
         except urllib3.exceptions.HTTPError as exc:
-            raise ConnectionFailed(f"cannot reach {self.base_url}{path}: {exc}") from exc
+            reason = getattr(exc, "reason", exc)  # (a failure after the retries comes wrapped)
+            if isinstance(reason, urllib3.exceptions.ReadTimeoutError):
+                raise ConnectionFailed(
+                    f"no answer from {self.base_url}{path} within {self._timeout:g} s; pass Client(timeout=...) for longer plans"
+                ) from None
+            raise ConnectionFailed(f"cannot reach {self.base_url}{path}: {reason}") from exc
         if r.status >= 400:
             text = r.data.decode(errors="replace")
             try:

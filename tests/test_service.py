@@ -317,6 +317,35 @@ def test_the_client_says_when_no_server_answers():
         Client("no-scheme-here:abc")
 
 
+def test_the_client_keeps_a_path_prefix_and_says_when_the_answer_is_late():
+    """A server behind a proxy at /armopt, and one that answers too late (a stand-in HTTP server)."""
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    seen = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_GET(self):
+            seen.append(self.path)
+            if self.path.endswith("/slow"):
+                time.sleep(2.0)
+            body = b'{"status": "ok"}'
+            self.send_response(200)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    with ThreadingHTTPServer(("127.0.0.1", 0), Handler) as httpd:
+        threading.Thread(target=httpd.serve_forever, daemon=True).start()
+        base = f"http://127.0.0.1:{httpd.server_address[1]}/armopt/"
+        assert Client(base).health() == {"status": "ok"} and seen == ["/armopt/v1/health"]
+        with pytest.raises(ConnectionFailed, match="no answer .* within 0.3 s"):
+            Client(base, timeout=0.3)._request("GET", "/slow")
+        httpd.shutdown()
+
+
 def _need_chromium() -> str:
     path = shutil.which("chromium")
     if path is None and os.geteuid() == 0:
