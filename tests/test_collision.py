@@ -283,6 +283,28 @@ def test_self_collision_uses_srdf_and_skips_adjacent_links(panda):
     assert checker.in_collision(q) and contacts.other_is_link.any()
 
 
+def test_checkers_share_the_robot_data_until_what_it_depends_on_changes(iiwa, rng):
+    """The robot-only data is computed once per robot; a change to the disabled pairs or the limits
+    (prismatic levers depend on them) is picked up by the next checker."""
+    first, second = armopt.CollisionChecker(iiwa, armopt.Scene()), armopt.CollisionChecker(iiwa, armopt.Scene())
+    assert second._motion_lever is first._motion_lever and second._swept_hulls[0] is not first._swept_hulls[0]
+    Q = rng.uniform(iiwa.lower, iiwa.upper, (20, iiwa.n))
+    assert [first.min_distance(q) for q in Q] == [second.min_distance(q) for q in Q]
+    pair = first.self_pairs[0]
+    try:
+        iiwa.disabled_collision_pairs.add(tuple(sorted(pair)))
+        third = armopt.CollisionChecker(iiwa, armopt.Scene())
+        assert pair not in third.self_pairs and len(third.self_pairs) == len(first.self_pairs) - 1
+    finally:
+        iiwa.disabled_collision_pairs.discard(tuple(sorted(pair)))
+    assert armopt.CollisionChecker(iiwa, armopt.Scene()).self_pairs == first.self_pairs
+    robot = slider()
+    before = armopt.CollisionChecker(robot, armopt.Scene())._motion_lever
+    assert armopt.CollisionChecker(robot, armopt.Scene())._motion_lever is before
+    robot.upper = robot.upper * 2.0
+    assert armopt.CollisionChecker(robot, armopt.Scene())._motion_lever is not before  # recomputed for the new limits
+
+
 def test_scene_changes_are_picked_up():
     robot = slider()
     scene = armopt.Scene()

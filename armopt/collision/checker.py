@@ -19,6 +19,7 @@ per unit of joint motion, so no collision between waypoints can be missed (up to
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -184,58 +185,23 @@ class CollisionChecker:
         self.robot = robot
         self.scene = scene
         self.max_distance = positive_float(max_distance, "max_distance", allow_zero=True)
-        links = robot.collision_links
-        self.link_names = [c.link for c in links]
-        self._L = len(links)
-        self._link_shapes = [c.geometry.coal_convex() for c in links]
-        self._link_vertices = [c.geometry.vertices for c in links]
-        self._link_reduced = [c.geometry.reduced_vertices for c in links]
-        self._link_margin = np.array([c.geometry.reduced_margin for c in links])
-        self._sph_c = np.array([c.geometry.sphere_centers for c in links]).reshape(-1, SLAB_SPHERES, 3)
-        self._sph_r = np.array([c.geometry.sphere_radii for c in links]).reshape(-1, SLAB_SPHERES)
-        m = max((len(v) for v in self._link_vertices), default=1)
-        self._vert_pad = np.array([np.vstack([v, np.repeat(v[:1], m - len(v), axis=0)]) for v in self._link_vertices]).reshape(-1, m, 3)
-        r = REDUCED_HULL_VERTICES
-        self._red_pad = np.array([np.vstack([v, np.repeat(v[:1], r - len(v), axis=0)]) for v in self._link_reduced]).reshape(-1, r, 3)
+        # The robot's geometry, levers and pairs: the same for every checker on this robot, so
+        # computed once (~0.6 ms). Shared, so read-only: nothing below writes into these arrays.
+        self.__dict__.update(_robot_static(robot, self_collision))
+        # Per checker: the swept hulls are scratch (their points are rewritten per segment), and
+        # coal's distance functors keep state between calls.
         self._swept_hulls = []
         self._swept_points = []
-        for l in range(len(links)):
+        for l in range(self._L):
             hull = coal_convex(np.vstack([self._red_pad[l], self._red_pad[l]]), [(0, 1, 2)])
             hull.setSweptSphereRadius(float(self._link_margin[l]))
             self._swept_hulls.append(hull)
             self._swept_points.append(hull.points())  # a writable view: rewritten per segment
-        self._link_frames = np.array([c.frame_id for c in links], dtype=np.int64)
-        self._link_joint = np.array([c.joint for c in links], dtype=np.int64)
         self._req = coal.DistanceRequest()
         self._req.enable_signed_distance = True
         self._res = coal.DistanceResult()
         self._identity = coal.Transform3s()
-        self._motion_lever = self._motion_levers()
-        chain = robot.chain
-        self._strict_ancestors = (chain.ancestors & ~np.eye(chain.n, dtype=bool)).astype(float)  # [i, j]: j before i
-        self._joint_axes, self._revolute = chain.kernel_arrays[6], chain.kernel_arrays[7]
-        self._link_ancestors = np.array(
-            [chain.ancestors[j] if j >= 0 else np.zeros(chain.n, bool) for j in self._link_joint], dtype=float
-        ).reshape(-1, chain.n)
-        self._self_pairs, self._self_lever = (
-            self._self_collision_pairs() if self_collision else (np.zeros((0, 2), np.int64), np.zeros((0, robot.n)))
-        )
         self._self_fn = [coal.ComputeDistance(self._link_shapes[a], self._link_shapes[b]) for a, b in self._self_pairs.tolist()]
-        # The same data as contiguous arrays for the compiled probe geometry (armopt.kernels.probe_bounds).
-        self._kernel_links = (
-            chain.kernel_arrays,
-            np.ascontiguousarray(chain.frame_joint[self._link_frames], dtype=np.int64),
-            np.ascontiguousarray(chain.frame_placement[self._link_frames]),
-            np.ascontiguousarray(self._sph_c),
-            np.ascontiguousarray(self._sph_r),
-        )
-        self._kernel_motion = (
-            np.ascontiguousarray(self._self_pairs, dtype=np.int64),
-            self._revolute,
-            np.ascontiguousarray(self._link_ancestors),
-            np.ascontiguousarray(self._motion_lever),
-            np.ascontiguousarray(self._strict_ancestors),
-        )
         self._scene_version = -1
         self._sync_scene()
 
@@ -280,47 +246,6 @@ class CollisionChecker:
         self._ob_groups = [(c, np.flatnonzero(self._ob_code == c)) for c in range(5) if np.any(self._ob_code == c)]
         self._kernel_obstacles = tuple(np.ascontiguousarray(x) for x in (self._ob_R, self._ob_t, self._ob_code, params))
         self._scene_version = self.scene.version
-
-    def _motion_levers(self) -> np.ndarray:
-        """lever[l, j] ≥ speed of any point of link l per unit motion of joint j [m/rad or m/m]."""
-        chain = self.robot.chain
-        n = chain.n
-        lever = np.zeros((self._L, n))
-        trans = [np.linalg.norm(jt.placement[:3, 3]) for jt in chain.joints]
-        slide = [0.0 if jt.revolute else max(abs(lo), abs(hi)) for jt, lo, hi in zip(chain.joints, self.robot.lower, self.robot.upper)]
-        for l in range(self._L):
-            k = self._link_joint[l]
-            if k < 0:
-                continue
-            P = chain.frame_placement[self._link_frames[l]]
-            local = self._link_vertices[l] @ P[:3, :3].T + P[:3, 3]
-            reach = float(np.max(np.linalg.norm(local, axis=1)))
-            anc = np.flatnonzero(chain.ancestors[k])
-            for j in anc:
-                if not chain.joints[j].revolute:
-                    lever[l, j] = 1.0
-                    continue
-                below = [i for i in anc if i > j]
-                lever[l, j] = reach + sum(trans[i] + slide[i] for i in below)
-        return lever * (1.0 + 1e-9)
-
-    def _self_collision_pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        chain = self.robot.chain
-        disabled = self.robot.disabled_collision_pairs
-        pairs, levers = [], []
-        for a in range(self._L):
-            for b in range(a + 1, self._L):
-                if tuple(sorted((self.link_names[a], self.link_names[b]))) in disabled:
-                    continue
-                ja, jb = self._link_joint[a], self._link_joint[b]
-                anc_a = chain.ancestors[ja] if ja >= 0 else np.zeros(chain.n, bool)
-                anc_b = chain.ancestors[jb] if jb >= 0 else np.zeros(chain.n, bool)
-                only_a, only_b = anc_a & ~anc_b, anc_b & ~anc_a
-                if only_a.sum() + only_b.sum() <= 1:
-                    continue  # rigidly attached or adjacent: their relative pose hardly changes
-                pairs.append((a, b))
-                levers.append(np.where(only_a, self._motion_lever[a], 0.0) + np.where(only_b, self._motion_lever[b], 0.0))
-        return np.array(pairs, dtype=np.int64).reshape(-1, 2), np.array(levers).reshape(-1, chain.n)
 
     # ------------------------------------------------------------------ broad phase
     def _obstacle_sd(self, P: np.ndarray) -> np.ndarray:
@@ -765,3 +690,103 @@ def _swept_contacts(rows: list[tuple]) -> SweptContacts:
     return SweptContacts(
         np.array(s), np.array(l), np.array(o), np.array(d), np.array(p), np.array(n), np.array(p0), np.array(p1), np.array(a)
     )
+
+
+_STATIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Robot -> {key: arrays}
+
+
+def _robot_static(robot: Robot, self_collision: bool) -> dict:
+    """A checker's robot-only data (attribute name -> value), cached per robot; recomputed if the
+    limits or the disabled pairs it depends on have changed."""
+    key = (self_collision, robot.lower.tobytes(), robot.upper.tobytes(), frozenset(robot.disabled_collision_pairs))
+    per_robot = _STATIC.setdefault(robot, {})
+    if key not in per_robot:
+        per_robot.clear()
+        per_robot[key] = _compute_robot_static(robot, self_collision)
+    return per_robot[key]
+
+
+def _compute_robot_static(robot: Robot, self_collision: bool) -> dict:
+    links = robot.collision_links
+    chain = robot.chain
+    d: dict = {"link_names": [c.link for c in links], "_L": len(links)}
+    d["_link_shapes"] = [c.geometry.coal_convex() for c in links]
+    d["_link_vertices"] = [c.geometry.vertices for c in links]
+    d["_link_reduced"] = [c.geometry.reduced_vertices for c in links]
+    d["_link_margin"] = np.array([c.geometry.reduced_margin for c in links])
+    d["_sph_c"] = np.array([c.geometry.sphere_centers for c in links]).reshape(-1, SLAB_SPHERES, 3)
+    d["_sph_r"] = np.array([c.geometry.sphere_radii for c in links]).reshape(-1, SLAB_SPHERES)
+    m = max((len(v) for v in d["_link_vertices"]), default=1)
+    d["_vert_pad"] = np.array([np.vstack([v, np.repeat(v[:1], m - len(v), axis=0)]) for v in d["_link_vertices"]]).reshape(-1, m, 3)
+    r = REDUCED_HULL_VERTICES
+    d["_red_pad"] = np.array([np.vstack([v, np.repeat(v[:1], r - len(v), axis=0)]) for v in d["_link_reduced"]]).reshape(-1, r, 3)
+    d["_link_frames"] = np.array([c.frame_id for c in links], dtype=np.int64)
+    d["_link_joint"] = np.array([c.joint for c in links], dtype=np.int64)
+    d["_motion_lever"] = _motion_levers(robot, d)
+    d["_strict_ancestors"] = (chain.ancestors & ~np.eye(chain.n, dtype=bool)).astype(float)  # [i, j]: j before i
+    d["_joint_axes"], d["_revolute"] = chain.kernel_arrays[6], chain.kernel_arrays[7]
+    d["_link_ancestors"] = np.array(
+        [chain.ancestors[j] if j >= 0 else np.zeros(chain.n, bool) for j in d["_link_joint"]], dtype=float
+    ).reshape(-1, chain.n)
+    d["_self_pairs"], d["_self_lever"] = (
+        _self_collision_pairs(robot, d) if self_collision else (np.zeros((0, 2), np.int64), np.zeros((0, robot.n)))
+    )
+    # The same data as contiguous arrays for the compiled probe geometry (armopt.kernels.probe_bounds).
+    d["_kernel_links"] = (
+        chain.kernel_arrays,
+        np.ascontiguousarray(chain.frame_joint[d["_link_frames"]], dtype=np.int64),
+        np.ascontiguousarray(chain.frame_placement[d["_link_frames"]]),
+        np.ascontiguousarray(d["_sph_c"]),
+        np.ascontiguousarray(d["_sph_r"]),
+    )
+    d["_kernel_motion"] = (
+        np.ascontiguousarray(d["_self_pairs"], dtype=np.int64),
+        d["_revolute"],
+        np.ascontiguousarray(d["_link_ancestors"]),
+        np.ascontiguousarray(d["_motion_lever"]),
+        np.ascontiguousarray(d["_strict_ancestors"]),
+    )
+    return d
+
+
+def _motion_levers(robot: Robot, d: dict) -> np.ndarray:
+    """lever[l, j] ≥ speed of any point of link l per unit motion of joint j [m/rad or m/m]."""
+    chain = robot.chain
+    lever = np.zeros((d["_L"], chain.n))
+    trans = [np.linalg.norm(jt.placement[:3, 3]) for jt in chain.joints]
+    slide = [0.0 if jt.revolute else max(abs(lo), abs(hi)) for jt, lo, hi in zip(chain.joints, robot.lower, robot.upper)]
+    for l in range(d["_L"]):
+        k = d["_link_joint"][l]
+        if k < 0:
+            continue
+        P = chain.frame_placement[d["_link_frames"][l]]
+        local = d["_link_vertices"][l] @ P[:3, :3].T + P[:3, 3]
+        reach = float(np.max(np.linalg.norm(local, axis=1)))
+        anc = np.flatnonzero(chain.ancestors[k])
+        for j in anc:
+            if not chain.joints[j].revolute:
+                lever[l, j] = 1.0
+                continue
+            below = [i for i in anc if i > j]
+            lever[l, j] = reach + sum(trans[i] + slide[i] for i in below)
+    return lever * (1.0 + 1e-9)
+
+
+def _self_collision_pairs(robot: Robot, d: dict) -> tuple[np.ndarray, np.ndarray]:
+    chain = robot.chain
+    disabled = robot.disabled_collision_pairs
+    names, joint, lever_of = d["link_names"], d["_link_joint"], d["_motion_lever"]
+    pairs, levers = [], []
+    for a in range(d["_L"]):
+        for b in range(a + 1, d["_L"]):
+            if tuple(sorted((names[a], names[b]))) in disabled:
+                continue
+            ja, jb = joint[a], joint[b]
+            anc_a = chain.ancestors[ja] if ja >= 0 else np.zeros(chain.n, bool)
+            anc_b = chain.ancestors[jb] if jb >= 0 else np.zeros(chain.n, bool)
+            only_a, only_b = anc_a & ~anc_b, anc_b & ~anc_a
+            if only_a.sum() + only_b.sum() <= 1:
+                continue  # rigidly attached or adjacent: their relative pose hardly changes
+            pairs.append((a, b))
+            levers.append(np.where(only_a, lever_of[a], 0.0) + np.where(only_b, lever_of[b], 0.0))
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2), np.array(levers).reshape(-1, chain.n)
