@@ -461,7 +461,7 @@ def probe_bounds(
     * d_obs (A, L, O): lower bounds of link–obstacle distances from the links' bounding spheres;
     * d_self (A, P): the same for the self-collision ``pairs`` (P, 2);
     * lin, quad (A, L): while the joints move at most speed (A, n) × δ from Q, no point of link l
-      moves more than lin δ + quad δ² / 2 (see ``CollisionChecker._motion_coefficients``).
+      moves more than lin δ + quad δ² / 2 (its numpy reference is in tests/test_collision.py).
     """
     A, n = Q.shape
     L, S = sph_r.shape

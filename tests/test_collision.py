@@ -365,6 +365,23 @@ def test_compiled_probe_geometry_equals_the_numpy_reference(panda, rng):
     np.testing.assert_allclose(T, T_ref, atol=1e-12)
     np.testing.assert_allclose(d_obs, checker._obstacle_bounds(C), atol=1e-12)
     np.testing.assert_allclose(d_self, checker._self_bounds(C), atol=1e-12)
-    lin_ref, quad_ref = checker._motion_coefficients(speed, Tj, C)
+    lin_ref, quad_ref = _motion_coefficients(checker, speed, Tj, C)
     np.testing.assert_allclose(lin, lin_ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(quad, quad_ref, rtol=1e-12, atol=1e-12)
+
+
+def _motion_coefficients(checker, joint_speed, Tj, C):
+    """numpy reference of the compiled motion coefficients (lin, quad), each (A, L): lin = Σⱼ sⱼ Rⱼ,
+    Rⱼ bounding the distance of link l from joint j's axis at the probe (1 for a prismatic joint,
+    0 where j does not move l); quad = Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ bounds how fast Rⱼ can grow."""
+    axes = np.einsum("anij,nj->ani", Tj[:, :, :3, :3], checker.robot.chain.kernel_arrays[6])  # (A, n, 3) world axes
+    rel = C[:, :, :, None, :] - Tj[:, None, None, :, :3, 3]  # (A, L, S, n, 3)
+    along = np.einsum("alsni,ani->alsn", rel, axes)
+    dist = np.sqrt(np.maximum(np.einsum("alsni,alsni->alsn", rel, rel) - along * along, 0.0))
+    R = (dist + checker._sph_r[None, :, :, None]).max(axis=2)  # (A, L, n)
+    R[:, :, ~checker._revolute] = 1.0
+    R *= checker._link_ancestors
+    lin = np.einsum("aj,alj->al", joint_speed, R)
+    after = np.einsum("ai,li,ij->alj", joint_speed, checker._motion_lever, checker._strict_ancestors)
+    quad = np.einsum("aj,alj->al", joint_speed * checker._revolute, after)
+    return lin, quad

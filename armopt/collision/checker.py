@@ -574,8 +574,11 @@ class CollisionChecker:
 
     def _probe(self, Q: np.ndarray, joint_speed: np.ndarray):
         """Link poses T (A, L, 4, 4), sphere lower bounds of the obstacle (A, L, O) and self-pair
-        (A, P) distances, and the motion coefficients (A, L) of :meth:`_motion_coefficients`, at
-        configurations Q (A, n) — one compiled pass (the numpy methods are its tested reference)."""
+        (A, P) distances, and the motion coefficients (lin, quad), each (A, L), at configurations Q
+        (A, n): while the joints move at most joint_speed × δ from a probe, no point of link l moves
+        more than lin δ + quad δ² / 2. One compiled pass; tests hold it to numpy references
+        (:meth:`_centers`, :meth:`_obstacle_bounds`, :meth:`_self_bounds`, and one of the motion
+        coefficients)."""
         A = len(Q)
         T = np.empty((A, self._L, 4, 4))
         d_obs = np.empty((A, self._L, len(self._obstacles)))
@@ -605,27 +608,6 @@ class CollisionChecker:
             a, b = self._self_pairs[col - self._L]
             body = (self.link_names[a], self.link_names[b])
         return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)
-
-    def _motion_coefficients(self, joint_speed: np.ndarray, Tj: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lin, quad), each (A, L): while the joints move at most joint_speed (A, n) × δ from the
-        probes (joint poses Tj, sphere centres C), no point of link l moves more than
-        lin δ + quad δ² / 2. lin = Σⱼ sⱼ Rⱼ at the probe; quad = Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ bounds
-        how fast Rⱼ can grow (a prismatic joint's factor is constant)."""
-        lin = np.einsum("aj,alj->al", joint_speed, self._axis_distances(Tj, C))
-        after = np.einsum("ai,li,ij->alj", joint_speed, self._motion_lever, self._strict_ancestors)
-        quad = np.einsum("aj,alj->al", joint_speed * self._revolute, after)
-        return lin, quad
-
-    def _axis_distances(self, Tj: np.ndarray, C: np.ndarray) -> np.ndarray:
-        """(A, L, n): bound on the distance of link l from joint j's axis (1 for a prismatic joint:
-        its speed factor), 0 where joint j does not move link l."""
-        axes = np.einsum("anij,nj->ani", Tj[:, :, :3, :3], self._joint_axes)  # (A, n, 3) world axes
-        rel = C[:, :, :, None, :] - Tj[:, None, None, :, :3, 3]  # (A, L, S, n, 3)
-        along = np.einsum("alsni,ani->alsn", rel, axes)
-        dist = np.sqrt(np.maximum(np.einsum("alsni,alsni->alsn", rel, rel) - along * along, 0.0))
-        R = (dist + self._sph_r[None, :, :, None]).max(axis=2)  # (A, L, n)
-        R[:, :, ~self._revolute] = 1.0
-        return R * self._link_ancestors
 
     def segment_in_collision(self, q0: object, q1: object, *, tolerance: float = 1e-4) -> bool:
         """True if any configuration on the straight joint-space segment q0 → q1 collides (exact, continuous)."""
@@ -692,18 +674,17 @@ def _swept_contacts(rows: list[tuple]) -> SweptContacts:
     )
 
 
-_STATIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Robot -> {key: arrays}
+_STATIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Robot -> (key, arrays)
 
 
 def _robot_static(robot: Robot, self_collision: bool) -> dict:
     """A checker's robot-only data (attribute name -> value), cached per robot; recomputed if the
     limits or the disabled pairs it depends on have changed."""
     key = (self_collision, robot.lower.tobytes(), robot.upper.tobytes(), frozenset(robot.disabled_collision_pairs))
-    per_robot = _STATIC.setdefault(robot, {})
-    if key not in per_robot:
-        per_robot.clear()
-        per_robot[key] = _compute_robot_static(robot, self_collision)
-    return per_robot[key]
+    cached = _STATIC.get(robot)
+    if cached is None or cached[0] != key:
+        cached = _STATIC[robot] = (key, _compute_robot_static(robot, self_collision))
+    return cached[1]
 
 
 def _compute_robot_static(robot: Robot, self_collision: bool) -> dict:
@@ -712,19 +693,20 @@ def _compute_robot_static(robot: Robot, self_collision: bool) -> dict:
     d: dict = {"link_names": [c.link for c in links], "_L": len(links)}
     d["_link_shapes"] = [c.geometry.coal_convex() for c in links]
     d["_link_vertices"] = [c.geometry.vertices for c in links]
-    d["_link_reduced"] = [c.geometry.reduced_vertices for c in links]
     d["_link_margin"] = np.array([c.geometry.reduced_margin for c in links])
     d["_sph_c"] = np.array([c.geometry.sphere_centers for c in links]).reshape(-1, SLAB_SPHERES, 3)
     d["_sph_r"] = np.array([c.geometry.sphere_radii for c in links]).reshape(-1, SLAB_SPHERES)
     m = max((len(v) for v in d["_link_vertices"]), default=1)
     d["_vert_pad"] = np.array([np.vstack([v, np.repeat(v[:1], m - len(v), axis=0)]) for v in d["_link_vertices"]]).reshape(-1, m, 3)
     r = REDUCED_HULL_VERTICES
-    d["_red_pad"] = np.array([np.vstack([v, np.repeat(v[:1], r - len(v), axis=0)]) for v in d["_link_reduced"]]).reshape(-1, r, 3)
+    d["_red_pad"] = np.array(
+        [np.vstack([v, np.repeat(v[:1], r - len(v), axis=0)]) for v in (c.geometry.reduced_vertices for c in links)]
+    ).reshape(-1, r, 3)
     d["_link_frames"] = np.array([c.frame_id for c in links], dtype=np.int64)
     d["_link_joint"] = np.array([c.joint for c in links], dtype=np.int64)
     d["_motion_lever"] = _motion_levers(robot, d)
     d["_strict_ancestors"] = (chain.ancestors & ~np.eye(chain.n, dtype=bool)).astype(float)  # [i, j]: j before i
-    d["_joint_axes"], d["_revolute"] = chain.kernel_arrays[6], chain.kernel_arrays[7]
+    d["_revolute"] = chain.kernel_arrays[7]
     d["_link_ancestors"] = np.array(
         [chain.ancestors[j] if j >= 0 else np.zeros(chain.n, bool) for j in d["_link_joint"]], dtype=float
     ).reshape(-1, chain.n)
