@@ -554,7 +554,8 @@ class CollisionChecker:
             with np.errstate(divide="ignore", invalid="ignore"):
                 r_lever = np.where(speed_obs[idx] > 0, dl / speed_obs[idx], np.inf)
                 disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)  # root of A1 δ + B2 δ² / 2 = d
-                r_local = np.where(A1 + disc > 0, 2.0 * dl / (A1 + disc), np.inf)
+                # Nothing to hit (no obstacle, no self pair): d = inf clears everything (inf/inf is NaN).
+                r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
                 r_self = np.where(speed_self[idx] > 0, np.maximum(d_self, 0.0) / speed_self[idx], np.inf)
             radius = np.minimum(np.maximum(r_lever, r_local).min(axis=1, initial=np.inf), r_self.min(axis=1, initial=np.inf))
             radius[hit] = 0.0  # a look-ahead probe in contact: advance from the prefix instead
