@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import io
-import logging
 import xml.etree.ElementTree as ET
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +15,7 @@ import yourdfpy
 from armopt._validate import as_float_array, as_positive_vector
 from armopt.collision.geometry import ConvexGeometry, MeshResolver, load_mesh, primitive_points
 from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
+from armopt.groups import MOVABLE, Srdf, Tree, group_model, resolve_group
 from armopt.kinematics import KinematicChain
 
 logger = logging.getLogger(__name__)
@@ -26,8 +27,6 @@ DEFAULT_ACCELERATION_SCALE = 2.0  # [1/s]
 DEFAULT_VELOCITY_LIMIT = 1.0  # [rad/s] or [m/s]
 #: Limits of a continuous joint (URDF gives none).
 CONTINUOUS_RANGE = 2 * np.pi  # [rad], the joint spans [-2π, 2π]
-
-_MOVABLE = ("revolute", "continuous", "prismatic")
 
 
 @dataclass(frozen=True)
@@ -41,18 +40,22 @@ class LinkCollision:
 
 
 class Robot:
-    """A kinematic model for planning: the joints on one chain are planned, all others held fixed.
+    """A kinematic model for planning: the joints of a planning group are planned, all others held.
 
     Build it with :meth:`from_urdf` (or :meth:`from_urdf_string`). Every joint vector in armopt
     follows :attr:`joint_names`.
 
     Attributes:
         name: the URDF robot name.
-        joint_names: the planning group's joints, base to tip.
+        joint_names: the planning group's joints, in the order given (parents before children).
+        group_name: the SRDF group planned, if the group came from the SRDF.
+        fixed_joints: every movable joint outside the group, with the value it is held at.
         lower, upper: position limits [rad] or [m].
         velocity_limits: [rad/s] or [m/s], from the URDF.
         acceleration_limits: [rad/s²] or [m/s²]; settable (default: ``DEFAULT_ACCELERATION_SCALE`` × velocity).
-        base_link, tip_link: ends of the planning chain; ``tip_link`` is the default frame.
+        base_link: the deepest link above every group joint; tip_links: one tip per branch of the
+            group (the SRDF chain's tip, or the flange after its last joint); ``tip_link``, the
+            first of them, is the default frame.
         named_states: the SRDF's ``group_state`` entries that cover the group, name → joint vector.
         disabled_collision_pairs: link pairs never checked (SRDF ``disable_collisions``), as sorted tuples.
         collision_links: each link with collision geometry, as a :class:`LinkCollision`.
@@ -67,6 +70,9 @@ class Robot:
         package_dirs: tuple[Path, ...] = (),
         base_link: str | None = None,
         tip_link: str | None = None,
+        joints: list[str] | None = None,
+        group: str | None = None,
+        fixed_joints: dict[str, float] | None = None,
         source: str | None = None,
     ):
         self.source = source
@@ -77,47 +83,22 @@ class Robot:
         self.mesh_resolver = MeshResolver(urdf_dir, self.package_dirs)
         self._urdf = _parse_urdf(urdf_xml)
         self.name = self._urdf.name
-        links = [link.name for link in self._urdf.links]
-        joints = {j.name: j for j in self._urdf.joints}
-        parent_joint = {j.child: j for j in self._urdf.joints}
-        roots = [name for name in links if name not in parent_joint]
-        if len(roots) != 1:
-            raise RobotModelError(f"URDF must have exactly one root link; found {roots}")
-        self.root_link = roots[0]
-        base = base_link or self.root_link
-        tip = tip_link or _default_tip(links, parent_joint)
-        for kind, name in (("link", base), ("link", tip)):
-            if name not in links:
-                raise UnknownNameError(kind, name, links)
-        chain = []
-        link = tip
-        while link != base:
-            if link not in parent_joint:
-                raise RobotModelError(f"base_link {base!r} is not an ancestor of tip_link {tip!r}")
-            chain.append(parent_joint[link])
-            link = parent_joint[link].parent
-        chain.reverse()
-        group = [j for j in chain if j.type in _MOVABLE]
-        bad = [j.name for j in chain if j.type not in _MOVABLE + ("fixed",)]
-        if bad:
-            raise RobotModelError(
-                f"joints {bad} on the chain are floating/planar; armopt plans revolute, continuous and prismatic joints only"
-            )
-        if not group:
-            raise RobotModelError(f"no movable joint between {base!r} and {tip!r}")
-        self.base_link, self.tip_link = base, tip
-        self.joint_names = [j.name for j in group]
-        self.n = len(group)
+        tree = Tree.of(self._urdf)
+        self._tree = tree
+        self.root_link = tree.root
+        srdf = Srdf.parse(srdf_xml) if srdf_xml is not None else None
+        grp = resolve_group(tree, srdf, joints=joints, group=group, base_link=base_link, tip_link=tip_link)
+        self.group_name = grp.name
+        self.base_link, self.tip_links = grp.base_link, list(grp.tip_links)
+        self.tip_link = self.tip_links[0]
+        self.joint_names = list(grp.joints)
+        self.n = len(self.joint_names)
+        planned = [tree.joints[n] for n in self.joint_names]
 
         lower, upper, vel = [], [], []
-        for j in group:
+        for j in planned:
+            lo, hi = _joint_range(j)
             lim = j.limit
-            if j.type == "continuous":
-                lo, hi = -CONTINUOUS_RANGE, CONTINUOUS_RANGE
-            else:
-                if lim is None or lim.lower is None or lim.upper is None or not lim.lower < lim.upper:
-                    raise RobotModelError(f"joint {j.name!r} needs <limit lower=... upper=...> with lower < upper")
-                lo, hi = float(lim.lower), float(lim.upper)
             v = float(lim.velocity) if lim is not None and lim.velocity else 0.0
             if v <= 0:
                 logger.warning("joint %s has no velocity limit; using %s", j.name, DEFAULT_VELOCITY_LIMIT)
@@ -129,27 +110,10 @@ class Robot:
         self.upper = np.array(upper)
         self.velocity_limits = np.array(vel)
         self._acceleration_limits = DEFAULT_ACCELERATION_SCALE * self.velocity_limits
+        self.fixed_joints = _held_values(tree, self.joint_names, fixed_joints)
 
-        # pinocchio: the full model, then every joint outside the group locked.
-        try:
-            full = pin.buildModelFromXML(urdf_xml)
-        except Exception as exc:
-            raise RobotModelError(f"pinocchio cannot build a model from this URDF: {exc}") from exc
-        q_ref = pin.neutral(full)
-        lock = []
-        for jid in range(1, full.njoints):
-            jname = full.names[jid]
-            if jname in self.joint_names:
-                continue
-            lock.append(jid)
-            uj = joints.get(jname)
-            jm = full.joints[jid]
-            if uj is not None and jm.nq == 1 and uj.limit is not None and uj.limit.lower is not None:
-                lo, hi = float(uj.limit.lower), float(uj.limit.upper)
-                q_ref[jm.idx_q] = min(max(0.0, lo), hi)
-        self.model = pin.buildReducedModel(full, lock, q_ref) if lock else full
-        if list(self.model.names)[1:] != self.joint_names:
-            raise RobotModelError(f"pinocchio's group joints {list(self.model.names)[1:]} differ from the URDF chain {self.joint_names}")
+        # pinocchio: the full model with every joint outside the group locked, in the group's order.
+        self.model = group_model(urdf_xml, tree, self.joint_names, self.fixed_joints)
         self.data = self.model.createData()
         self.chain = KinematicChain(self.model)
         self._frame_ids = {}
@@ -158,12 +122,12 @@ class Robot:
             if f.name not in self._frame_ids or f.type == pin.FrameType.BODY:
                 self._frame_ids[f.name] = fid
         self.frame_names = [n for n in self._frame_ids if n != "universe"]
-        self.link_names = links
+        self.link_names = tree.links
 
         self.named_states: dict[str, np.ndarray] = {}
         self.disabled_collision_pairs: set[tuple[str, str]] = set()
-        if srdf_xml is not None:
-            self._read_srdf(srdf_xml)
+        if srdf is not None:
+            self._read_srdf(srdf)
         self.collision_links = self._load_collision_links()
 
     # ------------------------------------------------------------------ construction
@@ -172,36 +136,60 @@ class Robot:
         cls,
         urdf_path: str | Path,
         srdf: str | Path | None = None,
-        package_dirs: tuple[str | Path, ...] | list[str | Path] = (),
+        package_dirs: str | Path | tuple[str | Path, ...] | list[str | Path] = (),
         base_link: str | None = None,
         tip_link: str | None = None,
+        *,
+        joints: list[str] | None = None,
+        group: str | None = None,
+        fixed_joints: dict[str, float] | None = None,
     ) -> Robot:
         """Load a robot from a URDF file (and optionally its SRDF).
 
+        The planning group is the first of: ``joints``, ``group``, ``base_link``/``tip_link``, the
+        SRDF's largest group, the chain from the root to the flange (see :func:`armopt.groups.resolve_group`).
+
         Args:
-            urdf_path: the URDF file.
-            srdf: an SRDF file: disabled collision pairs and named states.
-            package_dirs: where ``package://`` mesh names are looked up (besides the URDF's folder).
-            base_link, tip_link: the planning chain (defaults: the root, and the last link of the
-                longest chain).
+            urdf_path: the URDF file (expanded: a ``.xacro`` must be run through xacro first).
+            srdf: an SRDF file (or its XML text): groups, disabled collision pairs, named states.
+            package_dirs: a folder or a list of folders where ``package://`` mesh names are looked
+                up (besides the URDF's folder): each package's own folder, or a folder holding packages.
+            base_link, tip_link: the planning group as a chain.
+            joints: the planning group as movable joint names, in the order of every joint vector
+                (any subset: one arm, arm + torso, both arms of a two-armed robot).
+            group: the planning group as an SRDF group name (chain, joint list or subgroups).
+            fixed_joints: ``{joint: value}`` for movable joints outside the group; the others are
+                held at 0 clamped into their limits. Held joints still collide.
 
         Raises:
             RobotModelError: unreadable or malformed URDF/SRDF, missing meshes.
-            UnknownNameError: ``base_link``/``tip_link`` not in the URDF.
+            UnknownNameError: a link, joint or SRDF group not in the robot.
+            InvalidInputError: arguments of the wrong type.
         """
+        if not isinstance(urdf_path, (str, Path)):
+            raise InvalidInputError(f"urdf_path must be a path to a URDF file; got {type(urdf_path).__name__}")
         urdf_path = Path(urdf_path)
+        if urdf_path.name.endswith(".xacro"):
+            raise RobotModelError(
+                f"{urdf_path.name} is a xacro file: expand it to a URDF first (`xacro {urdf_path.name} > robot.urdf`, "
+                "or the `xacro` Python package)"
+            )
         try:
-            urdf_xml = urdf_path.read_text()
-            srdf_xml = Path(srdf).read_text() if srdf is not None else None
+            urdf_xml = urdf_path.read_bytes().decode("utf-8")
         except OSError as exc:
             raise RobotModelError(f"cannot read robot file: {exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise RobotModelError(f"{urdf_path.name} is not UTF-8 text: {exc}") from exc
         return cls(
             urdf_xml,
-            srdf_xml=srdf_xml,
+            srdf_xml=_srdf_text(srdf),
             urdf_dir=urdf_path.parent,
-            package_dirs=tuple(Path(p) for p in package_dirs),
+            package_dirs=_package_dirs(package_dirs),
             base_link=base_link,
             tip_link=tip_link,
+            joints=joints,
+            group=group,
+            fixed_joints=fixed_joints,
             source=str(urdf_path.resolve()),
         )
 
@@ -210,38 +198,46 @@ class Robot:
         cls,
         urdf_xml: str,
         srdf_xml: str | None = None,
-        package_dirs: tuple[str | Path, ...] | list[str | Path] = (),
+        package_dirs: str | Path | tuple[str | Path, ...] | list[str | Path] = (),
         base_link: str | None = None,
         tip_link: str | None = None,
+        *,
+        joints: list[str] | None = None,
+        group: str | None = None,
+        fixed_joints: dict[str, float] | None = None,
     ) -> Robot:
-        """Build a robot from URDF (and SRDF) text; meshes are looked up in ``package_dirs`` only."""
+        """Build a robot from URDF (and SRDF) text; meshes are looked up in ``package_dirs`` only.
+        The other arguments are those of :meth:`from_urdf`."""
+        if isinstance(urdf_xml, bytes):
+            urdf_xml = urdf_xml.decode("utf-8")
+        if not isinstance(urdf_xml, str):
+            raise InvalidInputError(f"urdf_xml must be URDF text; got {type(urdf_xml).__name__}")
+        if srdf_xml is not None and not isinstance(srdf_xml, str):
+            raise InvalidInputError(f"srdf_xml must be SRDF text; got {type(srdf_xml).__name__}")
         return cls(
             urdf_xml,
             srdf_xml=srdf_xml,
             urdf_dir=None,
-            package_dirs=tuple(Path(p) for p in package_dirs),
+            package_dirs=_package_dirs(package_dirs),
             base_link=base_link,
             tip_link=tip_link,
+            joints=joints,
+            group=group,
+            fixed_joints=fixed_joints,
         )
 
-    def _read_srdf(self, srdf_xml: str) -> None:
-        try:
-            root = ET.fromstring(srdf_xml)
-        except ET.ParseError as exc:
-            raise RobotModelError(f"SRDF is not valid XML: {exc}") from exc
+    def _read_srdf(self, srdf: Srdf) -> None:
         links = set(self.link_names)
-        for el in root.iter("disable_collisions"):
-            a, b = el.get("link1"), el.get("link2")
+        for a, b in srdf.disabled_pairs:
             if a in links and b in links:
                 self.disabled_collision_pairs.add(tuple(sorted((a, b))))
-        for el in root.iter("group_state"):
-            values = {j.get("name"): j.get("value") for j in el.iter("joint")}
+        for name, _group, values in srdf.group_states:
             if all(n in values for n in self.joint_names):
                 try:
                     q = np.array([float(values[n]) for n in self.joint_names])
                 except (TypeError, ValueError) as exc:
-                    raise RobotModelError(f"SRDF group_state {el.get('name')!r} has a non-numeric value") from exc
-                self.named_states[el.get("name")] = q
+                    raise RobotModelError(f"SRDF group_state {name!r} has a non-numeric value") from exc
+                self.named_states[name] = q
 
     def _load_collision_links(self) -> list[LinkCollision]:
         out = []
@@ -351,9 +347,18 @@ class Robot:
 
 
 def _parse_urdf(urdf_xml: str) -> yourdfpy.Robot:
+    if "<xacro:" in urdf_xml:
+        raise RobotModelError("this URDF still holds xacro macros: expand it first (`xacro robot.urdf.xacro > robot.urdf`)")
+    data = urdf_xml.encode("utf-8")  # bytes, so that an encoding declaration (<?xml ... encoding=...?>) is read
+    try:  # strictly first: yourdfpy falls back to a recovering parser that accepts broken XML
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise RobotModelError(f"malformed URDF: not well-formed XML ({exc})") from exc
+    if root.tag != "robot":
+        raise RobotModelError(f"malformed URDF: the root element is <{root.tag}>, not <robot>")
     try:
         urdf = yourdfpy.URDF.load(
-            io.StringIO(urdf_xml),
+            io.BytesIO(data),
             build_scene_graph=False,
             build_collision_scene_graph=False,
             load_meshes=False,
@@ -366,20 +371,79 @@ def _parse_urdf(urdf_xml: str) -> yourdfpy.Robot:
     return urdf.robot
 
 
-def _default_tip(links: list[str], parent_joint: dict) -> str:
-    """The last link of the longest chain: most movable joints from the root, then most joints, then last declared."""
+def _srdf_text(srdf: object) -> str | None:
+    """An SRDF argument as XML text: a path to read, or the text itself."""
+    if srdf is None:
+        return None
+    if isinstance(srdf, Path) or (isinstance(srdf, str) and not srdf.lstrip().startswith("<")):
+        try:
+            return Path(srdf).read_bytes().decode("utf-8")
+        except OSError as exc:
+            raise RobotModelError(f"cannot read SRDF file: {exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise RobotModelError(f"SRDF {srdf} is not UTF-8 text: {exc}") from exc
+    if isinstance(srdf, str):
+        return srdf
+    raise InvalidInputError(f"srdf must be a path to an SRDF file or its XML text; got {type(srdf).__name__}")
 
-    def depth(link: str) -> tuple[int, int]:
-        movable = total = 0
-        while link in parent_joint:
-            j = parent_joint[link]
-            movable += j.type in _MOVABLE
-            total += 1
-            link = j.parent
-        return movable, total
 
-    best = max(range(len(links)), key=lambda i: (*depth(links[i]), i))
-    return links[best]
+def _package_dirs(package_dirs: object) -> tuple[Path, ...]:
+    """``package_dirs`` as folders: one path, or a list of paths (never a string read letter by letter)."""
+    if isinstance(package_dirs, (str, Path)):
+        package_dirs = [package_dirs]
+    try:
+        items = list(package_dirs)
+    except TypeError:
+        raise InvalidInputError(f"package_dirs must be a folder or a list of folders; got {type(package_dirs).__name__}") from None
+    bad = [p for p in items if not isinstance(p, (str, Path)) or not str(p)]
+    if bad:
+        raise InvalidInputError(f"package_dirs must hold folder paths; got {bad[0]!r}")
+    return tuple(Path(p) for p in items)
+
+
+def _joint_range(j) -> tuple[float, float]:
+    if j.type == "continuous":
+        return -CONTINUOUS_RANGE, CONTINUOUS_RANGE
+    lim = j.limit
+    if lim is None or lim.lower is None or lim.upper is None or not lim.lower < lim.upper:
+        raise RobotModelError(f"joint {j.name!r} needs <limit lower=... upper=...> with lower < upper")
+    return float(lim.lower), float(lim.upper)
+
+
+def _held_values(tree: Tree, planned: list[str], given: object) -> dict[str, float]:
+    """Every movable joint outside the group with the value it is held at: ``given``'s, else 0
+    clamped into its limits."""
+    if given is None:
+        given = {}
+    if not isinstance(given, dict):
+        raise InvalidInputError(f"fixed_joints must be a dict {{joint name: value}}; got {type(given).__name__}")
+    held: dict[str, float] = {}
+    for name, value in given.items():
+        if name not in tree.joints or tree.joints[name].type not in MOVABLE:
+            raise UnknownNameError("movable joint", name, tree.movable)
+        if name in planned:
+            raise InvalidInputError(f"fixed_joints names {name!r}, which is in the planning group; hold only joints outside it")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"fixed_joints[{name!r}] must be a number; got {value!r}") from None
+        if not np.isfinite(v):
+            raise InvalidInputError(f"fixed_joints[{name!r}] must be finite; got {v}")
+        j = tree.joints[name]
+        if j.type != "continuous":
+            lo, hi = _joint_range(j)
+            if not lo - 1e-9 <= v <= hi + 1e-9:
+                raise InvalidInputError(f"fixed_joints[{name!r}] = {v} is outside its limits [{lo}, {hi}]")
+        held[name] = v
+    for name in tree.movable:
+        if name in planned or name in held:
+            continue
+        j = tree.joints[name]
+        lim = j.limit
+        lo = float(lim.lower) if lim is not None and lim.lower is not None and j.type != "continuous" else -np.inf
+        hi = float(lim.upper) if lim is not None and lim.upper is not None and j.type != "continuous" else np.inf
+        held[name] = min(max(0.0, lo), hi) if lo <= hi else 0.0
+    return held
 
 
 def _geometry_points(geometry, resolver: MeshResolver, link: str) -> np.ndarray | None:

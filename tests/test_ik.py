@@ -10,7 +10,7 @@ from armopt.transforms import matrix_to_pose
 METHODS = ["lm", "gauss_newton", "gradient"]
 
 
-def _targets(robot, k, seed, frame=None):
+def _targets(robot, k, seed, frame="panda_grasptarget"):
     Q = robot.random_configurations(k, np.random.default_rng(seed))
     return Q, robot.fk(Q, frame)
 
@@ -165,7 +165,7 @@ def test_batched_fk_and_jacobian_equal_pinocchio(ur5e, rng):
 
 
 def test_six_dof_arm(ur5e):
-    Q, T = _targets(ur5e, 20, 5)
+    Q, T = _targets(ur5e, 20, 5, None)
     res = solve_batch(ur5e, T)
     assert res.success.mean() >= 0.95
     single = solve_ik(ur5e, T[0])

@@ -118,9 +118,14 @@ def test_continuous_prismatic_and_unaligned_axes(rng):
 
 
 def test_planning_group_defaults_and_subchain(panda):
+    # The SRDF's largest group, panda_arm: its chain ends at the flange, panda_link8.
+    assert panda.group_name == "panda_arm"
     assert panda.base_link == "panda_link0"
-    assert panda.tip_link == "panda_grasptarget"
+    assert panda.tip_link == "panda_link8"
     assert panda.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
+    # Without an SRDF: down to where the tree branches (the hand holds fingers and frames).
+    bare = armopt.Robot.from_urdf(PANDA_DIR / "panda.urdf", package_dirs=PANDA_DIR)
+    assert bare.joint_names == panda.joint_names and bare.tip_link == "panda_hand"
     sub = armopt.Robot.from_urdf(PANDA_DIR / "panda.urdf", package_dirs=[PANDA_DIR], tip_link="panda_link4")
     assert sub.joint_names == [f"panda_joint{i}" for i in range(1, 5)]
 

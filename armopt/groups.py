@@ -1,0 +1,419 @@
+"""Planning groups: which joints of a robot are planned, the way users define them.
+
+A group is any set of movable joints — one arm, an arm with a torso, both arms of a two-armed
+robot — given as a joint list, as an SRDF ``<group>`` (``<chain>``, ``<joint>``, ``<link>`` and
+nested ``<group>`` entries, as MoveIt reads them), or as a chain ``base_link`` → ``tip_link``.
+Every other movable joint is held at a value and still collides.
+
+The pinocchio model of a group is the URDF's model with every other joint locked
+(``buildReducedModel``), its joints then put in the group's order, so every joint vector in armopt
+follows the order the user gave.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
+
+MOVABLE = ("revolute", "continuous", "prismatic")
+
+
+@dataclass
+class Srdf:
+    """What armopt reads from an SRDF: groups (in declaration order), disabled pairs, named states."""
+
+    groups: dict[str, ET.Element] = field(default_factory=dict)
+    disabled_pairs: list[tuple[str, str]] = field(default_factory=list)
+    group_states: list[tuple[str, str | None, dict[str, str]]] = field(default_factory=list)
+
+    @staticmethod
+    def parse(text: str) -> Srdf:
+        if not isinstance(text, str):
+            raise InvalidInputError(f"SRDF must be XML text; got {type(text).__name__}")
+        try:
+            root = ET.fromstring(text.encode("utf-8") if text.lstrip().startswith("<?xml") else text)
+        except ET.ParseError as exc:
+            raise RobotModelError(f"SRDF is not valid XML: {exc}") from exc
+        if root.tag != "robot":
+            raise RobotModelError(f"SRDF must have <robot> as its root element; found <{root.tag}>")
+        out = Srdf()
+        for el in root.findall("group"):
+            name = el.get("name")
+            if name:
+                out.groups[name] = el
+        for el in root.iter("disable_collisions"):
+            a, b = el.get("link1"), el.get("link2")
+            if a and b:
+                out.disabled_pairs.append((a, b))
+        for el in root.iter("group_state"):
+            values = {j.get("name"): j.get("value") for j in el.iter("joint")}
+            out.group_states.append((el.get("name"), el.get("group"), values))
+        return out
+
+
+@dataclass(frozen=True)
+class Tree:
+    """The URDF's kinematic tree: links, joints by name, each link's parent joint, children."""
+
+    links: list[str]
+    joints: dict  # name -> yourdfpy joint
+    parent_joint: dict  # child link -> yourdfpy joint
+    children: dict  # link -> [yourdfpy joint]
+    root: str
+
+    @staticmethod
+    def of(urdf) -> Tree:
+        links = [link.name for link in urdf.links]
+        joints = {j.name: j for j in urdf.joints}
+        parent_joint = {j.child: j for j in urdf.joints}
+        children: dict[str, list] = {name: [] for name in links}
+        for j in urdf.joints:
+            children.setdefault(j.parent, []).append(j)
+        roots = [name for name in links if name not in parent_joint]
+        if len(roots) != 1:
+            raise RobotModelError(f"URDF must have exactly one root link; found {roots}")
+        return Tree(links, joints, parent_joint, children, roots[0])
+
+    @property
+    def movable(self) -> list[str]:
+        return [n for n, j in self.joints.items() if j.type in MOVABLE]
+
+    def chain(self, base: str, tip: str) -> list:
+        """Joints from ``base`` to ``tip`` (every type), base first."""
+        for name in (base, tip):
+            if name not in self.parent_joint and name != self.root:
+                raise UnknownNameError("link", name, self.links)
+        out, link = [], tip
+        while link != base:
+            if link not in self.parent_joint:
+                raise RobotModelError(f"base_link {base!r} is not an ancestor of tip_link {tip!r}")
+            out.append(self.parent_joint[link])
+            link = self.parent_joint[link].parent
+        return out[::-1]
+
+    def movable_ancestors(self, joint) -> list[str]:
+        out, link = [], joint.parent
+        while link in self.parent_joint:
+            j = self.parent_joint[link]
+            if j.type in MOVABLE:
+                out.append(j.name)
+            link = j.parent
+        return out
+
+    def has_movable_below(self, link: str) -> bool:
+        return any(j.type in MOVABLE or self.has_movable_below(j.child) for j in self.children.get(link, []))
+
+    def flange(self, link: str) -> str:
+        """``link`` extended along fixed joints while there is exactly one child (a flange, a tool frame)."""
+        seen = {link}
+        while len(self.children.get(link, [])) == 1 and self.children[link][0].type == "fixed":
+            link = self.children[link][0].child
+            if link in seen:
+                break
+            seen.add(link)
+        return link
+
+
+@dataclass(frozen=True)
+class Group:
+    """A resolved planning group: joint names in order, the base link and one tip link per branch."""
+
+    joints: list[str]
+    base_link: str
+    tip_links: list[str]
+    name: str | None = None
+
+
+def resolve_group(
+    tree: Tree,
+    srdf: Srdf | None,
+    *,
+    joints=None,
+    group: str | None = None,
+    base_link: str | None = None,
+    tip_link: str | None = None,
+) -> Group:
+    """The group a robot plans, from the first of: ``joints``, ``group``, ``base_link``/``tip_link``,
+    the SRDF's default group, the URDF's flange chain.
+
+    The SRDF's default group is its largest group that is not made of other groups (most movable
+    joints; the first declared on a tie), e.g. Fetch's ``arm_with_torso``, the Panda's ``panda_arm``.
+    Without an SRDF, the chain runs from the root to the last movable joint before the tree
+    branches (a hand with two fingers, a torso with two arms) or ends, extended along fixed
+    joints to the flange: never a finger chosen for being on the longest chain.
+    """
+    given = [k for k, v in (("joints", joints), ("group", group)) if v is not None]
+    if len(given) > 1 or (given and (base_link or tip_link)):
+        raise InvalidInputError("give one of joints=, group= or base_link/tip_link to choose the planning group, not several")
+    if joints is not None:
+        names = _joint_list(joints, "joints")
+        return _group_of(tree, names, None, None)
+    if group is not None:
+        if not isinstance(group, str):
+            raise InvalidInputError(f"group must be an SRDF group name (a string); got {type(group).__name__}")
+        if srdf is None:
+            raise InvalidInputError(f"group={group!r} needs an SRDF that defines it; this robot was loaded without one")
+        if group not in srdf.groups:
+            raise UnknownNameError("SRDF group", group, srdf.groups)
+        names, tips = _srdf_group(tree, srdf, group, ())
+        if not names:
+            raise RobotModelError(f"SRDF group {group!r} has no movable joint")
+        return _group_of(tree, names, tips, group)
+    if base_link is not None or tip_link is not None:
+        base = base_link or tree.root
+        tip = tip_link or _flange_tip(tree, base)
+        chain = tree.chain(base, tip)
+        bad = [j.name for j in chain if j.type not in MOVABLE + ("fixed",)]
+        if bad:
+            raise RobotModelError(
+                f"joints {bad} on the chain are floating/planar; armopt plans revolute, continuous and prismatic joints only"
+            )
+        names = [j.name for j in chain if j.type in MOVABLE]
+        if not names:
+            raise RobotModelError(f"no movable joint between {base!r} and {tip!r}")
+        return Group(_check_planned(tree, names), base, [tip])
+    if srdf is not None:
+        default = _default_srdf_group(tree, srdf)
+        if default is not None:
+            names, tips = _srdf_group(tree, srdf, default, ())
+            return _group_of(tree, names, tips, default)
+    tip = _flange_tip(tree, tree.root)
+    chain = tree.chain(tree.root, tip)
+    names = [j.name for j in chain if j.type in MOVABLE]
+    if not tree.movable:
+        raise RobotModelError("the robot has no movable joint (revolute, continuous or prismatic): there is nothing to plan")
+    if not names:
+        branches = [j.name for j in tree.children.get(tip, []) if j.type in MOVABLE or tree.has_movable_below(j.child)]
+        raise RobotModelError(
+            f"the robot branches at {tip!r} before any movable joint ({len(branches)} branches: {branches}); "
+            "choose the planning group with joints=[...], group=<SRDF group> or tip_link="
+        )
+    return Group(_check_planned(tree, names), tree.root, [tip])
+
+
+def _joint_list(joints, what: str) -> list[str]:
+    if isinstance(joints, str) or not all(isinstance(j, str) for j in joints):
+        raise InvalidInputError(f"{what} must be a list of joint names; got {joints!r}")
+    names = list(joints)
+    if not names:
+        raise InvalidInputError(f"{what} must name at least one joint")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InvalidInputError(f"{what} names {dup} more than once")
+    return names
+
+
+def _check_planned(tree: Tree, names: list[str]) -> list[str]:
+    for n in names:
+        if n not in tree.joints:
+            raise UnknownNameError("joint", n, tree.movable)
+        j = tree.joints[n]
+        if j.type not in MOVABLE:
+            raise InvalidInputError(f"joint {n!r} is {j.type}; a planning group holds revolute, continuous and prismatic joints only")
+        if getattr(j, "mimic", None) is not None:
+            raise InvalidInputError(
+                f"joint {n!r} mimics {j.mimic.joint!r}; armopt plans independent joints only (leave it out of the group)"
+            )
+    index = {n: i for i, n in enumerate(names)}
+    for n in names:
+        for a in tree.movable_ancestors(tree.joints[n]):
+            if a in index and index[a] > index[n]:
+                raise InvalidInputError(
+                    f"joint {n!r} is listed before {a!r}, which moves it; list every joint after the joints it hangs from"
+                )
+    return names
+
+
+def _group_of(tree: Tree, names: list[str], tips: list[str] | None, name: str | None) -> Group:
+    names = _check_planned(tree, names)
+    planned = set(names)
+    if tips is None:  # one tip per leaf of the group: the child of a joint no other group joint hangs from
+        below = {a for n in names for a in tree.movable_ancestors(tree.joints[n]) if a in planned}
+        tips = [tree.flange(tree.joints[n].child) for n in names if n not in below]
+    # The base: the deepest link above every group joint.
+    paths = []
+    for n in names:
+        path, link = [], tree.joints[n].parent
+        while True:
+            path.append(link)
+            if link not in tree.parent_joint:
+                break
+            link = tree.parent_joint[link].parent
+        paths.append(path[::-1])
+    base = paths[0][0]
+    for k in range(min(map(len, paths))):
+        if len({p[k] for p in paths}) == 1:
+            base = paths[0][k]
+        else:
+            break
+    return Group(names, base, tips, name)
+
+
+def _srdf_group(tree: Tree, srdf: Srdf, name: str, stack: tuple) -> tuple[list[str], list[str]]:
+    if name in stack:
+        raise RobotModelError(f"SRDF group {name!r} contains itself (through {' -> '.join(stack)})")
+    if name not in srdf.groups:
+        raise RobotModelError(f"SRDF group {stack[-1]!r} refers to the undefined group {name!r}")
+    names: list[str] = []
+    tips: list[str] = []
+
+    def add(joint_names):
+        for n in joint_names:
+            if n not in names:
+                names.append(n)
+
+    for el in srdf.groups[name]:
+        if el.tag == "chain":
+            base, tip = el.get("base_link"), el.get("tip_link")
+            if base is None or tip is None:
+                raise RobotModelError(f"SRDF group {name!r}: <chain> needs base_link and tip_link")
+            add(j.name for j in tree.chain(base, tip) if j.type in MOVABLE)
+            tips.append(tip)
+        elif el.tag == "joint":
+            n = el.get("name")
+            if n not in tree.joints:
+                raise RobotModelError(f"SRDF group {name!r} names the joint {n!r}, which is not in the URDF")
+            if tree.joints[n].type in MOVABLE and getattr(tree.joints[n], "mimic", None) is None:
+                add([n])
+        elif el.tag == "link":
+            j = tree.parent_joint.get(el.get("name"))
+            if j is not None and j.type in MOVABLE and getattr(j, "mimic", None) is None:
+                add([j.name])
+        elif el.tag == "group":
+            sub, sub_tips = _srdf_group(tree, srdf, el.get("name"), (*stack, name))
+            add(sub)
+            tips.extend(t for t in sub_tips if t not in tips)
+    if not tips and names:
+        tips = _group_of(tree, names, None, name).tip_links
+    return names, tips
+
+
+def _default_srdf_group(tree: Tree, srdf: Srdf) -> str | None:
+    best, size = None, 0
+    for name, el in srdf.groups.items():
+        if any(child.tag == "group" for child in el):
+            continue
+        try:
+            n = len(_srdf_group(tree, srdf, name, ())[0])
+        except (RobotModelError, UnknownNameError):
+            continue
+        if n > size:
+            best, size = name, n
+    return best
+
+
+def _flange_tip(tree: Tree, start: str) -> str:
+    """From ``start``, down the only branch that has movable joints: to the link where the tree
+    branches (a hand with fingers), or past the last movable joint along fixed joints to the flange.
+
+    Raises:
+        RobotModelError: the tree branches into two or more arms (2+ independent joints each).
+    """
+    link, last = start, None
+    while True:
+        branches = [j for j in tree.children.get(link, []) if j.type in MOVABLE or tree.has_movable_below(j.child)]
+        if len(branches) != 1:
+            break
+        j = branches[0]
+        link = j.child
+        if j.type in MOVABLE:
+            last = link
+    arms = [j.name for j in branches if _independent_joints(tree, j) >= 2]
+    if len(arms) >= 2:
+        raise RobotModelError(
+            f"the robot branches at {link!r} into {len(arms)} arms (through {arms}); choose the planning group "
+            "with joints=[...] (one arm, or both as one group), group=<SRDF group> or tip_link="
+        )
+    if last is None or branches:
+        return link
+    return tree.flange(last)
+
+
+def _independent_joints(tree: Tree, joint) -> int:
+    """Movable joints that mimic none, in ``joint`` and below it."""
+    own = int(joint.type in MOVABLE and getattr(joint, "mimic", None) is None)
+    return own + sum(_independent_joints(tree, j) for j in tree.children.get(joint.child, []))
+
+
+# ---------------------------------------------------------------------------------- pinocchio
+def group_model(urdf_xml: str, tree: Tree, planned: list[str], held: dict[str, float]) -> pin.Model:
+    """pinocchio's model of the group: every joint but ``planned`` locked (at ``held`` values, or at
+    0 clamped into the joint's limits), the remaining joints in the order of ``planned``."""
+    try:
+        full = pin.buildModelFromXML(_distinct_frame_names(urdf_xml, tree))
+    except Exception as exc:
+        raise RobotModelError(f"pinocchio cannot build a model from this URDF: {exc}") from exc
+    q_ref = pin.neutral(full)
+    lock = []
+    for jid in range(1, full.njoints):
+        jname = full.names[jid]
+        if jname in planned:
+            continue
+        lock.append(jid)
+        jm = full.joints[jid]
+        if jname in held:
+            value = held[jname]
+        else:
+            value = 0.0
+        if jm.nq == 2:  # continuous: (cos, sin)
+            q_ref[jm.idx_q], q_ref[jm.idx_q + 1] = np.cos(value), np.sin(value)
+        elif jm.nq == 1:
+            q_ref[jm.idx_q] = value
+    model = pin.buildReducedModel(full, lock, q_ref) if lock else full
+    order = list(model.names)[1:]
+    if sorted(order) != sorted(planned):
+        raise RobotModelError(f"pinocchio's group joints {order} differ from the group {planned}")
+    return model if order == planned else _reordered(model, planned)
+
+
+def _distinct_frame_names(urdf_xml: str, tree: Tree) -> str:
+    """The URDF with each fixed joint that shares its name with a link renamed ``<name>__joint``:
+    pinocchio makes a frame of both, and its model reduction then refuses the ambiguous name
+    (Baxter's ``left_hand``). Only fixed joints are renamed; armopt never refers to them."""
+    links = set(tree.links)
+    clash = {n for n, j in tree.joints.items() if j.type == "fixed" and n in links}
+    if not clash:
+        return urdf_xml
+    root = ET.fromstring(urdf_xml.encode("utf-8"))
+    for el in root.iter("joint"):
+        if el.get("name") in clash and el.get("type") == "fixed":
+            el.set("name", el.get("name") + "__joint")
+    return ET.tostring(root, encoding="unicode")
+
+
+def _reordered(model: pin.Model, names: list[str]) -> pin.Model:
+    """The same kinematic tree with its joints numbered in the order of ``names`` (parents first)."""
+    new = pin.Model()
+    new.name = model.name
+    new.gravity = model.gravity
+    old_id = {n: i for i, n in enumerate(model.names)}
+    new_id = {0: 0}
+    for name in names:
+        j = old_id[name]
+        jm = model.joints[j]
+        qs, vs = slice(jm.idx_q, jm.idx_q + jm.nq), slice(jm.idx_v, jm.idx_v + jm.nv)
+        jid = new.addJoint(
+            new_id[model.parents[j]],
+            jm,
+            model.jointPlacements[j],
+            name,
+            model.effortLimit[vs],
+            model.velocityLimit[vs],
+            model.lowerPositionLimit[qs],
+            model.upperPositionLimit[qs],
+        )
+        new_id[j] = jid
+        new.inertias[jid] = model.inertias[j]
+        njm = new.joints[jid]
+        new.armature[njm.idx_v : njm.idx_v + njm.nv] = model.armature[vs]
+        new.rotorInertia[njm.idx_v : njm.idx_v + njm.nv] = model.rotorInertia[vs]
+        new.rotorGearRatio[njm.idx_v : njm.idx_v + njm.nv] = model.rotorGearRatio[vs]
+    for fid in range(1, model.nframes):  # frame 0 is the universe, which a new model has already
+        f = model.frames[fid]
+        new.addFrame(pin.Frame(f.name, new_id[f.parentJoint], f.parentFrame, f.placement, f.type, f.inertia), False)
+    return new
