@@ -23,6 +23,14 @@ from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
 MOVABLE = ("revolute", "continuous", "prismatic")
 
 
+class JointOrderError(InvalidInputError):
+    """A group's joints listed with a joint before one it hangs from; ``tree_order`` is a valid order."""
+
+    def __init__(self, message: str, tree_order: list[str]):
+        super().__init__(message)
+        self.tree_order = tree_order
+
+
 @dataclass
 class Srdf:
     """What armopt reads from an SRDF: groups (in declaration order), disabled pairs, named states."""
@@ -223,10 +231,21 @@ def _check_planned(tree: Tree, names: list[str]) -> list[str]:
     for n in names:
         for a in tree.movable_ancestors(tree.joints[n]):
             if a in index and index[a] > index[n]:
-                raise InvalidInputError(
-                    f"joint {n!r} is listed before {a!r}, which moves it; list every joint after the joints it hangs from"
+                raise JointOrderError(
+                    f"joint {n!r} is listed before {a!r}, which moves it; list every joint after the joints it hangs from",
+                    _tree_order(tree, names),
                 )
     return names
+
+
+def _tree_order(tree: Tree, names: list[str]) -> list[str]:
+    """``names`` reordered as little as needed for every joint to follow the joints it hangs from."""
+    left, out = list(names), []
+    while left:
+        placed = set(out)
+        k = next(i for i, n in enumerate(left) if all(a in placed or a not in left for a in tree.movable_ancestors(tree.joints[n])))
+        out.append(left.pop(k))
+    return out
 
 
 def _group_of(tree: Tree, names: list[str], tips: list[str] | None, name: str | None) -> Group:

@@ -16,7 +16,7 @@ from enum import Enum
 import numpy as np
 
 from armopt._validate import positive_float
-from armopt.collision import CollisionChecker, PathCheck
+from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
 from armopt.ik.target import pose_errors
@@ -130,6 +130,7 @@ class PlanStatus(str, Enum):
     COLLISION = "collision"  # every initialization's result collides somewhere along the motion
     JOINT_LIMITS = "joint_limits"
     GOAL_NOT_REACHED = "goal_not_reached"
+    START_NOT_MATCHED = "start_not_matched"  # the optimized path does not begin at the start (1e-6 rad)
     START_IN_COLLISION = "start_in_collision"
     GOAL_IN_COLLISION = "goal_in_collision"
     START_OUT_OF_LIMITS = "start_out_of_limits"
@@ -277,7 +278,7 @@ def plan(
     robot,
     scene,
     start,
-    goal: JointGoal | PoseGoal,
+    goal: JointGoal | PoseGoal | list[PoseGoal],
     options: PlanOptions | None = None,
     *,
     checker: CollisionChecker | None = None,
@@ -288,7 +289,8 @@ def plan(
     Args:
         robot: an :class:`armopt.Robot`; scene: an :class:`armopt.Scene`.
         start: (n,) start configuration.
-        goal: a :class:`JointGoal` or :class:`PoseGoal`.
+        goal: a :class:`JointGoal`, a :class:`PoseGoal`, or a list of PoseGoals for several frames
+            at once (each arm of a two-armed group its own pose).
         options: :class:`PlanOptions`.
         checker: a :class:`CollisionChecker` to reuse (must be for this robot and scene).
         callback: ``callback(Q, record)`` after every QP solve, Q the (T, n) iterate (live progress).
@@ -320,7 +322,7 @@ def plan(
 
     if not robot.within_limits(q_start, 1e-9):
         return finish(PlanStatus.START_OUT_OF_LIMITS, f"start is outside the joint limits: {_limit_report(robot, q_start)}")
-    if checker.in_collision(q_start):
+    if checker.in_collision(q_start, tolerance=CONTACT_TOLERANCE):
         return finish(PlanStatus.START_IN_COLLISION, f"start is in collision: {_contact_report(checker, q_start)}")
 
     # Goals: one joint configuration, or IK solutions for a pose.
@@ -331,23 +333,30 @@ def plan(
         if q_goal.ndim != 1:
             raise InvalidInputError(f"goal.q must be one configuration of shape ({robot.n},)")
         positive_float(goal.tolerance, "goal.tolerance")
-        if not robot.within_limits(q_goal, 1e-9):
+        if not robot.within_limits(q_goal, goal.tolerance):
             return finish(PlanStatus.GOAL_OUT_OF_LIMITS, f"goal is outside the joint limits: {_limit_report(robot, q_goal)}")
-        if checker.in_collision(q_goal):
+        q_goal = np.clip(q_goal, robot.lower, robot.upper)  # outside by less than its tolerance: the nearest goal inside
+        if checker.in_collision(q_goal, tolerance=CONTACT_TOLERANCE):
             return finish(PlanStatus.GOAL_IN_COLLISION, f"goal is in collision: {_contact_report(checker, q_goal)}")
         goals = [q_goal]
-    elif isinstance(goal, PoseGoal):
-        T_goal = pose_to_matrix(goal.position, goal.quaternion_wxyz)
-        robot.frame_id(goal.frame)
-        positive_float(goal.position_tolerance, "goal.position_tolerance")
-        positive_float(goal.orientation_tolerance, "goal.orientation_tolerance")
+    elif isinstance(goal, PoseGoal) or _is_pose_list(goal):
+        pose_goals = [goal] if isinstance(goal, PoseGoal) else list(goal)
+        T_goals = [pose_to_matrix(g.position, g.quaternion_wxyz) for g in pose_goals]
+        for g in pose_goals:
+            robot.frame_id(g.frame)
+            positive_float(g.position_tolerance, "goal.position_tolerance")
+            positive_float(g.orientation_tolerance, "goal.orientation_tolerance")
+        frames = [g.frame for g in pose_goals]
+        if len(set(f or robot.tip_link for f in frames)) < len(frames):
+            raise InvalidInputError(f"each pose goal must name a different frame; got {frames}")
+        single = len(pose_goals) == 1
 
         def goal_ik(n: int):
             t_ik = time.perf_counter()
             ik = solve_ik(
                 robot,
-                T_goal,
-                goal.frame,
+                T_goals[0] if single else T_goals,
+                frames[0] if single else frames,
                 q0=q_start,
                 scene=checker,
                 n_solutions=n,
@@ -375,14 +384,16 @@ def plan(
             return sorted(extra, key=lambda q: float(np.sum(np.abs(q - q_start))))[: opts.ik_solutions - 1]
 
         if PoseGoalMode(opts.pose_goal) is PoseGoalMode.CONSTRAINT:
-            pose_term_args = (goal.frame, T_goal, goal.position_tolerance, goal.orientation_tolerance)
+            pose_term_args = [(g.frame, T, g.position_tolerance, g.orientation_tolerance) for g, T in zip(pose_goals, T_goals)]
     else:
-        raise InvalidInputError(f"goal must be an armopt.JointGoal or armopt.PoseGoal; got {type(goal).__name__}")
+        raise InvalidInputError(
+            f"goal must be an armopt.JointGoal, an armopt.PoseGoal or a list of PoseGoals (one per frame); got {type(goal).__name__}"
+        )
 
     rng = np.random.default_rng(opts.seed)
     best: tuple[float, np.ndarray, OptResult, PlanStatus] | None = None
     inits = _initializations(robot, checker, q_start, goals, opts, rng, more_goals)
-    T_check = T_goal if isinstance(goal, PoseGoal) else None
+    T_check = None if isinstance(goal, JointGoal) else list(zip(pose_goals, T_goals))
 
     def attempt(Q0: np.ndarray, q_goal: np.ndarray):
         t0 = time.perf_counter()
@@ -458,6 +469,10 @@ def _check_options(o: PlanOptions) -> None:
             raise InvalidInputError(f"{name} must be one of {[t.value for t in enum]}; got {getattr(o, name)!r}") from None
 
 
+def _is_pose_list(goal) -> bool:
+    return isinstance(goal, (list, tuple)) and len(goal) > 0 and all(isinstance(g, PoseGoal) for g in goal)
+
+
 def _limit_report(robot, q: np.ndarray) -> str:
     bad = [
         f"{n}={v:.4f} not in [{lo:.4f}, {hi:.4f}]"
@@ -513,8 +528,8 @@ def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_
     if pose_term_args is None:
         lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound
     else:
-        frame, T_goal, ptol, otol = pose_term_args
-        terms.append(PoseGoalTerm(layout, robot, frame, T_goal, ptol * 0.5, otol * 0.5))
+        for frame, T_goal, ptol, otol in pose_term_args:
+            terms.append(PoseGoalTerm(layout, robot, frame, T_goal, ptol * 0.5, otol * 0.5))
     problem = TrajectoryProblem(layout, lower, upper, terms)
     params = replace(opts.sqp, max_time=max(budget, 1e-3) if opts.sqp.max_time is None else min(opts.sqp.max_time, budget))
     return optimize(problem, Q0, params, callback)
@@ -534,15 +549,16 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
     if not np.all(robot.within_limits(Q, 1e-9)):
         return PlanStatus.JOINT_LIMITS, none, None, "none"
     if np.max(np.abs(Q[0] - q_start)) > 1e-6:
-        return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
+        return PlanStatus.START_NOT_MATCHED, none, None, "none"
     if isinstance(goal, JointGoal):
         if np.max(np.abs(Q[-1] - np.asarray(goal.q, dtype=float))) > goal.tolerance:
             return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
     else:
-        ep, er = pose_errors(robot.fk(Q[-1], goal.frame), T_goal)
-        if np.linalg.norm(ep) > goal.position_tolerance or np.linalg.norm(er) > goal.orientation_tolerance:
-            return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
-    check = checker.check_path(Q)
+        for g, T in T_goal:
+            ep, er = pose_errors(robot.fk(Q[-1], g.frame), T)
+            if np.linalg.norm(ep) > g.position_tolerance or np.linalg.norm(er) > g.orientation_tolerance:
+                return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
+    check = checker.check_path(Q, tolerance=CONTACT_TOLERANCE)
     if not check.collision_free:
         return PlanStatus.COLLISION, check, None, "none"
     method = TimeParameterization(opts.time_parameterization)
@@ -557,7 +573,7 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
         times["timing"] += time.perf_counter() - t0
         lo, hi = traj.position_bounds()
         if np.all(lo >= robot.lower - 1e-9) and np.all(hi <= robot.upper + 1e-9):
-            timed = checker.check_trajectory(traj)
+            timed = checker.check_trajectory(traj, tolerance=CONTACT_TOLERANCE)
             if timed.collision_free:
                 return PlanStatus.SUCCESS, timed if timed.min_distance < check.min_distance else check, traj, "spline"
         t0 = time.perf_counter()

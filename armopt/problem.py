@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import threading
@@ -11,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from armopt._validate import as_float_array
-from armopt.errors import ArmoptError, ProblemFileError, UnknownNameError
+from armopt.errors import ArmoptError, InvalidInputError, ProblemFileError, UnknownNameError
+from armopt.groups import JointOrderError
 from armopt.robot import Robot
 from armopt.scene import Scene
 
@@ -20,8 +22,25 @@ _RESOLVED: dict[tuple, tuple] = {}  # load_robot's arguments -> their resolved p
 _CACHE_LOCK = threading.Lock()
 
 
-def load_robot(urdf: str | Path, srdf: str | Path | None = None, package_dirs=(), base_link=None, tip_link=None) -> Robot:
-    """:meth:`Robot.from_urdf`, cached by resolved paths (and the files' modification times)."""
+def load_robot(
+    urdf: str | Path,
+    srdf: str | Path | None = None,
+    package_dirs=(),
+    base_link=None,
+    tip_link=None,
+    *,
+    joints=None,
+    group=None,
+    fixed_joints=None,
+) -> Robot:
+    """:meth:`Robot.from_urdf`, cached by resolved paths (and the files' modification times) and group."""
+    if isinstance(package_dirs, (str, Path)):
+        package_dirs = [package_dirs]
+    group_key = (
+        None if joints is None else tuple(joints) if not isinstance(joints, str) else joints,
+        group,
+        None if fixed_joints is None else tuple(sorted(dict(fixed_joints).items())) if isinstance(fixed_joints, dict) else fixed_joints,
+    )
     args = (str(urdf), None if srdf is None else str(srdf), tuple(map(str, package_dirs)), base_link, tip_link)
     with _CACHE_LOCK:
         resolved = _RESOLVED.get(args)
@@ -34,11 +53,11 @@ def load_robot(urdf: str | Path, srdf: str | Path | None = None, package_dirs=()
         stamp = tuple(os.stat(p).st_mtime_ns for p in resolved[0])
     except OSError:
         stamp = ()
-    key = (resolved, stamp, base_link, tip_link)
+    key = (resolved, stamp, base_link, tip_link, group_key)
     with _CACHE_LOCK:
         robot = _ROBOT_CACHE.get(key)
         if robot is None:
-            robot = Robot.from_urdf(urdf, srdf, package_dirs, base_link, tip_link)
+            robot = Robot.from_urdf(urdf, srdf, package_dirs, base_link, tip_link, joints=joints, group=group, fixed_joints=fixed_joints)
             _ROBOT_CACHE[key] = robot
     return robot
 
@@ -55,6 +74,8 @@ class Problem:
         goal_joints: (n,) goal configuration, or None.
         goal_pose: the file's ``goal.pose`` dict (``frame``, ``position``, ``quaternion_wxyz``), or None.
         path: the file it was read from.
+        goal_poses: every end effector's goal pose (``goal.poses``; ``[goal_pose]`` when the file
+            gives one), as dicts like ``goal_pose``.
     """
 
     id: str
@@ -64,6 +85,23 @@ class Problem:
     goal_joints: np.ndarray | None
     goal_pose: dict | None
     path: Path | None = None
+    goal_poses: tuple[dict, ...] = ()
+
+    def goal(self, kind: str = "joints"):
+        """The problem's goal for :func:`armopt.plan`: ``"joints"`` (a :class:`JointGoal`) or
+        ``"pose"`` (a :class:`PoseGoal`, or a list of them, one per end effector)."""
+        from armopt.planner import JointGoal, PoseGoal
+
+        if kind == "joints":
+            if self.goal_joints is None:
+                raise ProblemFileError(f"problem {self.id} has no goal.joints")
+            return JointGoal(self.goal_joints)
+        if kind == "pose":
+            if not self.goal_poses:
+                raise ProblemFileError(f"problem {self.id} has no goal.pose")
+            goals = [PoseGoal(g.get("frame"), g["position"], g["quaternion_wxyz"]) for g in self.goal_poses]
+            return goals[0] if len(goals) == 1 else goals
+        raise InvalidInputError(f"kind must be 'joints' or 'pose'; got {kind!r}")
 
 
 def load_problem(path: str | Path, root: str | Path | None = None) -> Problem:
@@ -94,28 +132,51 @@ def problem_from_dict(data: dict, root: str | Path | None = None, source: Path |
         if not isinstance(spec, dict) or "urdf" not in spec:
             raise ProblemFileError(f"{where}: 'robot' must be an object with 'urdf' (and optionally 'srdf', 'package_dirs')")
         base = Path(root) if root is not None else _find_root(source, spec["urdf"])
-        robot = load_robot(
+        names, fixed = data.get("joint_names"), data.get("fixed_joints")
+        if names is not None and (not isinstance(names, list) or not all(isinstance(n, str) for n in names)):
+            raise ProblemFileError(f"{where}: 'joint_names' must be a list of joint names")
+        if fixed is not None and not isinstance(fixed, dict):
+            raise ProblemFileError(f"{where}: 'fixed_joints' must be an object {{joint name: value}}")
+        load = functools.partial(
+            load_robot,
             base / spec["urdf"],
             base / spec["srdf"] if spec.get("srdf") else None,
             [base / p for p in spec.get("package_dirs", [])],
+            base_link=spec.get("base_link"),
+            tip_link=spec.get("tip_link"),
+            fixed_joints=fixed,
         )
+        group = names if names is not None and not (spec.get("base_link") or spec.get("tip_link")) else None
+        try:
+            try:
+                robot = load(joints=group)
+            except JointOrderError as exc:  # the file's order is only the order of its vectors
+                robot = load(joints=exc.tree_order)
+        except ArmoptError as exc:
+            raise ProblemFileError(f"{where}: {exc}") from exc
     try:
         start = _reorder(robot, data.get("joint_names"), data["start"], "start")
         goal = data["goal"]
-        if not isinstance(goal, dict) or not ({"joints", "pose"} & set(goal)):
-            raise ProblemFileError(f"{where}: 'goal' must hold 'joints' and/or 'pose'")
+        if not isinstance(goal, dict) or not ({"joints", "pose", "poses"} & set(goal)):
+            raise ProblemFileError(f"{where}: 'goal' must hold 'joints' and/or 'pose' (or 'poses')")
         goal_joints = _reorder(robot, data.get("joint_names"), goal["joints"], "goal.joints") if "joints" in goal else None
-        goal_pose = goal.get("pose")
-        if goal_pose is not None:
-            if not isinstance(goal_pose, dict) or not {"position", "quaternion_wxyz"} <= set(goal_pose):
+        poses = goal.get("poses")
+        if poses is None:
+            poses = [goal["pose"]] if goal.get("pose") is not None else []
+        if not isinstance(poses, list):
+            raise ProblemFileError(f"{where}: goal.poses must be a list of poses")
+        for pose in poses:
+            if not isinstance(pose, dict) or not {"position", "quaternion_wxyz"} <= set(pose):
                 raise ProblemFileError(f"{where}: goal.pose needs 'position' and 'quaternion_wxyz' (and 'frame')")
-            robot.frame_id(goal_pose.get("frame"))
+            robot.frame_id(pose.get("frame"))
+        goal_pose = goal.get("pose", poses[0] if poses else None)
         scene = Scene.from_obstacles(data.get("obstacles", []))
     except ProblemFileError:
         raise
     except ArmoptError as exc:
         raise ProblemFileError(f"{where}: {exc}") from exc
-    return Problem(str(data.get("id", source.stem if source else "problem")), robot, scene, start, goal_joints, goal_pose, source)
+    pid = str(data.get("id", source.stem if source else "problem"))
+    return Problem(pid, robot, scene, start, goal_joints, goal_pose, source, tuple(poses))
 
 
 def _reorder(robot: Robot, names, values, what: str) -> np.ndarray:

@@ -169,7 +169,7 @@ def test_trapezoid_timing_follows_the_validated_polyline():
     [
         (dict(start=np.zeros(3)), "7 joint values"),
         (dict(goal=armopt.JointGoal([0.0] * 6)), "7 joint values"),
-        (dict(goal="home"), "JointGoal or armopt.PoseGoal"),
+        (dict(goal="home"), "JointGoal, an armopt.PoseGoal or a list of PoseGoals"),
         (dict(options=armopt.PlanOptions(n_waypoints=2)), "n_waypoints"),
         (dict(options=armopt.PlanOptions(swept_substeps=0)), "swept_substeps"),
         (dict(options=armopt.PlanOptions(velocity_scaling=1.5)), "velocity_scaling"),

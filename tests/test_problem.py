@@ -39,7 +39,8 @@ def test_joint_names_reorder_values(tmp_path, dev_problem_files):
         (lambda d: d.update(start=[0.0] * 6), "6 values for 7 joint_names"),
         (lambda d: d["goal"]["pose"].update(frame="nope"), "unknown frame 'nope'"),
         (lambda d: d.update(obstacles=[{"shape": "cone"}]), "shape must be one of"),
-        (lambda d: d.update(joint_names=["a"] * 7), "unknown joint"),
+        (lambda d: d.update(joint_names=[f"nope{i}" for i in range(7)]), "unknown joint"),
+        (lambda d: d.update(joint_names=["panda_joint1"] * 7), "more than once"),
     ],
 )
 def test_bad_problem_files(tmp_path, dev_problem_files, edit, message):

@@ -35,6 +35,11 @@ from armopt.scene import Obstacle, Scene, Shape
 if TYPE_CHECKING:
     from armopt.robot import Robot
 
+#: Clearance [m] below which a configuration or a motion counts as in collision, for every verdict
+#: (the planner's start/goal screen, IK's collision rejection, the exact path check): the exact
+#: continuous check can certify a motion only where it keeps some clearance, so a start 0 < d ≤ this
+#: from contact is refused at once rather than after seconds of attempts that cannot validate.
+CONTACT_TOLERANCE = 1e-4
 #: Default query distance [m]: pairs farther apart than this are not reported.
 DEFAULT_MAX_DISTANCE = 0.05
 #: Conservative advancement places each probe this fraction of the last cleared radius beyond
@@ -423,11 +428,13 @@ class CollisionChecker:
             best = min(best, d)
         return float(best)
 
-    def in_collision(self, q: object) -> bool:
-        """True if any checked pair touches or penetrates at ``q``."""
+    def in_collision(self, q: object, *, tolerance: float = CONTACT_TOLERANCE) -> bool:
+        """True if any checked pair at ``q`` is closer than ``tolerance`` [m] (touching or penetrating
+        with ``tolerance=0``)."""
         Q = self._configs(q, single=True)
-        contacts = self._discrete(self.robot.link_poses(Q), 0.0)[0]
-        return bool(np.any(contacts.distance <= 0.0))
+        tol = positive_float(tolerance, "tolerance", allow_zero=True)
+        contacts = self._discrete(self.robot.link_poses(Q), tol)[0]
+        return bool(np.any(contacts.distance <= tol))
 
     def trajectory_distances(
         self, Q: object, max_distance: float | None = None, *, swept: bool = True, substeps: int = 1
@@ -459,7 +466,7 @@ class CollisionChecker:
         np.minimum.at(min_seg, sw.segment, sw.distance)
         return TrajectoryDistances(disc, sw, min_wp, min_seg, n1 + n2)
 
-    def check_path(self, Q: object, *, tolerance: float = 1e-4, max_iterations: int = 5000) -> PathCheck:
+    def check_path(self, Q: object, *, tolerance: float = CONTACT_TOLERANCE, max_iterations: int = 5000) -> PathCheck:
         """Exact continuous collision check of the joint-space polyline through Q (T, n).
 
         Conservative advancement on every segment at once: at a configuration where a link's
@@ -475,7 +482,7 @@ class CollisionChecker:
         q0, dq = Qa[:-1], np.diff(Qa, axis=0)
         return self._advance(lambda idx, u: q0[idx] + u[:, None] * dq[idx], np.abs(dq), tol, max_iterations)
 
-    def check_trajectory(self, trajectory, *, tolerance: float = 1e-4, max_iterations: int = 5000) -> PathCheck:
+    def check_trajectory(self, trajectory, *, tolerance: float = CONTACT_TOLERANCE, max_iterations: int = 5000) -> PathCheck:
         """Exact continuous collision check of a timed trajectory (what the robot executes).
 
         Each polynomial piece is advanced like a segment, with the piece's exact peak joint
@@ -610,13 +617,13 @@ class CollisionChecker:
             body = (self.link_names[a], self.link_names[b])
         return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)
 
-    def segment_in_collision(self, q0: object, q1: object, *, tolerance: float = 1e-4) -> bool:
+    def segment_in_collision(self, q0: object, q1: object, *, tolerance: float = CONTACT_TOLERANCE) -> bool:
         """True if any configuration on the straight joint-space segment q0 → q1 collides (exact, continuous)."""
         a = self._configs(q0, single=True)
         b = self._configs(q1, single=True)
         return not self.check_path(np.vstack([a, b]), tolerance=tolerance).collision_free
 
-    def path_in_collision(self, Q: object, *, tolerance: float = 1e-4) -> bool:
+    def path_in_collision(self, Q: object, *, tolerance: float = CONTACT_TOLERANCE) -> bool:
         """True if the polyline through Q (T, n) collides anywhere (see :meth:`check_path`)."""
         return not self.check_path(Q, tolerance=tolerance).collision_free
 

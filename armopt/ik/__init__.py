@@ -14,9 +14,10 @@ from enum import Enum
 import numpy as np
 
 from armopt.errors import InvalidInputError
+from armopt.ik import multi
 from armopt.ik.batch import BatchIKResult, solve_batch
 from armopt.ik.seeds import seed_table
-from armopt.ik.solvers import DEFAULT_ITERATIONS, IKOptions, Method, PoseProblem
+from armopt.ik.solvers import DEFAULT_ITERATIONS, IKOptions, Method, PoseProblem, SeedResult
 from armopt.ik.target import PoseTarget, left_jacobian_inverse, pose_errors, residual_and_jacobian
 
 #: Stored configurations tried as seeds (nearest first) before random ones.
@@ -106,7 +107,9 @@ def solve_ik(
         robot: an :class:`armopt.Robot`.
         target: ``T_world_target`` (4×4) or ``(position, quaternion_wxyz)``; a quaternion within
             1 % of unit norm is normalized, any other is rejected.
-        frame: the frame to place (default: the robot's tip link).
+        frame: the frame to place (default: the robot's tip link); a list of frames places each
+            at its own target at once (``target`` then a list of as many targets; see
+            :mod:`armopt.ik.multi`), e.g. both grippers of a two-armed group.
         method: ``"lm"``, ``"gauss_newton"`` or ``"gradient"``.
         q0: the first seed (default: the stored configuration whose pose is nearest the target);
             later seeds are the next-nearest stored ones, then random.
@@ -133,8 +136,18 @@ def solve_ik(
         raise InvalidInputError(f"method must be one of {[m.value for m in Method]}; got {method!r}") from None
     if not isinstance(n_solutions, int) or n_solutions < 1:
         raise InvalidInputError(f"n_solutions must be a positive integer; got {n_solutions!r}")
-    pose = PoseTarget.make(target, weights)
-    fid = robot.frame_id(frame)
+    several = isinstance(frame, (list, tuple))
+    if several:
+        if not isinstance(target, (list, tuple)) or len(target) != len(frame) or not frame:
+            raise InvalidInputError(f"with a list of {len(frame)} frames, target must be a list of as many targets")
+        poses = [PoseTarget.make(t, weights) for t in target]
+        fids = [robot.frame_id(f) for f in frame]
+        if len(set(fids)) < len(fids):
+            raise InvalidInputError(f"frames must be distinct; got {list(frame)}")
+        pose, fid = poses[0], fids[0]
+    else:
+        pose = PoseTarget.make(target, weights)
+        fid = robot.frame_id(frame)
     near = seed_table(robot, fid).nearest(pose.T_world_target, k=NEAREST_SEEDS)
     if q0 is not None:
         first = robot.check_configuration(q0, "q0")
@@ -148,12 +161,20 @@ def solve_ik(
         checker = scene if isinstance(scene, CollisionChecker) else CollisionChecker(robot, scene)
     problem = PoseProblem(robot, fid, pose, opts)
     problem.max_iterations = opts.max_iterations or DEFAULT_ITERATIONS[meth.value]
+    if several:
+        problems = [problem] + [PoseProblem(robot, f, p, opts) for f, p in zip(fids[1:], poses[1:])]
+        for p in problems[1:]:
+            p.max_iterations = problem.max_iterations
     gen = np.random.default_rng(rng)
     best, solutions, iterations, collided = None, [], 0, 0
     attempts = 0
     for attempts in range(1, opts.max_attempts + 1):
         seed = near[attempts - 1] if attempts <= len(near) else gen.uniform(robot.lower, robot.upper)
-        res = problem.solve(meth, seed)
+        if several:
+            q, ok, cost, pe, oe, it = multi.polish(robot, problems, multi.combine(robot, problems, fids, meth, seed), opts)
+            res = SeedResult(q, ok, cost, pe, oe, it)
+        else:
+            res = problem.solve(meth, seed)
         iterations += res.iterations
         if best is None or res.cost < best.cost:
             best = res
