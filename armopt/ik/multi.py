@@ -47,7 +47,8 @@ def polish(robot, problems: list[PoseProblem], q0: np.ndarray, options: IKOption
     cost = float(r @ r)
     lam = options.lm_damping
     it = 0
-    for it in range(1, max_iterations + 1):
+    while it < max_iterations:
+        it += 1
         if all(pe <= options.position_tolerance and oe <= options.orientation_tolerance for pe, oe in errs):
             break
         g = J.T @ r
