@@ -74,6 +74,7 @@ class Robot:
         group: str | None = None,
         fixed_joints: dict[str, float] | None = None,
         source: str | None = None,
+        warn_self_collision: bool = True,
     ):
         self.source = source
         self.urdf_xml = urdf_xml
@@ -129,6 +130,20 @@ class Robot:
         if srdf is not None:
             self._read_srdf(srdf)
         self.collision_links = self._load_collision_links()
+        if warn_self_collision:
+            self._warn_self_collisions(srdf is not None)
+
+    def _warn_self_collisions(self, has_srdf: bool) -> None:
+        from armopt.srdf import self_collisions_at_rest
+
+        for state, pairs in self_collisions_at_rest(self).items():
+            shown = ", ".join(f"{a}–{b}" for a, b in pairs[:6]) + (f" and {len(pairs) - 6} more" if len(pairs) > 6 else "")
+            hint = (
+                "derive disabled pairs with armopt.srdf.derive_disabled_pairs(robot) and write_srdf()"
+                if not has_srdf
+                else "the SRDF may lack disable_collisions entries for them"
+            )
+            logger.warning("robot %s self-collides at its %s configuration (%s): %s", self.name, state, shown, hint)
 
     # ------------------------------------------------------------------ construction
     @classmethod

@@ -21,3 +21,134 @@ def test_empty_scene_plans(iiwa):
     np.testing.assert_allclose(res.waypoints[-1], goal, atol=1e-3)
     checker = armopt.CollisionChecker(iiwa, armopt.Scene())
     assert checker.check_trajectory(res.trajectory).collision_free
+
+
+TWO_ARMS = """<?xml version="1.0" encoding="utf-8"?>
+<robot name="two_arms">
+  <link name="base"><collision><origin xyz="-0.3 0 0"/><geometry><box size="0.1 0.1 0.1"/></geometry></collision></link>
+{arms}
+</robot>
+"""
+ARM = """
+  <link name="{s}_upper"><collision><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.06 0.06"/></geometry></collision></link>
+  <link name="{s}_fore"><collision><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.06 0.06"/></geometry></collision></link>
+  <link name="{s}_tool"/>
+  <joint name="{s}_shoulder" type="revolute"><parent link="base"/><child link="{s}_upper"/><origin xyz="0 {y} 0"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="{s}_elbow" type="revolute"><parent link="{s}_upper"/><child link="{s}_fore"/><origin xyz="0.3 0 0"/>
+    <axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="{s}_flange" type="fixed"><parent link="{s}_fore"/><child link="{s}_tool"/><origin xyz="0.3 0 0"/></joint>
+"""
+
+
+def _two_arms() -> str:
+    return TWO_ARMS.format(arms=ARM.format(s="left", y=0.35) + ARM.format(s="right", y=-0.35))
+
+
+def test_urdf_with_encoding_declaration_loads_and_defaults_ask_for_a_group():
+    # Two arms from one base: no default chain; the error says how to choose.
+    with pytest.raises(armopt.RobotModelError, match="branches at 'base' into 2 arms"):
+        armopt.Robot.from_urdf_string(_two_arms())
+    robot = armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder", "left_elbow"])
+    assert robot.joint_names == ["left_shoulder", "left_elbow"] and robot.tip_link == "left_tool"
+
+
+def test_group_by_joint_list_holds_the_other_joints():
+    held = armopt.Robot.from_urdf_string(_two_arms(), joints=["right_shoulder", "left_shoulder"], fixed_joints={"left_elbow": 0.5})
+    assert held.joint_names == ["right_shoulder", "left_shoulder"]  # the order given
+    assert held.fixed_joints == {"left_elbow": 0.5, "right_elbow": 0.0}
+    T = held.fk(np.array([0.0, 0.0]), "left_tool")
+    np.testing.assert_allclose(T[:3, 3], [0.3 + 0.3 * np.cos(0.5), 0.35 + 0.3 * np.sin(0.5), 0.0], atol=1e-12)
+    # Each joint column moves only its own arm.
+    J = held.jacobian(np.array([0.2, -0.1]), "left_tool")
+    assert np.allclose(J[:, 0], 0.0) and not np.allclose(J[:, 1], 0.0)
+    with pytest.raises(armopt.InvalidInputError, match="in the planning group"):
+        armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder"], fixed_joints={"left_shoulder": 0.1})
+    with pytest.raises(armopt.InvalidInputError, match="outside its limits"):
+        armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder"], fixed_joints={"left_elbow": 2.5})
+    with pytest.raises(armopt.InvalidInputError, match="listed before"):
+        armopt.Robot.from_urdf_string(_two_arms(), joints=["left_elbow", "left_shoulder"])
+    with pytest.raises(armopt.UnknownNameError, match="known joints"):
+        armopt.Robot.from_urdf_string(_two_arms(), joints=["left_wrist"])
+
+
+def test_two_arms_that_would_hit_each_other_are_kept_apart():
+    robot = armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder", "right_shoulder"])
+    checker = armopt.CollisionChecker(robot, armopt.Scene())
+    assert ("left_upper", "right_upper") in checker.self_pairs
+    start, goal = np.array([-np.pi / 2, 0.0]), np.array([0.0, np.pi / 2])
+    assert not checker.in_collision(start) and not checker.in_collision(goal)
+    assert not checker.check_path(np.vstack([start, goal])).collision_free  # the straight line crosses the arms
+    res = armopt.plan(robot, armopt.Scene(), start, armopt.JointGoal(goal))
+    assert res.success, res.message
+    assert checker.check_path(res.waypoints).collision_free
+    assert checker.check_trajectory(res.trajectory).collision_free
+
+
+def test_both_grippers_of_a_two_armed_group_reach_their_own_poses():
+    robot = armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder", "left_elbow", "right_shoulder", "right_elbow"])
+    assert robot.tip_links == ["left_tool", "right_tool"]
+    q_goal = np.array([0.4, 0.6, -0.5, -0.4])
+    goals = [armopt.PoseGoal(f, *armopt.matrix_to_pose(robot.fk(q_goal, f))) for f in ("left_tool", "right_tool")]
+    res = armopt.plan(robot, armopt.Scene(), np.zeros(4), goals)
+    assert res.success, res.message
+    for g in goals:
+        np.testing.assert_allclose(robot.fk(res.waypoints[-1], g.frame)[:3, 3], g.position, atol=5e-3)
+    ik = armopt.solve_ik(robot, [robot.fk(q_goal, f) for f in ("left_tool", "right_tool")], ["left_tool", "right_tool"])
+    assert ik.success and ik.position_error <= 1e-4
+    for f in ("left_tool", "right_tool"):
+        np.testing.assert_allclose(robot.fk(ik.q, f)[:3, 3], robot.fk(q_goal, f)[:3, 3], atol=1e-4)
+
+
+def test_loading_as_users_ship_robots(tmp_path):
+    path = tmp_path / "arms.urdf"
+    path.write_bytes(_two_arms().encode("utf-8"))
+    srdf = '<robot name="two_arms"><group name="left"><joint name="left_shoulder"/><joint name="left_elbow"/></group></robot>'
+    robot = armopt.Robot.from_urdf(path, srdf)  # SRDF as text
+    assert robot.group_name == "left" and robot.joint_names == ["left_shoulder", "left_elbow"]
+    (tmp_path / "arms.srdf").write_text(srdf)
+    assert armopt.Robot.from_urdf(path, str(tmp_path / "arms.srdf"), str(tmp_path)).package_dirs == (tmp_path,)
+    with pytest.raises(armopt.UnknownNameError, match="known SRDF groups: 'left'"):
+        armopt.Robot.from_urdf(path, srdf, group="right")
+    xacro = tmp_path / "arms.urdf.xacro"
+    xacro.write_text(_two_arms())
+    with pytest.raises(armopt.RobotModelError, match="expand it to a URDF first"):
+        armopt.Robot.from_urdf(xacro)
+    macro = (
+        _two_arms()
+        .replace("<robot name", '<robot xmlns:xacro="http://www.ros.org/wiki/xacro" name')
+        .replace("</robot>", '<xacro:include filename="more.xacro"/></robot>')
+    )
+    with pytest.raises(armopt.RobotModelError, match="xacro macros"):
+        armopt.Robot.from_urdf_string(macro, joints=["left_shoulder"])
+    with pytest.raises(armopt.RobotModelError, match="not well-formed"):
+        armopt.Robot.from_urdf_string(_two_arms()[:-20])
+    with pytest.raises(armopt.InvalidInputError, match="package_dirs must be a folder or a list"):
+        armopt.Robot.from_urdf(path, package_dirs=3)
+    with pytest.raises(armopt.InvalidInputError, match="srdf must be a path"):
+        armopt.Robot.from_urdf(path, srdf=42)
+
+
+def test_disabled_pairs_derived_without_an_srdf(tmp_path, panda):
+    from armopt.srdf import derive_disabled_pairs, write_srdf
+
+    bare = armopt.Robot.from_urdf(panda.source, package_dirs=panda.package_dirs)
+    assert not bare.disabled_collision_pairs
+    found = derive_disabled_pairs(bare, samples=300)
+    # MoveIt's setup assistant, as shipped in the Panda's SRDF: nearly every pair it disabled is found.
+    moveit = panda.disabled_collision_pairs
+    assert len(moveit & set(found.pairs)) >= 0.9 * len(moveit)
+    assert ("panda_link0", "panda_link1") in found.pairs and found.pairs[("panda_link0", "panda_link1")] == "adjacent"
+    write_srdf(bare, found, tmp_path / "panda.srdf")
+    reread = armopt.Robot.from_urdf(panda.source, tmp_path / "panda.srdf", panda.package_dirs)
+    assert reread.disabled_collision_pairs == set(found.pairs)
+    assert reread.joint_names == bare.joint_names
+    # The pairs called "never" stay apart in configurations the sampling did not see (seeded).
+    free = armopt.CollisionChecker(bare, armopt.Scene())
+    names = free.link_names
+    never = set(found.by_reason("never"))
+    hits = 0
+    for q in bare.random_configurations(200, np.random.default_rng(99)):
+        c = free.distances(q, 0.0)
+        hits += sum(tuple(sorted((names[i], names[j]))) in never for i, j, s in zip(c.link, c.other, c.other_is_link) if s)
+    assert hits <= 1
