@@ -361,14 +361,19 @@ class Robot:
         return f"Robot({self.name!r}, joints={self.joint_names}, tip={self.tip_link!r})"
 
 
+_XACRO = "this URDF still holds xacro macros (<xacro:...> elements): expand it first (`xacro robot.urdf.xacro > robot.urdf`)"
+
+
 def _parse_urdf(urdf_xml: str) -> yourdfpy.Robot:
-    if "<xacro:" in urdf_xml:
-        raise RobotModelError("this URDF still holds xacro macros: expand it first (`xacro robot.urdf.xacro > robot.urdf`)")
     data = urdf_xml.encode("utf-8")  # bytes, so that an encoding declaration (<?xml ... encoding=...?>) is read
     try:  # strictly first: yourdfpy falls back to a recovering parser that accepts broken XML
         root = ET.fromstring(data)
     except ET.ParseError as exc:
+        if "unbound prefix" in str(exc) and "<xacro:" in urdf_xml:
+            raise RobotModelError(_XACRO) from exc
         raise RobotModelError(f"malformed URDF: not well-formed XML ({exc})") from exc
+    if any(el.tag.startswith(("{http://www.ros.org/wiki/xacro}", "{http://ros.org/wiki/xacro}")) for el in root.iter()):
+        raise RobotModelError(_XACRO)
     if root.tag != "robot":
         raise RobotModelError(f"malformed URDF: the root element is <{root.tag}>, not <robot>")
     try:

@@ -181,17 +181,24 @@ def primitive_points(kind: str, *, size=None, radius=None, length=None) -> np.nd
     raise RobotModelError(f"unsupported collision primitive {kind!r}")
 
 
+#: How many folders above a URDF are searched for the package a ``package://`` name names.
+_PACKAGE_DEPTH = 3
+
+
 class MeshResolver:
     """Maps URDF mesh file names onto files, only ever inside the allowed roots.
 
     ``package://pkg/sub/file`` is looked up as ``<root>/pkg/sub/file`` and ``<root>/sub/file`` for every
-    package dir; ``file://`` and plain paths are taken relative to the URDF's folder. A name that
+    package dir, and as ``<pkg>/sub/file`` where a folder named ``pkg`` holds the URDF (a URDF in its
+    ROS package); ``file://`` and plain paths are taken relative to the URDF's folder. A name that
     resolves outside the URDF folder and the package dirs is refused.
     """
 
     def __init__(self, urdf_dir: Path | None, package_dirs: tuple[Path, ...]):
         self.urdf_dir = urdf_dir.resolve() if urdf_dir is not None else None
         self.package_dirs = tuple(p.resolve() for p in package_dirs)
+        # A URDF inside its ROS package (pkg/urdf/robot.urdf): the folders above it name packages too.
+        self._ancestors = tuple(self.urdf_dir.parents)[:_PACKAGE_DEPTH] if self.urdf_dir is not None else ()
         self.roots = tuple(r for r in (self.urdf_dir, *self.package_dirs) if r is not None)
 
     def resolve(self, filename: str) -> Path:
@@ -203,6 +210,11 @@ class MeshResolver:
                 candidates.append(root / rest)
                 if len(parts) > 1:
                     candidates.append(root.joinpath(*parts[1:]))
+            for folder in self._ancestors:
+                if len(parts) > 1 and folder.name == parts[0] and folder not in self.roots:
+                    self.roots = (*self.roots, folder)  # the URDF's own package: allowed
+                if len(parts) > 1 and folder.name == parts[0]:
+                    candidates.append(folder.joinpath(*parts[1:]))
         else:
             name = filename[len("file://") :] if filename.startswith("file://") else filename
             p = Path(name)

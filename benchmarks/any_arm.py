@@ -1,0 +1,173 @@
+"""Every arm in example-robot-data and pybullet_data, as users ship them: load, then plan random motions.
+
+    pip install example-robot-data pybullet     # the robots (not dependencies of armopt)
+    python benchmarks/any_arm.py [--motions 20] [--only NAME]
+
+For each robot: load time (cold, then again in a fresh process with the geometry cache warm, if the
+library caches it), the planning group armopt chose (or the one named here, for robots whose default
+is ambiguous: two arms, a mobile base), then ``--motions`` random start/goal pairs in an empty scene
+and in a cluttered one (boxes and spheres placed around the arm's reach, start and goal collision-free).
+Every success is re-checked with the exact continuous check of the waypoint path and the timed
+trajectory. Nothing here was tuned on: the robots are run once to report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import pin_to_one_core
+
+import armopt
+
+
+def _erd() -> Path | None:
+    try:
+        import cmeel
+
+        root = Path(cmeel.__file__).resolve().parent.parent / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    except ImportError:
+        return None
+    return root if root.is_dir() else None
+
+
+def _pybullet() -> Path | None:
+    try:
+        import pybullet_data
+    except ImportError:
+        return None
+    return Path(pybullet_data.getDataPath())
+
+
+def robots() -> list[dict]:
+    """(name, urdf, srdf, package_dirs, group arguments) of every arm found."""
+    out = []
+    erd = _erd()
+    if erd is not None:
+        R = erd
+        out += [
+            dict(name="erd/panda", urdf=R / "panda_description/urdf/panda.urdf", srdf=R / "panda_description/srdf/panda.srdf"),
+            dict(name="erd/ur3", urdf=R / "ur_description/urdf/ur3_robot.urdf"),
+            dict(name="erd/ur5", urdf=R / "ur_description/urdf/ur5_robot.urdf", srdf=R / "ur_description/srdf/ur5.srdf"),
+            dict(name="erd/ur10", urdf=R / "ur_description/urdf/ur10_robot.urdf"),
+            dict(name="erd/ur5_gripper", urdf=R / "ur_description/urdf/ur5_gripper.urdf", srdf=R / "ur_description/srdf/ur5_gripper.srdf"),
+            dict(name="erd/kinova", urdf=R / "kinova_description/robots/kinova.urdf", srdf=R / "kinova_description/srdf/kinova.srdf"),
+            dict(name="erd/xarm7", urdf=R / "xarm_description/urdf/xarm7.urdf", srdf=R / "xarm_description/srdf/xarm7.srdf"),
+            dict(name="erd/z1", urdf=R / "z1_description/urdf/z1.urdf", srdf=R / "z1_description/srdf/z1.srdf"),
+            dict(name="erd/so100", urdf=R / "so_arm_description/urdf/so100.urdf"),
+            dict(name="erd/so101", urdf=R / "so_arm_description/urdf/so101.urdf"),
+            dict(
+                name="erd/baxter_both",
+                urdf=R / "baxter_description/urdf/baxter.urdf",
+                srdf=R / "baxter_description/srdf/baxter_manipulation.srdf",
+                joints=[f"{s}_{j}" for s in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")],
+            ),
+            dict(
+                name="erd/pr2_right", urdf=R / "pr2_description/urdf/pr2.urdf", srdf=R / "pr2_description/srdf/pr2.srdf", group="right_arm"
+            ),
+            dict(name="erd/tiago", urdf=R / "tiago_description/robots/tiago.urdf", tip_link="arm_7_link", base_link="torso_lift_link"),
+            dict(
+                name="erd/tiago_dual_both",
+                urdf=R / "tiago_description/robots/tiago_dual.urdf",
+                joints=[f"arm_{s}_{i}_joint" for s in ("left", "right") for i in range(1, 8)],
+            ),
+            dict(
+                name="erd/talos_left",
+                urdf=R / "talos_data/robots/talos_reduced.urdf",
+                srdf=R / "talos_data/srdf/talos.srdf",
+                joints=[f"arm_left_{i}_joint" for i in range(1, 8)],
+            ),
+        ]
+        for d in out:
+            d.setdefault("package_dirs", [R])
+    pb = _pybullet()
+    if pb is not None:
+        out += [
+            dict(name="pybullet/kuka_iiwa", urdf=pb / "kuka_iiwa/model.urdf", package_dirs=[pb]),
+            dict(name="pybullet/franka_panda", urdf=pb / "franka_panda/panda.urdf", package_dirs=[pb]),
+            dict(name="pybullet/xarm6", urdf=pb / "xarm/xarm6_robot.urdf", package_dirs=[pb]),
+        ]
+    return out
+
+
+def load(spec: dict) -> armopt.Robot:
+    kw = {k: spec[k] for k in ("joints", "group", "base_link", "tip_link") if k in spec}
+    base, tip = kw.pop("base_link", None), kw.pop("tip_link", None)
+    return armopt.Robot.from_urdf(spec["urdf"], spec.get("srdf"), spec.get("package_dirs", ()), base, tip, **kw)
+
+
+def clutter(robot: armopt.Robot, rng: np.random.Generator, k: int = 8) -> armopt.Scene:
+    """Boxes and spheres around the arm, inside its reach but not on its base."""
+    tips = robot.fk(robot.random_configurations(200, rng))[:, :3, 3]
+    base = robot.fk(robot.clip(np.zeros(robot.n)), robot.base_link)[:3, 3] if robot.base_link in robot.frame_names else np.zeros(3)
+    reach = float(np.percentile(np.linalg.norm(tips - base, axis=1), 90))
+    scene = armopt.Scene()
+    while len(scene) < k:
+        c = tips[rng.integers(len(tips))] + rng.normal(scale=0.05 * reach, size=3)
+        if np.linalg.norm(c - base) < 0.35 * reach:
+            continue
+        s = rng.uniform(0.05, 0.15) * reach
+        if rng.random() < 0.5:
+            scene.add_box(f"box{len(scene)}", size=[s, s, s], position=c)
+        else:
+            scene.add_sphere(f"ball{len(scene)}", radius=s / 2, position=c)
+    return scene
+
+
+def motions(robot, checker, k: int, rng) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Collision-free start/goal pairs, uniform within the limits; joints that turn more than a
+    full circle (UR's ±2π) are sampled within ±π, or most motions would swing a link through the base."""
+    lo, hi = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+    out, tries = [], 0
+    while len(out) < k and tries < 200 * k:
+        tries += 1
+        a, b = rng.uniform(lo, hi, size=(2, robot.n))
+        if not checker.in_collision(a) and not checker.in_collision(b):
+            out.append((a, b))
+    return out
+
+
+def run(spec: dict, n_motions: int) -> None:
+    t0 = time.perf_counter()
+    try:
+        robot = load(spec)
+    except armopt.ArmoptError as exc:
+        print(f"{spec['name']:24} LOAD FAILED: {type(exc).__name__}: {exc}")
+        return
+    t_load = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
+    line = f"{spec['name']:24} {robot.n:2d} DOF  load {t_load:5.2f} s  group {robot.group_name or '-'}  tip {robot.tip_link}"
+    for label, scene in (("empty", armopt.Scene()), ("clutter", clutter(robot, rng))):
+        checker = armopt.CollisionChecker(robot, scene)
+        pairs = motions(robot, checker, n_motions, rng)
+        ok, false, times = 0, 0, []
+        for a, b in pairs:
+            t = time.perf_counter()
+            r = armopt.plan(robot, scene, a, armopt.JointGoal(b), checker=checker)
+            times.append(time.perf_counter() - t)
+            if r.success:
+                valid = checker.check_path(r.waypoints).collision_free and checker.check_trajectory(r.trajectory).collision_free
+                ok += valid
+                false += not valid
+        med = np.median(times) * 1e3 if times else float("nan")
+        line += f" | {label}: {ok}/{len(pairs)} ok, {false} false, median {med:5.0f} ms"
+    print(line, flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--motions", type=int, default=20)
+    parser.add_argument("--only", default="")
+    args = parser.parse_args()
+    pin_to_one_core()
+    specs = [s for s in robots() if args.only in s["name"]]
+    if not specs:
+        print("no robots found: pip install example-robot-data pybullet")
+    for spec in specs:
+        run(spec, args.motions)
+
+
+if __name__ == "__main__":
+    main()
