@@ -104,15 +104,22 @@ def clutter(robot: armopt.Robot, rng: np.random.Generator, k: int = 8) -> armopt
     base = robot.fk(robot.clip(np.zeros(robot.n)), robot.base_link)[:3, 3] if robot.base_link in robot.frame_names else np.zeros(3)
     reach = float(np.percentile(np.linalg.norm(tips - base, axis=1), 90))
     scene = armopt.Scene()
-    while len(scene) < k:
+    checker = armopt.CollisionChecker(robot, scene)
+    rest = robot.clip(np.zeros(robot.n))
+    for _ in range(50 * k):
+        if len(scene) == k:
+            break
         c = tips[rng.integers(len(tips))] + rng.normal(scale=0.05 * reach, size=3)
         if np.linalg.norm(c - base) < 0.35 * reach:
             continue
         s = rng.uniform(0.05, 0.15) * reach
+        name = f"ob{len(scene)}"
         if rng.random() < 0.5:
-            scene.add_box(f"box{len(scene)}", size=[s, s, s], position=c)
+            scene.add_box(name, size=[s, s, s], position=c)
         else:
-            scene.add_sphere(f"ball{len(scene)}", radius=s / 2, position=c)
+            scene.add_sphere(name, radius=s / 2, position=c)
+        if np.any(~checker.distances(rest, 0.0).other_is_link):  # on the robot's body at rest (a base, a torso)
+            scene.remove(name)
     return scene
 
 

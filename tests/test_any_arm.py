@@ -152,3 +152,72 @@ def test_disabled_pairs_derived_without_an_srdf(tmp_path, panda):
         c = free.distances(q, 0.0)
         hits += sum(tuple(sorted((names[i], names[j]))) in never for i, j, s in zip(c.link, c.other, c.other_is_link) if s)
     assert hits <= 1
+
+
+def _erd_robots():
+    try:
+        import cmeel
+    except ImportError:
+        return None
+    from pathlib import Path
+
+    root = Path(cmeel.__file__).resolve().parent.parent / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    return root if root.is_dir() else None
+
+
+ERD = {
+    # UR5 as example-robot-data ships it: an encoding declaration, no SRDF (the default chain).
+    "ur5": dict(urdf="ur_description/urdf/ur5_robot.urdf"),
+    "kinova": dict(urdf="kinova_description/robots/kinova.urdf", srdf="kinova_description/srdf/kinova.srdf"),
+    "so100": dict(urdf="so_arm_description/urdf/so100.urdf"),
+    "tiago_arm": dict(urdf="tiago_description/robots/tiago.urdf", base_link="torso_lift_link", tip_link="arm_7_link"),
+}
+
+
+def _clutter(robot, rng) -> armopt.Scene:
+    """Four boxes where the arm reaches, none on its base."""
+    lo, hi = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+    tips = robot.fk(rng.uniform(lo, hi, size=(100, robot.n)))[:, :3, 3]
+    base = robot.fk(robot.clip(np.zeros(robot.n)), robot.base_link)[:3, 3]
+    reach = float(np.percentile(np.linalg.norm(tips - base, axis=1), 90))
+    scene = armopt.Scene()
+    checker = armopt.CollisionChecker(robot, scene)
+    rest = robot.clip(np.zeros(robot.n))
+    for c in tips[np.linalg.norm(tips - base, axis=1) > 0.5 * reach]:
+        scene.add_box(f"box{len(scene)}", size=[0.1 * reach] * 3, position=c)
+        contacts = checker.distances(rest, 0.0)
+        if np.any(~contacts.other_is_link):  # on the robot's body at rest (a mobile base, a torso): not clutter
+            scene.remove(f"box{len(scene) - 1}")
+        if len(scene) == 4:
+            break
+    return scene
+
+
+@pytest.mark.parametrize("name", sorted(ERD))
+def test_arms_as_example_robot_data_ships_them(name):
+    root = _erd_robots()
+    assert root is not None, "example-robot-data is in the test extra: pip install -e '.[test]'"
+    spec = ERD[name]
+    robot = armopt.Robot.from_urdf(
+        root / spec["urdf"], root / spec["srdf"] if "srdf" in spec else None, root, spec.get("base_link"), spec.get("tip_link")
+    )
+    rng = np.random.default_rng(3)
+    lo, hi = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+    for scene in (armopt.Scene(), _clutter(robot, rng)):
+        checker = armopt.CollisionChecker(robot, scene)
+        pairs = []
+        for _ in range(500):
+            a, b = rng.uniform(lo, hi, size=(2, robot.n))
+            if not checker.in_collision(a) and not checker.in_collision(b):
+                pairs.append((a, b))
+            if len(pairs) == 2:
+                break
+        assert len(pairs) == 2, f"{name}: no collision-free start and goal in 500 random tries"
+        ok = 0
+        for a, b in pairs:
+            res = armopt.plan(robot, scene, a, armopt.JointGoal(b), checker=checker)
+            if res.success:  # never a success that the exact check does not confirm
+                assert checker.check_path(res.waypoints).collision_free
+                assert checker.check_trajectory(res.trajectory).collision_free
+                ok += 1
+        assert ok >= 1, f"{name}: no random motion planned in a scene of {len(scene)} obstacles"
