@@ -96,12 +96,7 @@ def _plan(args: argparse.Namespace) -> int:
             result = client.plan_problem(problem, robot, args.goal)
     else:
         p = armopt.load_problem(args.file)
-        if args.goal == "pose":
-            g = p.goal_pose
-            goal = armopt.PoseGoal(g.get("frame"), g["position"], g["quaternion_wxyz"])
-        else:
-            goal = armopt.JointGoal(p.goal_joints)
-        result = armopt.plan(p.robot, p.scene, p.start, goal)
+        result = armopt.plan(p.robot, p.scene, p.start, p.goal(args.goal))
     print(_summary(result, time.perf_counter() - t0))
     return 0 if result.success else 1
 

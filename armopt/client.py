@@ -142,16 +142,40 @@ class Client:
         return self._request("GET", "/v1/robots")
 
     def register_robot(
-        self, robot_id: str, urdf: str | Path, srdf: str | Path | None = None, package_dir: str | Path | None = None, **kw
+        self,
+        robot_id: str,
+        urdf: str | Path,
+        srdf: str | Path | None = None,
+        package_dirs: str | Path | list[str | Path] | None = None,
+        *,
+        package_dir: str | Path | None = None,
+        **kw,
     ) -> dict:
-        """Upload a URDF (and SRDF) with every file under ``package_dir`` (meshes)."""
-        files = {}
-        if package_dir is not None:
-            root = Path(package_dir)
-            for f in sorted(root.rglob("*")):
-                if f.is_file() and f.suffix.lower() in {".stl", ".obj", ".dae", ".mtl", ".ply", ".glb", ".gltf", ".png", ".jpg"}:
-                    files[f.relative_to(root).as_posix()] = base64.b64encode(f.read_bytes()).decode()
-        body = {"id": robot_id, "urdf": Path(urdf).read_text(), "srdf": Path(srdf).read_text() if srdf else None, "files": files, **kw}
+        """Upload a URDF (and SRDF) with exactly the files it references.
+
+        Args:
+            robot_id: the id to register it under.
+            urdf: the URDF file (in its ROS package tree, or anywhere with ``package_dirs``).
+            srdf: the SRDF file.
+            package_dirs: where its ``package://`` names are found, as for :meth:`armopt.Robot.from_urdf`.
+            package_dir: one such folder (older spelling of ``package_dirs``).
+            **kw: further registration fields (``base_link``, ``tip_link``).
+
+        Raises:
+            InvalidInputError: a mesh the URDF names is not found here (nothing is sent).
+            BadRequestError: the server refused the robot, saying why.
+        """
+        from armopt.robot_files import referenced_files
+
+        dirs = package_dirs if package_dirs is not None else ([package_dir] if package_dir is not None else [])
+        found = referenced_files(urdf, dirs)
+        if found.missing:
+            raise InvalidInputError(
+                f"{len(found.missing)} mesh(es) the URDF names are not found here: {found.missing[:5]}; "
+                "pass package_dirs= (the folders holding its packages)"
+            )
+        files = {key: base64.b64encode(path.read_bytes()).decode() for key, path in found.files.items()}
+        body = {"id": robot_id, "urdf": found.urdf, "srdf": Path(srdf).read_text() if srdf else None, "files": files, **kw}
         return self._request("POST", "/v1/robots", json=body)
 
     def plan(

@@ -63,6 +63,11 @@ class PoseGoalMode(str, Enum):
 #: IK seeds a pose goal may use to find a collision-free solution (in 630 MotionBenchMaker problems
 #: outside the dev set, three goals needed 61–141: their arm sits in a narrow pocket of the scene).
 IK_ATTEMPTS = 250
+#: How far [rad or m] a start may sit outside its joint limits and still be planned from (as given:
+#: the motion must begin exactly there), and how far any waypoint or the timed motion may stray:
+#: MotionBenchMaker's Fetch starts and goals at ±π sit 2.7e-6 rad outside its ±3.14159 roll limits.
+#: A joint goal may be outside by its own tolerance; it is then clamped.
+LIMIT_TOLERANCE = 1e-5
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
@@ -320,7 +325,7 @@ def plan(
             diag.costs, diag.violations = best.costs, best.violations
         return PlanResult(status is PlanStatus.SUCCESS, status, message, Q, traj, list(robot.joint_names), diag)
 
-    if not robot.within_limits(q_start, 1e-9):
+    if not robot.within_limits(q_start, LIMIT_TOLERANCE):
         return finish(PlanStatus.START_OUT_OF_LIMITS, f"start is outside the joint limits: {_limit_report(robot, q_start)}")
     if checker.in_collision(q_start, tolerance=CONTACT_TOLERANCE):
         return finish(PlanStatus.START_IN_COLLISION, f"start is in collision: {_contact_report(checker, q_start)}")
@@ -546,7 +551,7 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
     the polyline — or of the spline when it is narrower — trajectory or None, timing method).
     """
     none = PathCheck(False)
-    if not np.all(robot.within_limits(Q, 1e-9)):
+    if not np.all(robot.within_limits(Q, LIMIT_TOLERANCE)):
         return PlanStatus.JOINT_LIMITS, none, None, "none"
     if np.max(np.abs(Q[0] - q_start)) > 1e-6:
         return PlanStatus.START_NOT_MATCHED, none, None, "none"
@@ -572,7 +577,7 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
         traj.joint_names = list(robot.joint_names)
         times["timing"] += time.perf_counter() - t0
         lo, hi = traj.position_bounds()
-        if np.all(lo >= robot.lower - 1e-9) and np.all(hi <= robot.upper + 1e-9):
+        if np.all(lo >= robot.lower - LIMIT_TOLERANCE) and np.all(hi <= robot.upper + LIMIT_TOLERANCE):
             timed = checker.check_trajectory(traj, tolerance=CONTACT_TOLERANCE)
             if timed.collision_free:
                 return PlanStatus.SUCCESS, timed if timed.min_distance < check.min_distance else check, traj, "spline"

@@ -28,13 +28,6 @@ from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
 import armopt
 
 
-def _goal(problem, kind: str):
-    if kind == "joints":
-        return armopt.JointGoal(problem.goal_joints)
-    g = problem.goal_pose
-    return armopt.PoseGoal(g.get("frame"), g["position"], g["quaternion_wxyz"])
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--problems", default=str(DEV_PROBLEMS))
@@ -64,7 +57,7 @@ def main() -> None:
         p = armopt.load_problem(f)
         checker = armopt.CollisionChecker(p.robot, p.scene)
         t0 = time.perf_counter()
-        r = armopt.plan(p.robot, p.scene, p.start, _goal(p, args.goal), options, checker=checker)
+        r = armopt.plan(p.robot, p.scene, p.start, p.goal(args.goal), options, checker=checker)
         dt = time.perf_counter() - t0
         ok = r.success
         if ok:  # re-check independently of the planner's own verdict

@@ -221,3 +221,37 @@ def test_arms_as_example_robot_data_ships_them(name):
                 assert checker.check_trajectory(res.trajectory).collision_free
                 ok += 1
         assert ok >= 1, f"{name}: no random motion planned in a scene of {len(scene)} obstacles"
+
+
+def test_upload_set_is_exactly_what_the_urdf_references(tmp_path):
+    from armopt.robot_files import referenced_files
+
+    pkg = tmp_path / "ws" / "my_arm"
+    (pkg / "urdf").mkdir(parents=True)
+    (pkg / "meshes" / "tex").mkdir(parents=True)
+    box = "solid b\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid b\n"
+    (pkg / "meshes" / "link.stl").write_text(box)
+    (pkg / "meshes" / "link.obj").write_text("mtllib link.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (pkg / "meshes" / "link.mtl").write_text("newmtl m\nmap_Kd tex/skin.png\n")
+    (pkg / "meshes" / "tex" / "skin.png").write_bytes(b"png")
+    (pkg / "meshes" / "unused.stl").write_text(box)
+    (pkg / "meshes" / "abs.stl").write_text(box)  # named by its absolute path below
+    urdf = pkg / "urdf" / "arm.urdf"
+    urdf.write_text(
+        f"""<?xml version="1.0" encoding="utf-8"?>
+<robot name="arm"><link name="a">
+  <visual><geometry><mesh filename="package://my_arm/meshes/link.obj"/></geometry></visual>
+  <collision><geometry><mesh filename="package://my_arm/meshes/link.stl"/></geometry></collision></link>
+  <link name="b"><visual><geometry><mesh filename="{pkg / "meshes" / "abs.stl"}"/></geometry></visual></link>
+  <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+</robot>"""
+    )
+    found = referenced_files(urdf)  # the URDF sits in its package: no package_dirs needed
+    assert not found.missing
+    keys = set(found.files)
+    assert {"my_arm/meshes/link.obj", "my_arm/meshes/link.stl", "my_arm/meshes/link.mtl", "my_arm/meshes/tex/skin.png"} <= keys
+    assert not any("unused" in k for k in keys)
+    (absolute,) = [k for k in keys if k.startswith("_files/")]
+    assert absolute.endswith("/abs.stl") and absolute in found.urdf and str(tmp_path) not in found.urdf
+    missing = referenced_files(urdf, urdf_text=urdf.read_text().replace("link.stl", "gone.stl"))
+    assert missing.missing == ["package://my_arm/meshes/gone.stl"]
