@@ -529,7 +529,10 @@ def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_
     terms: list = [JointVelocityCost(layout, opts.velocity_cost)]
     if opts.acceleration_cost > 0:
         terms.append(JointAccelerationCost(layout, opts.acceleration_cost))
-    terms.append(CollisionTerm(layout, checker, opts.d_safe, opts.d_check, opts.collision_coeff, substeps=opts.swept_substeps))
+    fixed = (0, T - 1) if pose_term_args is None else (0,)
+    terms.append(
+        CollisionTerm(layout, checker, opts.d_safe, opts.d_check, opts.collision_coeff, substeps=opts.swept_substeps, fixed=fixed)
+    )
     if pose_term_args is None:
         lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound
     else:

@@ -54,14 +54,24 @@ def test_bench_problem_pose_goal(dev_problem_files):
     assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
 
 
-@pytest.mark.parametrize("name, more", [("table_pick/0006", False), ("table_pick/0002", True)])
-def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_problem_files, monkeypatch, name, more):
+@pytest.mark.parametrize("more", [False, True])
+def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_problem_files, monkeypatch, more):
     import armopt.planner as planner
 
     asked = []
     real = planner.solve_ik
     monkeypatch.setattr(planner, "solve_ik", lambda *a, **k: asked.append(k["n_solutions"]) or real(*a, **k))
-    p = armopt.load_problem(next(f for f in dev_problem_files if name in str(f)))
+    if more:  # the first initialization's motion is judged in collision: the planner must ask for more goals
+        validate, calls = planner._validate_and_time, []
+
+        def first_fails(*a, **k):
+            calls.append(1)
+            if len(calls) == 1:
+                return planner.PlanStatus.COLLISION, planner.PathCheck(False, min_distance=0.0), None, "none"
+            return validate(*a, **k)
+
+        monkeypatch.setattr(planner, "_validate_and_time", first_fails)
+    p = armopt.load_problem(next(f for f in dev_problem_files if "table_pick/0006" in str(f)))
     g = p.goal_pose
     checker = armopt.CollisionChecker(p.robot, p.scene)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), checker=checker)

@@ -9,13 +9,14 @@ penalized as a hinge max(0, g) or an absolute value |g| (:class:`Penalty`), as i
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 import scipy.sparse as sp
 
-from armopt.collision.checker import substep_configurations
+from armopt.collision.checker import Contacts, substep_configurations
 from armopt.ik.solvers import IKOptions, PoseProblem
 from armopt.ik.target import PoseTarget
 
@@ -217,10 +218,14 @@ class CollisionTerm:
         mode: Mode = Mode.CONSTRAINT,
         swept: bool = True,
         substeps: int = 2,
+        fixed: tuple[int, ...] = (),
     ):
         self.layout, self.checker = layout, checker
         self.d_safe, self.d_check, self.coeff, self.mode, self.swept = d_safe, d_check, coeff, mode, swept
         self.substeps = substeps
+        self.fixed = tuple(sorted({int(t) % layout.T for t in fixed}))
+        self._fixed_mask = np.zeros(layout.T, dtype=bool)
+        self._fixed_mask[list(self.fixed)] = True
         self.chain = checker.robot.chain
         self._link_joint = np.array([c.joint for c in checker.robot.collision_links])
         margins = np.array([c.geometry.reduced_margin for c in checker.robot.collision_links])
@@ -233,9 +238,22 @@ class CollisionTerm:
             self._cache = (key, self.checker.trajectory_distances(Q, self.d_check, swept=self.swept, substeps=self.substeps))
         return self._cache[1]
 
-    def violations(self, Q: np.ndarray) -> np.ndarray:
+    def _rows(self, Q: np.ndarray):
+        """(distances, the discrete rows the variables can change, each swept row's target).
+
+        A fixed waypoint's own distances are constants, so they are left out: a start 13 mm from
+        the robot's base (Fetch's tucked arm, with d_safe 20 mm) would otherwise be a violation no
+        step can reduce, kept in the merit and in the largest violation the penalty loop watches.
+        Segments from a fixed waypoint keep their rows (their other end moves); capping their
+        target at the fixed end's own clearance was measured worse (Fetch dev cage and
+        bookshelf_small: 7/20 against 10/20)."""
         td = self.distances(Q)
-        return np.maximum(np.concatenate([self.d_safe - td.discrete.distance, self._swept_safe[td.swept.link] - td.swept.distance]), 0.0)
+        d_rows = np.flatnonzero(~self._fixed_mask[td.discrete.waypoint])
+        return td, d_rows, self._swept_safe[td.swept.link]
+
+    def violations(self, Q: np.ndarray) -> np.ndarray:
+        td, d_rows, target = self._rows(Q)
+        return np.maximum(np.concatenate([self.d_safe - td.discrete.distance[d_rows], target - td.swept.distance]), 0.0)
 
     def value(self, Q: np.ndarray) -> float:
         return float(self.coeff * self.violations(Q).sum())
@@ -254,11 +272,13 @@ class CollisionTerm:
 
     def convex(self, Q: np.ndarray) -> Rows:
         L, n = self.layout, self.layout.n
-        td = self.distances(Q)
+        td, d_rows, target = self._rows(Q)
         steps = self.substeps
         Ts = self.chain.joint_poses(substep_configurations(Q, steps))  # the swept hulls' poses
         Tj = Ts[::steps]  # the waypoints'
         d, sw = td.discrete, td.swept
+        if len(d_rows) < len(d):
+            d = Contacts(*(getattr(d, f.name)[d_rows] for f in dataclasses.fields(Contacts)))
         rows, cols, vals, g0 = [], [], [], []
         m = len(d)
         if m:
@@ -288,7 +308,7 @@ class CollisionTerm:
             rows.append(r)
             cols.append(c.ravel())
             vals.append(-np.concatenate([g_a, g_b], axis=1).ravel())
-            g0.append(self._swept_safe[sw.link] - sw.distance)
+            g0.append(target - sw.distance)
         if not rows:
             return Rows(sp.csr_matrix((0, L.size)), np.zeros(0), np.zeros(0), Penalty.HINGE)
         G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m + k, L.size))
