@@ -70,6 +70,19 @@ class TimedTrajectory:
             return q[0], qd[0], qdd[0]
         return q, qd, qdd
 
+    def sample_jerk(self, t: float | np.ndarray) -> np.ndarray:
+        """Jerk d³q/dt³ at time(s) ``t`` [s]: constant on each piece (the right-hand value at a break).
+
+        Returns:
+            (n,) for a scalar ``t`` or (k, n) for an array.
+        """
+        ts = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(ts)):
+            raise InvalidInputError("t must be finite")
+        k = np.clip(np.searchsorted(self.breaks, np.atleast_1d(ts), side="right") - 1, 0, len(self.coefficients) - 1)
+        jerk = 6.0 * self.coefficients[k, 3]
+        return jerk[0] if ts.ndim == 0 else jerk
+
     def resample(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Sample every ``dt`` [s] from 0, always including the end time.
 
@@ -121,11 +134,17 @@ class TimedTrajectory:
         c, h = self.coefficients, np.diff(self.breaks)[:, None]
         return np.max(np.maximum(np.abs(2 * c[:, 2]), np.abs(2 * c[:, 2] + 6 * c[:, 3] * h)), axis=0)
 
-    def max_violation(self, vmax: object, amax: object) -> float:
-        """Largest relative excess over the limits, max(|q̇|/vmax, |q̈|/amax) − 1, or 0.0 if within."""
+    def peak_jerk(self) -> np.ndarray:
+        """Exact max |d³q/dt³| per joint, (n,) (jerk is constant on each piece)."""
+        return np.max(np.abs(6.0 * self.coefficients[:, 3]), axis=0)
+
+    def max_violation(self, vmax: object, amax: object, jmax: object | None = None) -> float:
+        """Largest relative excess over the limits, max(|q̇|/vmax, |q̈|/amax[, |jerk|/jmax]) − 1, or 0.0 if within."""
         v = as_positive_vector(vmax, "vmax", self.n_joints)
         a = as_positive_vector(amax, "amax", self.n_joints)
         ratio = max(float(np.max(self.peak_velocity() / v)), float(np.max(self.peak_acceleration() / a)))
+        if jmax is not None:
+            ratio = max(ratio, float(np.max(self.peak_jerk() / as_positive_vector(jmax, "jmax", self.n_joints))))
         return max(0.0, ratio - 1.0)
 
     def to_joint_trajectory(self, joint_names: Sequence[str] | None = None, dt: float | None = 0.01) -> dict:

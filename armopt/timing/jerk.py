@@ -1,0 +1,388 @@
+"""Jerk-limited timing: Ruckig point to point, a C² cubic spline at rest (v = a = 0) through waypoints.
+
+A trajectory whose jerk is piecewise constant is piecewise cubic in time, so every result here is an
+ordinary :class:`~armopt.timing.TimedTrajectory`; its jerk is ``6 c₃`` on each piece
+(:meth:`~armopt.timing.TimedTrajectory.sample_jerk`), and its peaks of velocity, acceleration and jerk
+are exact, not sampled.
+
+* Two waypoints: Ruckig's time-optimal jerk-limited profile, all joints time-synchronized (they
+  start and finish together). Ruckig (MIT, github.com/pantor/ruckig) is the reference for exactly this
+  problem, so armopt calls it rather than re-deriving its case analysis.
+* More waypoints: the cubic spline through every waypoint that starts and ends at rest with zero
+  acceleration (two free "virtual" knots, inside the first and the last segment, take the two extra
+  end conditions — Biagiotti & Melchiorri, *Trajectory Planning for Automatic Machines and Robots*,
+  §4.4.4), its knot times shrunk to the limits (velocity, acceleration and jerk) as
+  :func:`~armopt.timing.cubic_spline` does. It passes every interior waypoint without stopping.
+* A corner — the path turning by more than ``corner_angle`` at a waypoint — splits the path: the
+  motion stops there (v = a = 0), so the spline does not swing wide around it, and each part is timed
+  on its own.
+
+``stop_at_waypoints=True`` instead follows the waypoint polyline exactly: a phase-synchronized
+(straight-line) Ruckig profile per segment, at rest at every waypoint — the planner's fallback when
+the spline leaves the joint limits or the validated corridor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from armopt._validate import as_positive_vector
+from armopt.errors import ArmoptError, InvalidInputError
+from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoints
+
+#: Jerk limit when the robot gives none (URDF has no jerk): ``DEFAULT_JERK_SCALE × amax`` [1/s], i.e.
+#: a joint ramps its acceleration from 0 to its limit in 0.1 s. That keeps the acceleration's
+#: spectrum mostly below ~10 Hz, under the first structural modes of arms of this size, and is the
+#: order of the ratio of published limits (Franka: jerk 7500 rad/s³ over 15 rad/s² is 500 1/s, a
+#: hard ceiling; industrial controllers ramp in 50–200 ms). Pass ``jmax`` to override.
+DEFAULT_JERK_SCALE = 10.0  # [1/s]
+#: A waypoint where the path turns by more than this is a corner and the motion stops there [rad]:
+#: a turn past a right angle reverses the motion, and a spline through it overshoots the corner by
+#: about its own braking distance.
+DEFAULT_CORNER_ANGLE = math.pi / 2
+#: Knot-time adjustment rounds and pieces per segment (as :func:`armopt.timing.cubic_spline`).
+DEFAULT_ITERATIONS = 20
+DEFAULT_SUBDIVISIONS = 3
+_DAMPING = 0.6
+_JIT = dict(cache=True, nogil=True)
+
+
+class TimingError(ArmoptError):
+    """A timing engine (Ruckig, TOPP-RA) found no trajectory for valid input."""
+
+
+def default_jerk_limits(amax: object, n: int | None = None) -> np.ndarray:
+    """``DEFAULT_JERK_SCALE × amax`` [rad/s³] (see :data:`DEFAULT_JERK_SCALE`)."""
+    a = np.asarray(amax, dtype=float)
+    return as_positive_vector(DEFAULT_JERK_SCALE * a, "amax", n if n is not None else max(a.size, 1))
+
+
+def jerk_limited(
+    waypoints: object,
+    vmax: object,
+    amax: object,
+    jmax: object | None = None,
+    *,
+    corner_angle: float = DEFAULT_CORNER_ANGLE,
+    stop_at_waypoints: bool = False,
+    iterations: int = DEFAULT_ITERATIONS,
+    subdivisions: int = DEFAULT_SUBDIVISIONS,
+) -> TimedTrajectory:
+    """A jerk-limited trajectory through the waypoints, at rest at both ends.
+
+    Args:
+        waypoints: (T, n) joint positions.
+        vmax, amax: (n,) or scalar limits [rad/s], [rad/s²].
+        jmax: (n,) or scalar jerk limits [rad/s³]; ``None``: :func:`default_jerk_limits`.
+        corner_angle: turn at a waypoint [rad], in joint space scaled by 1/vmax, above which the
+            motion stops there (π: never, except where the path reverses exactly).
+        stop_at_waypoints: stop at every waypoint, on the straight segments between them.
+        iterations, subdivisions: knot-time rounds and pieces per segment of the spline.
+
+    Returns:
+        A :class:`TimedTrajectory` with |q̇| ≤ vmax, |q̈| ≤ amax, |jerk| ≤ jmax everywhere and
+        q̇ = q̈ = 0 at both ends (and at corners).
+
+    Raises:
+        InvalidInputError: wrong shapes, NaN, limits that are not > 0, bad options.
+        TimingError: Ruckig rejected a segment.
+    """
+    W = check_waypoints(waypoints)
+    n = W.shape[1]
+    v, a = check_limits(vmax, amax, n)
+    j = default_jerk_limits(a, n) if jmax is None else as_positive_vector(jmax, "jmax", n)
+    for name, value, low in (("iterations", iterations, 0), ("subdivisions", subdivisions, 2)):
+        if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
+            raise InvalidInputError(f"{name} must be an integer >= {low}; got {value!r}")
+    angle = float(corner_angle)
+    if not 0.0 <= angle <= math.pi:
+        raise InvalidInputError(f"corner_angle must be in [0, π] rad; got {corner_angle!r}")
+    keep = np.concatenate([[True], np.any(np.diff(W, axis=0) != 0, axis=1)])
+    W = np.ascontiguousarray(W[keep])
+    if len(W) == 1:
+        c = np.zeros((1, 4, n))
+        c[0, 0] = W[0]
+        return TimedTrajectory(np.array([0.0, 0.0]), c)
+    if stop_at_waypoints:
+        return _concatenate([_straight(W[i], W[i + 1], v, a, j) for i in range(len(W) - 1)])
+    cuts = [0, *corners(W, v, angle).tolist(), len(W) - 1]
+    parts = []
+    for s, e in zip(cuts[:-1], cuts[1:]):
+        if e - s == 1 and len(cuts) == 2:
+            parts.append(_ruckig(W[s], W[e], v, a, j))  # point to point: time-synchronized, time-optimal
+        elif e - s == 1:
+            parts.append(_straight(W[s], W[e], v, a, j))  # between two stops: the straight segment
+        else:
+            parts.append(_rest_spline_timed(W[s : e + 1], v, a, j, int(iterations), int(subdivisions)))
+    return _concatenate(parts)
+
+
+def corners(W: np.ndarray, vmax: np.ndarray, corner_angle: float) -> np.ndarray:
+    """Indices of the interior waypoints where the path (scaled by 1/vmax) turns by more than ``corner_angle``."""
+    d = np.diff(W, axis=0) / vmax
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    cos = np.einsum("ij,ij->i", d[:-1], d[1:])
+    return np.nonzero(cos < math.cos(corner_angle) - 1e-12)[0] + 1
+
+
+def point_to_point_jerk(q0: object, q1: object, vmax: object, amax: object, jmax: object | None = None) -> TimedTrajectory:
+    """Ruckig's time-optimal rest-to-rest move q0 → q1, every joint time-synchronized.
+
+    Args:
+        q0, q1: (n,) start and goal.
+        vmax, amax, jmax: (n,) or scalar limits [rad/s], [rad/s²], [rad/s³] (jmax None: default).
+
+    Raises:
+        InvalidInputError: wrong shapes, NaN, limits not > 0.
+        TimingError: Ruckig found no trajectory.
+    """
+    a0 = check_waypoints(q0)[0]
+    a1 = check_waypoints(q1)[0]
+    if a1.shape != a0.shape:
+        raise InvalidInputError(f"q0 and q1 must have the same length; got {a0.shape} and {a1.shape}")
+    n = len(a0)
+    v, a = check_limits(vmax, amax, n)
+    j = default_jerk_limits(a, n) if jmax is None else as_positive_vector(jmax, "jmax", n)
+    return _ruckig(a0, a1, v, a, j)
+
+
+def _ruckig(q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray) -> TimedTrajectory:
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    n = len(q0)
+    if not np.any(q1 != q0):
+        c = np.zeros((1, 4, n))
+        c[0, 0] = q0
+        return TimedTrajectory(np.array([0.0, 0.0]), c)
+    inp = InputParameter(n)
+    inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
+    margin = 1.0 - 1e-12  # Ruckig's profiles meet the limits exactly; rounding must not cross them
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = (v * margin).tolist(), (a * margin).tolist(), (j * margin).tolist()
+    traj = Trajectory(n)
+    result = Ruckig(n).calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise TimingError(f"Ruckig found no jerk-limited trajectory from {q0.tolist()} to {q1.tolist()}: {result}")
+    T = traj.duration
+    times = [np.cumsum(p.t) for p in traj.profiles[0]]
+    breaks = np.unique(np.concatenate([[0.0, T], *times]))
+    breaks = breaks[breaks <= T]
+    breaks = breaks[np.concatenate([[True], np.diff(breaks) > 1e-12 * max(T, 1.0)])]
+    breaks[-1] = T
+    states = [traj.at_time(float(t)) for t in breaks]
+    p = np.array([s[0] for s in states])
+    vel = np.array([s[1] for s in states])
+    acc = np.array([s[2] for s in states])
+    p[-1], vel[-1], acc[-1] = q1, 0.0, 0.0
+    h = np.diff(breaks)[:, None]
+    c = np.empty((len(h), 4, n))
+    c[:, 0], c[:, 1], c[:, 2] = p[:-1], vel[:-1], acc[:-1] / 2
+    c[:, 3] = (acc[1:] - acc[:-1]) / (6 * h)
+    return TimedTrajectory(breaks, c)
+
+
+def s_curve(V: float, A: float, J: float) -> tuple[np.ndarray, np.ndarray]:
+    """The time-optimal rest-to-rest profile over a unit distance: phase durations (7,) [s] and jerks (7,).
+
+    Jerk +J, 0, −J while accelerating, 0 while cruising, −J, 0, +J while braking (phases may be
+    empty); the classic closed form (Biagiotti & Melchiorri §3.4): whether the acceleration limit
+    and the velocity limit are reached.
+    """
+    if V * J >= A * A:
+        tj, ta = A / J, V / A + A / J
+    else:
+        tj = math.sqrt(V / J)
+        ta = 2.0 * tj
+    if V * ta <= 1.0:
+        tv = 1.0 / V - ta
+    else:
+        tv = 0.0
+        tj = A / J
+        ta = 0.5 * (tj + math.sqrt(tj * tj + 4.0 / A))
+        if ta < 2.0 * tj:
+            tj = (1.0 / (2.0 * J)) ** (1.0 / 3.0)
+            ta = 2.0 * tj
+    flat = max(ta - 2.0 * tj, 0.0)
+    durations = np.array([tj, flat, tj, tv, tj, flat, tj])
+    return durations, np.array([J, 0.0, -J, 0.0, -J, 0.0, J])
+
+
+def _straight(q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray) -> TimedTrajectory:
+    """The straight segment q0 → q1 at rest at both ends: one time-optimal 1-D profile s(t) ∈ [0, 1]
+    (the tightest joint's limits over its share of the distance), every joint in phase."""
+    D = q1 - q0
+    moving = D != 0
+    scale = np.abs(D[moving])
+    margin = 1.0 - 1e-12  # rounding in the integration below stays inside the limits
+    durations, jerks = s_curve(
+        float(np.min(v[moving] / scale)) * margin, float(np.min(a[moving] / scale)) * margin, float(np.min(j[moving] / scale)) * margin
+    )
+    live = durations > 0.0
+    durations, jerks = durations[live], jerks[live]
+    c = np.zeros((len(durations), 4, 1))
+    pos = vel = acc = 0.0
+    for k, (h, jk) in enumerate(zip(durations, jerks)):
+        c[k, :, 0] = pos, vel, acc / 2, jk / 6
+        pos, vel, acc = pos + h * (vel + h * (acc / 2 + h * jk / 6)), vel + h * (acc + h * jk / 2), acc + h * jk
+    c = c * D
+    c[:, 0] += q0
+    return TimedTrajectory(np.concatenate([[0.0], np.cumsum(durations)]), c)
+
+
+def _concatenate(parts: list[TimedTrajectory]) -> TimedTrajectory:
+    from armopt.timing.trapezoid import concatenate
+
+    return concatenate(parts)
+
+
+def _rest_spline_timed(W: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray, iterations: int, subdivisions: int) -> TimedTrajectory:
+    """The spline at rest through W (T ≥ 3 waypoints), timed to the limits (two fits, as cubic_spline)."""
+    n = W.shape[1]
+    dW = np.abs(np.diff(W, axis=0))
+    h_seg = np.max(dW / v, axis=1) + np.max(np.sqrt(dW / a), axis=1) + np.max(np.cbrt(dW / j), axis=1)
+    # First fit: one piece per segment, the first and last segments halved by a virtual knot.
+    Y = np.vstack([W[:1], W[:1], W[1:-1], W[-1:], W[-1:]])
+    h = np.concatenate([[h_seg[0] / 2] * 2, h_seg[1:-1], [h_seg[-1] / 2] * 2])
+    c = np.empty((len(h), 4, n))
+    rest_spline_fit(Y, v, a, j, h, iterations, _DAMPING, c)
+    first = TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
+    # Second fit: `subdivisions` pieces per segment, the inner knots on the first fit's curve.
+    seg_t = np.concatenate([[h[0] + h[1]], h[2:-2], [h[-2] + h[-1]]])
+    starts = np.concatenate([[0.0], np.cumsum(seg_t)[:-1]])
+    s = subdivisions
+    times = (starts[:, None] + seg_t[:, None] * (np.arange(s) / s)[None]).ravel()
+    Y2 = np.vstack([first.sample(times)[0], W[-1:]])
+    Y2[::s] = W  # the waypoints exactly
+    h2 = np.repeat(seg_t / s, s)
+    c2 = np.empty((len(h2), 4, n))
+    rest_spline_fit(Y2, v, a, j, h2, iterations, _DAMPING, c2)
+    return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h2)]), c2)
+
+
+# ----------------------------------------------------------------------------- compiled kernels
+@njit(**_JIT)
+def rest_spline_coefficients(Y, h, c):
+    """Cubic pieces c (K, 4, n) through the knots Y (K + 1, n), K ≥ 3, with q̇ = q̈ = 0 at both ends.
+
+    Unknowns: the knot accelerations M₁ … M_{K−1} (M₀ = M_K = 0). The knots Y[1] and Y[K−1] are
+    free: q̇(0) = 0 puts Y[1] = Y[0] + h₀² M₁ / 6 (and likewise at the end), which keeps the usual C²
+    system hᵢ₋₁ Mᵢ₋₁ + 2(hᵢ₋₁ + hᵢ) Mᵢ + hᵢ Mᵢ₊₁ = 6 (sᵢ − sᵢ₋₁) (s: chord slopes) tridiagonal.
+    Its rows stay diagonally dominant after elimination (Thomas algorithm).
+    """
+    K, n = h.shape[0], Y.shape[1]
+    m = K - 1
+    sub, dia, sup = np.zeros(m), np.zeros(m), np.zeros(m)
+    for r in range(m):
+        i = r + 1
+        sub[r] = h[i - 1] if r > 0 else 0.0
+        dia[r] = 2.0 * (h[i - 1] + h[i])
+        sup[r] = h[i] if r < m - 1 else 0.0
+    alpha, beta = h[0] * h[0] / 6.0, h[K - 1] * h[K - 1] / 6.0
+    # M₁'s share of s₀ (+α/h₀) and s₁ (−α/h₁), moved to the left-hand side of rows 1 and 2.
+    dia[0] += 6.0 * alpha * (1.0 / h[1] + 1.0 / h[0])
+    if m > 1:
+        sub[1] -= 6.0 * alpha / h[1]
+    # M_{K−1}'s share of s_{K−2} (+β/h_{K−2}) and s_{K−1} (−β/h_{K−1}), rows K − 1 and K − 2.
+    dia[m - 1] += 6.0 * beta * (1.0 / h[K - 1] + 1.0 / h[K - 2])
+    if m > 1:
+        sup[m - 2] -= 6.0 * beta / h[K - 2]
+    Yc = Y.copy()  # the free knots' fixed parts: Y[1] = Y[0] + α M₁, Y[K−1] = Y[K] + β M_{K−1}
+    for jj in range(n):
+        Yc[1, jj] = Y[0, jj]
+        Yc[K - 1, jj] = Y[K, jj]
+    slope = np.empty((K, n))
+    for k in range(K):
+        for jj in range(n):
+            slope[k, jj] = (Yc[k + 1, jj] - Yc[k, jj]) / h[k]
+    # Thomas algorithm, all joints at once.
+    cp = np.empty(m)
+    dp = np.empty((m, n))
+    for r in range(m):
+        denom = dia[r] - (sub[r] * cp[r - 1] if r > 0 else 0.0)
+        cp[r] = sup[r] / denom
+        for jj in range(n):
+            rhs = 6.0 * (slope[r + 1, jj] - slope[r, jj])
+            if r > 0:
+                rhs -= sub[r] * dp[r - 1, jj]
+            dp[r, jj] = rhs / denom
+    M = np.zeros((K + 1, n))
+    for jj in range(n):
+        M[m, jj] = dp[m - 1, jj]
+    for r in range(m - 2, -1, -1):
+        for jj in range(n):
+            M[r + 1, jj] = dp[r, jj] - cp[r] * M[r + 2, jj]
+    y = Yc
+    for jj in range(n):
+        y[1, jj] = Y[0, jj] + alpha * M[1, jj]
+        y[K - 1, jj] = Y[K, jj] + beta * M[K - 1, jj]
+    for k in range(K):
+        hk = h[k]
+        for jj in range(n):
+            s = (y[k + 1, jj] - y[k, jj]) / hk
+            c[k, 0, jj] = y[k, jj]
+            c[k, 1, jj] = s - hk * (2.0 * M[k, jj] + M[k + 1, jj]) / 6.0
+            c[k, 2, jj] = 0.5 * M[k, jj]
+            c[k, 3, jj] = (M[k + 1, jj] - M[k, jj]) / (6.0 * hk)
+
+
+@njit(**_JIT)
+def jerk_piece_ratios(c, h, vmax, amax, jmax, out):
+    """Per piece: max over joints of max(|q̇|/vmax, √(|q̈|/amax), ∛(|jerk|/jmax)), from exact extrema."""
+    K, n = c.shape[0], c.shape[2]
+    for k in range(K):
+        hk = h[k]
+        best = 0.0
+        for jj in range(n):
+            c1, c2, c3 = c[k, 1, jj], c[k, 2, jj], c[k, 3, jj]
+            a_end = 2.0 * c2 + 6.0 * c3 * hk
+            vpk = max(abs(c1), abs(c1 + (c2 + 0.5 * a_end) * hk))
+            if c3 != 0.0:
+                tau = -c2 / (3.0 * c3)
+                if 0.0 < tau < hk:
+                    vpk = max(vpk, abs(c1 - c2 * c2 / (3.0 * c3)))
+            apk = max(abs(2.0 * c2), abs(a_end))
+            best = max(best, vpk / vmax[jj], math.sqrt(apk / amax[jj]), math.pow(6.0 * abs(c3) / jmax[jj], 1.0 / 3.0))
+        out[k] = best
+
+
+@njit(**_JIT)
+def rest_spline_fit(Y, vmax, amax, jmax, h, iterations, damping, c):
+    """Knot intervals h (K,) in place and pieces c of the rest spline through Y, within the limits.
+
+    The same rounds as :func:`armopt.kernels.spline_fit` (shrink the intervals with slack by their
+    ratio^damping, scale the whole spline to its limits, keep the best); a uniform time scaling λ
+    divides velocity by λ, acceleration by λ², jerk by λ³ and leaves the curve (its virtual knots
+    too) unchanged, so the last scaling makes the exact peaks meet the limits (1e-11 margin).
+    """
+    K = h.shape[0]
+    ratio = np.empty(K)
+    best_h = h.copy()
+    best_ratio = np.ones(K)
+    best, stale = np.inf, 0
+    for it in range(iterations + 1):
+        rest_spline_coefficients(Y, h, c)
+        jerk_piece_ratios(c, h, vmax, amax, jmax, ratio)
+        scale = ratio.max()
+        duration = scale * h.sum()
+        if duration < best * (1.0 - 1e-4):
+            best, stale = duration, 0
+            for k in range(K):
+                best_h[k] = h[k] * scale
+                best_ratio[k] = ratio[k] / scale
+        else:
+            stale += 1
+            damping *= 0.5
+        if it == iterations or stale >= 4:
+            break
+        for k in range(K):
+            h[k] = best_h[k] * best_ratio[k] ** damping
+    h[:] = best_h
+    rest_spline_coefficients(Y, h, c)
+    jerk_piece_ratios(c, h, vmax, amax, jmax, ratio)
+    final = ratio.max()
+    if final > 1.0 - 1e-12:
+        for k in range(K):
+            h[k] *= final * (1.0 + 1e-11)
+        rest_spline_coefficients(Y, h, c)
