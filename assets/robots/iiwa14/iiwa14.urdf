@@ -5,46 +5,54 @@
   <material name="orange"><color rgba="0.95 0.45 0.1 1"/></material>
   <material name="dark"><color rgba="0.2 0.2 0.22 1"/></material>
   <link name="iiwa_link_0">
+    <inertial><origin xyz="-0.1 0 0.07" rpy="0 0 0"/><mass value="5"/><inertia ixx="0.05" ixy="0" ixz="0" iyy="0.06" iyz="0" izz="0.03"/></inertial>
     <visual><origin xyz="0 0 0.07875" rpy="0 0 0"/><geometry><cylinder radius="0.08" length="0.1575"/></geometry><material name="dark"/></visual>
     <collision><origin xyz="0 0 0.07875" rpy="0 0 0"/><geometry><cylinder radius="0.08" length="0.1575"/></geometry></collision>
   </link>
   <link name="iiwa_link_1">
+    <inertial><origin xyz="0 -0.03 0.12" rpy="0 0 0"/><mass value="5.76"/><inertia ixx="0.033" ixy="0" ixz="0" iyy="0.0333" iyz="0" izz="0.0123"/></inertial>
     <visual><origin xyz="0 0 0.10125" rpy="0 0 0"/><geometry><cylinder radius="0.075" length="0.2025"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.10125" rpy="0 0 0"/><geometry><cylinder radius="0.075" length="0.2025"/></geometry></collision>
     <visual><origin xyz="0 0 0.2025" rpy="0 0 0"/><geometry><sphere radius="0.08"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.2025" rpy="0 0 0"/><geometry><sphere radius="0.08"/></geometry></collision>
   </link>
   <link name="iiwa_link_2">
+    <inertial><origin xyz="-0.0003 0.042 0.059" rpy="1.570796 0 3.141593"/><mass value="6.35"/><inertia ixx="0.0305" ixy="0" ixz="0" iyy="0.011" iyz="0" izz="0.0304"/></inertial>
     <visual><origin xyz="0 0 0.10225" rpy="0 0 0"/><geometry><cylinder radius="0.07" length="0.2045"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.10225" rpy="0 0 0"/><geometry><cylinder radius="0.07" length="0.2045"/></geometry></collision>
     <visual><origin xyz="0 0 0.2045" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.2045" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
   </link>
   <link name="iiwa_link_3">
+    <inertial><origin xyz="0 0.03 0.13" rpy="0 0 0"/><mass value="3.5"/><inertia ixx="0.025" ixy="0" ixz="0" iyy="0.0238" iyz="0" izz="0.0076"/></inertial>
     <visual><origin xyz="0 0 0.10775" rpy="0 0 0"/><geometry><cylinder radius="0.07" length="0.2155"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.10775" rpy="0 0 0"/><geometry><cylinder radius="0.07" length="0.2155"/></geometry></collision>
     <visual><origin xyz="0 0 0.2155" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.2155" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
   </link>
   <link name="iiwa_link_4">
+    <inertial><origin xyz="0 -0.034 0.067" rpy="1.570796 0 0"/><mass value="3.5"/><inertia ixx="0.017" ixy="0" ixz="0" iyy="0.006" iyz="0" izz="0.0164"/></inertial>
     <visual><origin xyz="0 0 0.09225" rpy="0 0 0"/><geometry><cylinder radius="0.065" length="0.1845"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.09225" rpy="0 0 0"/><geometry><cylinder radius="0.065" length="0.1845"/></geometry></collision>
     <visual><origin xyz="0 0 0.1845" rpy="0 0 0"/><geometry><sphere radius="0.07"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.1845" rpy="0 0 0"/><geometry><sphere radius="0.07"/></geometry></collision>
   </link>
   <link name="iiwa_link_5">
+    <inertial><origin xyz="-0.0001 -0.021 0.076" rpy="0 0 3.141593"/><mass value="3.5"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.0087" iyz="0" izz="0.00449"/></inertial>
     <visual><origin xyz="0 0 0.10775" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.2155"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.10775" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.2155"/></geometry></collision>
     <visual><origin xyz="0 0 0.2155" rpy="0 0 0"/><geometry><sphere radius="0.065"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.2155" rpy="0 0 0"/><geometry><sphere radius="0.065"/></geometry></collision>
   </link>
   <link name="iiwa_link_6">
+    <inertial><origin xyz="0 0.0004 0.0006" rpy="1.570796 0 3.141593"/><mass value="1.8"/><inertia ixx="0.0049" ixy="0" ixz="0" iyy="0.0047" iyz="0" izz="0.0036"/></inertial>
     <visual><origin xyz="0 0 0.0405" rpy="0 0 0"/><geometry><cylinder radius="0.055" length="0.081"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.0405" rpy="0 0 0"/><geometry><cylinder radius="0.055" length="0.081"/></geometry></collision>
     <visual><origin xyz="0 0 0.081" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.081" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
   </link>
   <link name="iiwa_link_7">
+    <inertial><origin xyz="0 0 0.02" rpy="0 0 0"/><mass value="1.2"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
     <visual><origin xyz="0 0 0.0225" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.045"/></geometry><material name="orange"/></visual>
     <collision><origin xyz="0 0 0.0225" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.045"/></geometry></collision>
   </link>
@@ -62,49 +70,49 @@
     <child link="iiwa_link_1"/>
     <origin xyz="0 0 0.1575" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.96706" upper="2.96706" velocity="1.48353" effort="100"/>
+    <limit lower="-2.96706" upper="2.96706" velocity="1.48353" effort="320"/>
   </joint>
   <joint name="iiwa_joint_2" type="revolute">
     <parent link="iiwa_link_1"/>
     <child link="iiwa_link_2"/>
     <origin xyz="0 0 0.2025" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.094395" upper="2.094395" velocity="1.48353" effort="100"/>
+    <limit lower="-2.094395" upper="2.094395" velocity="1.48353" effort="320"/>
   </joint>
   <joint name="iiwa_joint_3" type="revolute">
     <parent link="iiwa_link_2"/>
     <child link="iiwa_link_3"/>
     <origin xyz="0 0 0.2045" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.96706" upper="2.96706" velocity="1.745329" effort="100"/>
+    <limit lower="-2.96706" upper="2.96706" velocity="1.745329" effort="176"/>
   </joint>
   <joint name="iiwa_joint_4" type="revolute">
     <parent link="iiwa_link_3"/>
     <child link="iiwa_link_4"/>
     <origin xyz="0 0 0.2155" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-2.094395" upper="2.094395" velocity="1.308997" effort="100"/>
+    <limit lower="-2.094395" upper="2.094395" velocity="1.308997" effort="176"/>
   </joint>
   <joint name="iiwa_joint_5" type="revolute">
     <parent link="iiwa_link_4"/>
     <child link="iiwa_link_5"/>
     <origin xyz="0 0 0.1845" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.96706" upper="2.96706" velocity="2.268928" effort="100"/>
+    <limit lower="-2.96706" upper="2.96706" velocity="2.268928" effort="110"/>
   </joint>
   <joint name="iiwa_joint_6" type="revolute">
     <parent link="iiwa_link_5"/>
     <child link="iiwa_link_6"/>
     <origin xyz="0 0 0.2155" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.094395" upper="2.094395" velocity="2.356194" effort="100"/>
+    <limit lower="-2.094395" upper="2.094395" velocity="2.356194" effort="40"/>
   </joint>
   <joint name="iiwa_joint_7" type="revolute">
     <parent link="iiwa_link_6"/>
     <child link="iiwa_link_7"/>
     <origin xyz="0 0 0.081" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.054326" upper="3.054326" velocity="2.356194" effort="100"/>
+    <limit lower="-3.054326" upper="3.054326" velocity="2.356194" effort="40"/>
   </joint>
   <joint name="iiwa_flange" type="fixed">
     <parent link="iiwa_link_7"/>

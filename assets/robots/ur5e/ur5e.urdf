@@ -5,14 +5,17 @@
   <material name="orange"><color rgba="0.95 0.45 0.1 1"/></material>
   <material name="dark"><color rgba="0.2 0.2 0.22 1"/></material>
   <link name="ur_base_link">
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="4"/><inertia ixx="0.004433" ixy="0" ixz="0" iyy="0.004433" iyz="0" izz="0.0072"/></inertial>
     <visual><origin xyz="0 0 0.045" rpy="0 0 0"/><geometry><cylinder radius="0.075" length="0.09"/></geometry><material name="dark"/></visual>
     <collision><origin xyz="0 0 0.045" rpy="0 0 0"/><geometry><cylinder radius="0.075" length="0.09"/></geometry></collision>
   </link>
   <link name="ur_shoulder_link">
+    <inertial><origin xyz="0 -0.00193 -0.02561" rpy="0 0 0"/><mass value="3.761"/><inertia ixx="0.010268" ixy="0" ixz="0" iyy="0.010268" iyz="0" izz="0.00666"/></inertial>
     <visual><origin xyz="0 0 -0.005" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.13"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 -0.005" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.13"/></geometry></collision>
   </link>
   <link name="ur_upper_arm_link">
+    <inertial><origin xyz="-0.2125 0 0.11336" rpy="0 1.570796 0"/><mass value="8.058"/><inertia ixx="0.133886" ixy="0" ixz="0" iyy="0.133886" iyz="0" izz="0.015107"/></inertial>
     <visual><origin xyz="0 0 0.135" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.001"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0.135" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.001"/></geometry></collision>
     <visual><origin xyz="-0.2125 0 0.138" rpy="0 1.570796 3.141593"/><geometry><cylinder radius="0.054" length="0.425"/></geometry><material name="grey"/></visual>
@@ -21,20 +24,24 @@
     <collision><origin xyz="-0.425 0 0.135" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.11"/></geometry></collision>
   </link>
   <link name="ur_forearm_link">
+    <inertial><origin xyz="-0.2422 0 0.0265" rpy="0 1.570796 0"/><mass value="2.846"/><inertia ixx="0.031209" ixy="0" ixz="0" iyy="0.031209" iyz="0" izz="0.004095"/></inertial>
     <visual><origin xyz="-0.1961 0 0.02" rpy="0 1.570796 3.141593"/><geometry><cylinder radius="0.045" length="0.3922"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="-0.1961 0 0.02" rpy="0 1.570796 3.141593"/><geometry><cylinder radius="0.045" length="0.3922"/></geometry></collision>
     <visual><origin xyz="-0.3922 0 0.11" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.08"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="-0.3922 0 0.11" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.08"/></geometry></collision>
   </link>
   <link name="ur_wrist_1_link">
+    <inertial><origin xyz="0 -0.01634 -0.0018" rpy="0 0 0"/><mass value="1.37"/><inertia ixx="0.00256" ixy="0" ixz="0" iyy="0.00256" iyz="0" izz="0.002194"/></inertial>
     <visual><origin xyz="0 -0.0635 -0.03" rpy="0 1.129438 -1.570796"/><geometry><cylinder radius="0.045" length="0.14046"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 -0.0635 -0.03" rpy="0 1.129438 -1.570796"/><geometry><cylinder radius="0.045" length="0.14046"/></geometry></collision>
   </link>
   <link name="ur_wrist_2_link">
+    <inertial><origin xyz="0 0.01634 -0.0018" rpy="0 0 0"/><mass value="1.3"/><inertia ixx="0.00256" ixy="0" ixz="0" iyy="0.00256" iyz="0" izz="0.002194"/></inertial>
     <visual><origin xyz="0 0.0498 -0.03" rpy="0 1.028607 1.570796"/><geometry><cylinder radius="0.045" length="0.116276"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0.0498 -0.03" rpy="0 1.028607 1.570796"/><geometry><cylinder radius="0.045" length="0.116276"/></geometry></collision>
   </link>
   <link name="ur_wrist_3_link">
+    <inertial><origin xyz="0 0 -0.001159" rpy="0 0 0"/><mass value="0.365"/><inertia ixx="0.000099" ixy="0" ixz="0" iyy="0.000099" iyz="0" izz="0.000132"/></inertial>
     <visual><origin xyz="0 0 -0.015" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.03"/></geometry><material name="dark"/></visual>
     <collision><origin xyz="0 0 -0.015" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.03"/></geometry></collision>
   </link>
@@ -48,42 +55,42 @@
     <child link="ur_shoulder_link"/>
     <origin xyz="0 0 0.1625" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="100"/>
+    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="150"/>
   </joint>
   <joint name="ur_shoulder_lift_joint" type="revolute">
     <parent link="ur_shoulder_link"/>
     <child link="ur_upper_arm_link"/>
     <origin xyz="0 0 0" rpy="1.570796 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="100"/>
+    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="150"/>
   </joint>
   <joint name="ur_elbow_joint" type="revolute">
     <parent link="ur_upper_arm_link"/>
     <child link="ur_forearm_link"/>
     <origin xyz="-0.425 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.141593" upper="3.141593" velocity="3.141593" effort="100"/>
+    <limit lower="-3.141593" upper="3.141593" velocity="3.141593" effort="150"/>
   </joint>
   <joint name="ur_wrist_1_joint" type="revolute">
     <parent link="ur_forearm_link"/>
     <child link="ur_wrist_1_link"/>
     <origin xyz="-0.3922 0 0.1333" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="100"/>
+    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="28"/>
   </joint>
   <joint name="ur_wrist_2_joint" type="revolute">
     <parent link="ur_wrist_1_link"/>
     <child link="ur_wrist_2_link"/>
     <origin xyz="0 -0.0997 0" rpy="1.570796 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="100"/>
+    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="28"/>
   </joint>
   <joint name="ur_wrist_3_joint" type="revolute">
     <parent link="ur_wrist_2_link"/>
     <child link="ur_wrist_3_link"/>
     <origin xyz="0 0.0996 0" rpy="1.570796 3.141593 3.141593"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="100"/>
+    <limit lower="-6.283185" upper="6.283185" velocity="3.141593" effort="28"/>
   </joint>
   <joint name="ur_flange" type="fixed">
     <parent link="ur_wrist_3_link"/>
