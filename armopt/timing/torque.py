@@ -34,6 +34,8 @@ from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoi
 DEFAULT_MARGIN = 0.01
 #: Grid points per piece of the geometric path to start from (TOPP-RA: ~100 points for a 7×50 path).
 GRID_PER_PIECE = 2
+#: Grid points at least, however few the pieces (a coarse grid misses where the limits switch).
+MIN_GRID = 100
 #: TOPP-RA runs at most: after each, the grid intervals whose joined motion crosses a limit are halved.
 REFINE_ROUNDS = 4
 #: Torque checks per piece of the result (its ends and evenly between).
@@ -246,7 +248,8 @@ def torque_limited(
 
 def _topp(dyn: _Dynamics, curve: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray, margin: float) -> TimedTrajectory:
     """TOPP-RA on ``curve``, its grid refined where the joined result crosses a limit, then checked."""
-    fractions = np.arange(GRID_PER_PIECE) / GRID_PER_PIECE
+    per_piece = max(GRID_PER_PIECE, -(-MIN_GRID // len(curve.coefficients)))
+    fractions = np.arange(per_piece) / per_piece
     grid = np.append((curve.breaks[:-1, None] + np.diff(curve.breaks)[:, None] * fractions).ravel(), curve.duration)
     for _ in range(REFINE_ROUNDS):
         traj = _topp_on_grid(dyn, curve, grid, v, a, limit, margin)

@@ -1,0 +1,120 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import armopt
+from armopt.timing import Payload, dynamics_model, effort_limits, inverse_dynamics, torque_limited
+from armopt.timing.jerk import TimingError
+from armopt.timing.torque import _Dynamics, geometric_path
+
+pytest.importorskip("toppra")
+
+NO_INERTIA = """<?xml version="1.0"?>
+<robot name="bare">
+  <link name="base"/><link name="l1"/><link name="l2"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="1" effort="10"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.5"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="1" effort="10"/></joint>
+</robot>
+"""
+
+
+def _path(robot, seed=0, T=12):
+    rng = np.random.default_rng(seed)
+    u = np.linspace(0, 1, T)[:, None]
+    W = 0.5 * sum(rng.normal(size=(1, robot.n)) * np.sin(np.pi * f * u + rng.uniform(0, 6, (1, robot.n))) for f in (1, 2))
+    return np.clip(W, robot.lower, robot.upper)
+
+
+def _dense_torque_ratio(robot, traj, payload=None) -> float:
+    ts = np.arange(0.0, traj.duration, 1e-3)
+    ts = np.sort(np.concatenate([ts, ts[:-1] + 5e-4, [traj.duration]]))  # 1 kHz and between
+    return float(np.max(np.abs(inverse_dynamics(robot, traj, ts, payload)) / effort_limits(robot)))
+
+
+def test_no_inertias_is_a_clear_error():
+    robot = armopt.Robot.from_urdf_string(NO_INERTIA)
+    with pytest.raises(armopt.RobotModelError, match="inertial"):
+        torque_limited(robot, [[0, 0], [1, 1]], 1.0, 1.0)
+
+
+def test_bundled_arms_have_published_masses_and_efforts(iiwa, ur5e):
+    d = iiwa.model.createData()
+    assert sum(i.mass for i in iiwa.model.inertias) == pytest.approx(5.0 + 5.76 + 6.35 + 3.5 * 3 + 1.8 + 1.2)  # link 0 sits on the universe
+    np.testing.assert_allclose(effort_limits(iiwa), [320, 320, 176, 176, 110, 40, 40])
+    np.testing.assert_allclose(effort_limits(ur5e), [150, 150, 150, 28, 28, 28])
+    # the arm standing straight up needs almost no gravity torque (the CAD centres of mass sit a
+    # fraction of a millimetre off the axes); tipped by 90° at joint 2 it needs a lot
+    assert np.abs(pin.computeGeneralizedGravity(iiwa.model, d, np.zeros(7))).max() < 0.1
+    assert abs(pin.computeGeneralizedGravity(iiwa.model, d, np.r_[0, np.pi / 2, 0, 0, 0, 0, 0])[1]) > 50
+
+
+def test_rnea_is_mass_matrix_plus_bias_and_payload_adds_its_weight(iiwa):
+    rng = np.random.default_rng(3)
+    model = dynamics_model(iiwa)
+    data = model.createData()
+    dyn = _Dynamics(iiwa, model)
+    for _ in range(3):
+        q, v, a = rng.uniform(-1, 1, 7), rng.normal(size=7), rng.normal(size=7)
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        np.testing.assert_allclose(dyn.rnea(q, v, a), M @ a + pin.nonLinearEffects(model, data, q, v), atol=1e-9)
+        # 2 kg at the tip frame: gravity torque grows by J_posᵀ (m g ẑ)
+        heavy = _Dynamics(iiwa, dynamics_model(iiwa, Payload(2.0)))
+        J = iiwa.jacobian(q)[:3]
+        np.testing.assert_allclose(heavy.gravity(q) - dyn.gravity(q), J.T @ np.array([0, 0, 2.0 * 9.81]), atol=1e-6)
+
+
+@pytest.mark.parametrize("payload", [None, Payload(8.0, (0.0, 0.0, 0.05))])
+def test_torque_limited_holds_effort_at_every_instant(iiwa, payload):
+    W = _path(iiwa)
+    v, a = iiwa.velocity_limits, iiwa.acceleration_limits * 5
+    traj = torque_limited(iiwa, W, v, a, payload=payload)
+    assert traj.max_violation(v, a) == 0.0
+    assert _dense_torque_ratio(iiwa, traj, payload) <= 1.0
+    np.testing.assert_allclose(traj.start, W[0], atol=1e-9)
+    np.testing.assert_allclose(traj.end, W[-1], atol=1e-9)
+    np.testing.assert_allclose(traj.sample(traj.duration)[1], 0.0, atol=1e-9)
+
+
+def test_torque_limits_bind_and_cost_time(iiwa):
+    W = _path(iiwa, seed=1)
+    v, a = iiwa.velocity_limits, iiwa.acceleration_limits * 5
+    free = torque_limited(iiwa, W, v, a)
+    heavy = torque_limited(iiwa, W, v, a, payload=Payload(12.0, (0.0, 0.0, 0.1)))
+    assert heavy.duration > free.duration
+    assert _dense_torque_ratio(iiwa, heavy, Payload(12.0, (0.0, 0.0, 0.1))) > 0.95  # it runs at the limit somewhere
+
+
+def test_close_to_toppra_reference_on_the_same_path(iiwa):
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    from armopt.timing.torque import _CurvePath, _torque_constraint
+
+    W = _path(iiwa, seed=2)
+    v, a = iiwa.velocity_limits, iiwa.acceleration_limits * 5
+    payload = Payload(10.0, (0.0, 0.0, 0.1))
+    traj = torque_limited(iiwa, W, v, a, payload=payload)
+    dyn = _Dynamics(iiwa, dynamics_model(iiwa, payload))
+    curve = geometric_path(W)
+    cons = [
+        constraint.JointVelocityConstraint(np.stack([-v, v], axis=1)),
+        constraint.JointAccelerationConstraint(np.stack([-a, a], axis=1)),
+        _torque_constraint(dyn, effort_limits(iiwa)),
+    ]
+    ref = algo.TOPPRA(cons, _CurvePath(curve), gridpoints=np.linspace(0, curve.duration, 1000), parametrizer="ParametrizeConstAccel")
+    optimal = ref.compute_trajectory(0, 0)
+    assert traj.duration <= 1.05 * optimal.duration
+    assert traj.duration >= 0.98 * optimal.duration  # TOPP-RA is (near) optimal on its grid
+
+
+def test_gravity_beyond_effort_is_a_timing_error(iiwa):
+    W = np.array([[0, 1.4, 0, 0, 0, 0, 0], [0.3, 1.4, 0, 0, 0, 0, 0]], dtype=float)
+    with pytest.raises(TimingError):
+        torque_limited(iiwa, W, payload=Payload(200.0))
+    with pytest.raises(armopt.InvalidInputError, match="columns"):
+        torque_limited(iiwa, np.zeros((2, 3)))
+    with pytest.raises(armopt.InvalidInputError, match="payload.mass"):
+        torque_limited(iiwa, W, payload=Payload(-1.0))
