@@ -3,7 +3,7 @@
 The public API is what this module exports; see ``__all__``.
 """
 
-from armopt import ik, sco, timing  # noqa: E402  (subpackages)
+from armopt import control, ik, sco, timing  # noqa: E402  (subpackages)
 from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.errors import (
     ArmoptError,
@@ -18,7 +18,7 @@ from armopt.planner import JointGoal, PlanOptions, PlanResult, PlanStatus, PoseG
 from armopt.problem import Problem, load_problem, load_robot
 from armopt.robot import Robot
 from armopt.scene import Obstacle, Scene, Shape
-from armopt.timing import TimedTrajectory
+from armopt.timing import Payload, TimedTrajectory, TimingError
 from armopt.transforms import matrix_to_pose, pose_to_matrix
 
 __version__ = "0.1.0"
@@ -50,6 +50,9 @@ __all__ = [
     "Shape",
     "SweptContacts",
     "TimedTrajectory",
+    "TimingError",
+    "Payload",
+    "control",
     "TrajectoryDistances",
     "UnknownNameError",
     "ik",
