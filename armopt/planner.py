@@ -15,7 +15,7 @@ from enum import Enum
 
 import numpy as np
 
-from armopt._validate import positive_float
+from armopt._validate import as_positive_vector, positive_float
 from armopt.collision import CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
@@ -32,7 +32,17 @@ from armopt.sco import (
     optimize,
 )
 from armopt.sco.qp import check_solver
-from armopt.timing import TimedTrajectory, cubic_spline, point_to_point
+from armopt.timing import (
+    Payload,
+    TimedTrajectory,
+    TimingError,
+    cubic_spline,
+    default_jerk_limits,
+    dynamics_model,
+    jerk_limited,
+    point_to_point,
+    torque_limited,
+)
 from armopt.transforms import pose_to_matrix
 
 
@@ -71,6 +81,8 @@ REPAIRS = 3
 class TimeParameterization(str, Enum):
     SPLINE = "spline"  # C² cubic through the waypoints (validated; falls back to TRAPEZOID if it cuts a corner)
     TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
+    JERK_LIMITED = "jerk_limited"  # jerk-limited spline, stops at corners (validated; falls back to jerk-limited stops at every waypoint)
+    TORQUE_LIMITED = "torque_limited"  # TOPP-RA under the URDF's effort limits (validated; falls back to stops at every waypoint)
     NONE = "none"
 
 
@@ -103,6 +115,9 @@ class PlanOptions:
             obstacle, whose violation no μ can remove).
         time_parameterization: a :class:`TimeParameterization`.
         velocity_scaling, acceleration_scaling: fractions (0, 1] of the robot's limits for timing.
+        jerk_limits: (n,) or scalar jerk limits for ``"jerk_limited"`` [rad/s³] (``None``:
+            :func:`armopt.timing.default_jerk_limits` of the scaled acceleration limits).
+        payload: an :class:`armopt.Payload` the arm carries, for ``"torque_limited"``.
         time_limit: wall-clock budget for the whole plan [s].
         seed: seed of the random via points and IK restarts.
     """
@@ -121,6 +136,8 @@ class PlanOptions:
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
     velocity_scaling: float = 1.0
     acceleration_scaling: float = 1.0
+    jerk_limits: object | None = None
+    payload: Payload | None = None
     time_limit: float = 10.0
     seed: int = 0
 
@@ -136,6 +153,7 @@ class PlanStatus(str, Enum):
     GOAL_OUT_OF_LIMITS = "goal_out_of_limits"
     GOAL_UNREACHABLE = "goal_unreachable"  # a pose goal with no collision-free IK solution
     TIME_LIMIT = "time_limit"
+    TORQUE_LIMITS = "torque_limits"  # "torque_limited" timing found no motion within the effort limits
 
 
 @dataclass
@@ -303,6 +321,10 @@ def plan(
     opts = options or PlanOptions()
     _check_options(opts)
     q_start = robot.check_configuration(start, "start")
+    if TimeParameterization(opts.time_parameterization) is TimeParameterization.TORQUE_LIMITED:
+        dynamics_model(robot, opts.payload)  # no inertias or efforts: say so before planning
+    if opts.jerk_limits is not None:
+        as_positive_vector(opts.jerk_limits, "jerk_limits", robot.n)
     if q_start.ndim != 1:
         raise InvalidInputError(f"start must be one configuration of shape ({robot.n},)")
     checker = checker or CollisionChecker(robot, scene)
@@ -451,6 +473,8 @@ def _check_options(o: PlanOptions) -> None:
     if not isinstance(o.sqp, SQPParameters):
         raise InvalidInputError(f"sqp must be armopt.sco.SQPParameters; got {type(o.sqp).__name__}")
     check_solver(o.sqp.qp_solver)
+    if o.payload is not None and not isinstance(o.payload, Payload):
+        raise InvalidInputError(f"payload must be armopt.Payload; got {type(o.payload).__name__}")
     for enum, name in ((TimeParameterization, "time_parameterization"), (PoseGoalMode, "pose_goal")):
         try:
             enum(getattr(o, name))
@@ -551,6 +575,8 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
     v = robot.velocity_limits * opts.velocity_scaling
     a = robot.acceleration_limits * opts.acceleration_scaling
     t0 = time.perf_counter()
+    if method in (TimeParameterization.JERK_LIMITED, TimeParameterization.TORQUE_LIMITED):
+        return _time_limited(robot, checker, check, Q, v, a, opts, method, times)
     if method is TimeParameterization.SPLINE:
         traj = cubic_spline(Q, v, a)
         traj.joint_names = list(robot.joint_names)
@@ -570,6 +596,41 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
         traj,
         "trapezoid" if method is TimeParameterization.TRAPEZOID else "trapezoid (the spline left the limits or cut a corner)",
     )
+
+
+def _time_limited(robot, checker, check, Q, v, a, opts: PlanOptions, method, times: dict):
+    """Jerk- or torque-limited timing, kept if within the joint limits and collision-free, else the
+    same timing stopping at every waypoint (exactly the validated polyline)."""
+    name = method.value
+
+    def timed(stop: bool) -> TimedTrajectory:
+        t0 = time.perf_counter()
+        try:
+            if method is TimeParameterization.JERK_LIMITED:
+                j = default_jerk_limits(a, robot.n) if opts.jerk_limits is None else opts.jerk_limits
+                traj = jerk_limited(Q, v, a, j, stop_at_waypoints=stop)
+            else:
+                traj = torque_limited(robot, Q, v, a, opts.payload, stop_at_waypoints=stop)
+        finally:
+            times["timing"] += time.perf_counter() - t0
+        traj.joint_names = list(robot.joint_names)
+        return traj
+
+    try:
+        traj = timed(False)
+        lo, hi = traj.position_bounds()
+        if np.all(lo >= robot.lower - 1e-9) and np.all(hi <= robot.upper + 1e-9):
+            checked = checker.check_trajectory(traj)
+            if checked.collision_free:
+                return PlanStatus.SUCCESS, checked if checked.min_distance < check.min_distance else check, traj, name
+        return (
+            PlanStatus.SUCCESS,
+            check,
+            timed(True),
+            f"{name} (stops at every waypoint: the smooth timing left the limits or cut a corner)",
+        )
+    except TimingError:
+        return PlanStatus.TORQUE_LIMITS, check, None, "none"
 
 
 def _insert_waypoint(Q: np.ndarray, segment: int, fraction: float) -> np.ndarray:

@@ -134,3 +134,17 @@ def test_default_jerk_limits_and_errors():
         jerk_limited([[0.0], [np.nan]], 1.0, 1.0)
     still = jerk_limited([[0.3, 0.2], [0.3, 0.2]], 1.0, 1.0)
     assert still.duration == 0.0 and np.allclose(still.end, [0.3, 0.2])
+
+
+def test_planner_times_jerk_limited():
+    from armopt.assets import scene_path
+    from armopt.timing.jerk import default_jerk_limits as djl
+
+    p = armopt.load_problem(scene_path("table"))
+    r = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(time_parameterization="jerk_limited"))
+    assert r.success and r.diagnostics.timing.startswith("jerk_limited")
+    v, a = p.robot.velocity_limits, p.robot.acceleration_limits
+    _dense_within(r.trajectory, v, a, djl(a))
+    assert armopt.CollisionChecker(p.robot, p.scene).check_trajectory(r.trajectory).collision_free
+    with pytest.raises(armopt.InvalidInputError, match="jerk_limits"):
+        armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(jerk_limits=[1.0, 2.0]))

@@ -118,3 +118,20 @@ def test_gravity_beyond_effort_is_a_timing_error(iiwa):
         torque_limited(iiwa, np.zeros((2, 3)))
     with pytest.raises(armopt.InvalidInputError, match="payload.mass"):
         torque_limited(iiwa, W, payload=Payload(-1.0))
+
+
+def test_planner_times_torque_limited(iiwa):
+    from armopt.assets import scene_path
+
+    p = armopt.load_problem(scene_path("table"))
+    payload = Payload(3.0, (0.0, 0.0, 0.05))
+    opts = armopt.PlanOptions(time_parameterization="torque_limited", payload=payload)
+    r = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts)
+    assert r.success and r.diagnostics.timing.startswith("torque_limited")
+    assert r.trajectory.max_violation(p.robot.velocity_limits, p.robot.acceleration_limits) == 0.0
+    assert _dense_torque_ratio(p.robot, r.trajectory, payload) <= 1.0
+    bare = armopt.Robot.from_urdf_string(NO_INERTIA)
+    with pytest.raises(armopt.RobotModelError, match="inertial"):
+        armopt.plan(
+            bare, armopt.Scene(), [0.0, 0.0], armopt.JointGoal([0.5, 0.5]), armopt.PlanOptions(time_parameterization="torque_limited")
+        )
