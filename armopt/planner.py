@@ -136,7 +136,7 @@ class PlanOptions:
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
     velocity_scaling: float = 1.0
     acceleration_scaling: float = 1.0
-    jerk_limits: object | None = None
+    jerk_limits: float | tuple[float, ...] | None = None
     payload: Payload | None = None
     time_limit: float = 10.0
     seed: int = 0

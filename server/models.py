@@ -107,6 +107,7 @@ def to_dataclass(cls: type, model: BaseModel | None):
 
 
 PlanOptionsModel = model_of(armopt.PlanOptions)
+PayloadModel = model_of(armopt.Payload)
 IKOptionsModel = model_of(IKOptions)
 
 
@@ -171,7 +172,11 @@ class TimingRequest(BaseModel):
     robot: str | None = None
     vmax: Vector | FiniteFloat | None = None
     amax: Vector | FiniteFloat | None = None
-    method: typing.Literal["spline", "trapezoid"] = "spline"
+    method: typing.Literal["spline", "trapezoid", "jerk_limited", "torque_limited"] = "spline"
+    jmax: Vector | FiniteFloat | None = Field(
+        None, description="jerk limits for jerk_limited [rad/s³] (default: armopt.timing.default_jerk_limits)"
+    )
+    payload: PayloadModel | None = None  # type: ignore[valid-type]  (torque_limited)
     subdivisions: int = Field(DEFAULT_SUBDIVISIONS, ge=1, le=16, description="spline pieces per segment")
     velocity_scaling: FiniteFloat = Field(1.0, gt=0, le=1)
     acceleration_scaling: FiniteFloat = Field(1.0, gt=0, le=1)

@@ -16,7 +16,7 @@ import armopt
 from armopt.errors import ArmoptError, UnknownNameError
 from armopt.ik import IKOptions
 from armopt.problem import problem_from_dict
-from armopt.timing import cubic_spline, point_to_point
+from armopt.timing import cubic_spline, default_jerk_limits, inverse_dynamics, jerk_limited, point_to_point, torque_limited
 
 
 def _error(exc: ArmoptError) -> dict:
@@ -148,14 +148,28 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
             vmax, amax = req.vmax, req.amax
         vmax = np.asarray(vmax, dtype=float) * req.velocity_scaling
         amax = np.asarray(amax, dtype=float) * req.acceleration_scaling
-        traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions) if req.method == "spline" else point_to_point(W, vmax, amax)
+        jmax = payload = None
+        if req.method == "jerk_limited":
+            jmax = default_jerk_limits(amax, W.shape[1]) if req.jmax is None else np.asarray(req.jmax, dtype=float)
+            traj = jerk_limited(W, vmax, amax, jmax, subdivisions=max(req.subdivisions, 2))
+        elif req.method == "torque_limited":
+            if spec is None:
+                raise armopt.InvalidInputError("torque_limited needs 'robot' (its inertias and effort limits)")
+            payload = None if req.payload is None else to_dataclass(armopt.Payload, req.payload)
+            traj = torque_limited(robot, W, vmax, amax, payload)
+        elif req.method == "spline":
+            traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions)
+        else:
+            traj = point_to_point(W, vmax, amax)
         traj.joint_names = names
         out = {
             "method": req.method,
             "duration": traj.duration,
             "trajectory": traj.to_dict(),
-            "max_violation": traj.max_violation(vmax, amax),
+            "max_violation": traj.max_violation(vmax, amax, jmax),
         }
+        if jmax is not None:
+            out["jmax"] = jmax.tolist()
         if req.sample_period is not None:
             if traj.duration / req.sample_period > 200_000:
                 raise armopt.InvalidInputError(
@@ -163,6 +177,9 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
                 )
             t, q, qd, qdd = traj.resample(req.sample_period)
             out["samples"] = {"times": t.tolist(), "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist()}
+            out["samples"]["jerks"] = traj.sample_jerk(t).tolist()
+            if req.method == "torque_limited":
+                out["samples"]["efforts"] = inverse_dynamics(robot, traj, t, payload).tolist()
         return out
     except ArmoptError as exc:
         return _error(exc)

@@ -59,7 +59,7 @@ class Payload:
     mass: float
     com: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame: str | None = None
-    inertia: tuple | None = None
+    inertia: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None = None
 
 
 def dynamics_model(robot, payload: Payload | None = None) -> pin.Model:
