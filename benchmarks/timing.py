@@ -12,6 +12,18 @@ nearly every waypoint) — plus, when the planner exists, the planner's outputs 
 * time per call (median) for armopt's cubic_spline and point_to_point, toppra, and ruckig (free
   version: no intermediate waypoints, so one rest-to-rest call per segment, like point_to_point).
 Needs ``pip install toppra ruckig`` in the benchmark environment; peers that are missing are skipped.
+
+Execution section (``--section exec``, issue 15), on the same paths, Franka limits, jerk limits
+``armopt.timing.default_jerk_limits`` (10 × amax) and the Panda's URDF inertias and efforts:
+
+* jerk_limited: violations of |q̇|, |q̈|, |jerk| at 1 kHz samples (and the exact peaks in between);
+  duration over Ruckig's stopping at every waypoint (each segment one time-synchronized Ruckig call
+  with the same v/a/j limits), and over TOPP-RA's acceleration-limited optimum on the same curve (a
+  lower bound: no jerk limit); point to point (first → last waypoint) over Ruckig's; time per call.
+* torque_limited: |τ| violations at 2 kHz (1 kHz and the midpoints) for armopt and for plain TOPP-RA
+  (1000 grid points, no margin) on the same path; duration over that TOPP-RA's; time per call.
+* gains: closed-loop simulation (pinocchio ABA, 1 kHz) of the jerk-limited trajectory from a start
+  perturbed by ±0.05 rad per joint: end error with tracking_gains over the open-loop error.
 """
 
 from __future__ import annotations
@@ -86,6 +98,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--paths", type=int, default=50, help="random paths of each kind")
     parser.add_argument("--problems", default=str(DEV_PROBLEMS), help="bench problems to plan and time (needs armopt.plan)")
+    parser.add_argument(
+        "--section", choices=["spline", "exec", "all"], default="all", help="spline timing, execution (jerk/torque/gains), or both"
+    )
+    parser.add_argument(
+        "--sims", type=int, default=5, help="closed-loop simulations per random path kind (all planner paths are simulated)"
+    )
     args = parser.parse_args()
     pin_to_one_core()
     logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -105,12 +123,18 @@ def main() -> None:
         print("ruckig not installed: no ruckig timing (pip install ruckig)")
     rng = np.random.default_rng(0)
     cases = list(_paths(args.paths, rng))
+    robot = None
     if hasattr(armopt, "plan"):
         for f in problem_files(args.problems):
             p = armopt.load_problem(f)
+            robot = p.robot
             result = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints))
             if result.success:
                 cases.append(("planner", result.waypoints))
+    if args.section in ("exec", "all"):
+        _exec_section(cases, robot, have_toppra, have_ruckig, args.sims)
+    if args.section == "exec":
+        return
     stats: dict[str, dict[str, list]] = {}
     for kind, W in cases:
         s = stats.setdefault(kind, {"viol": [], "samples": [], "ratio": [], "ours": [], "p2p": [], "toppra": [], "ruckig": []})
@@ -140,6 +164,124 @@ def main() -> None:
         )
         if s.get("toppra_failed"):
             print(f"          toppra returned no trajectory for {s['toppra_failed']} of these paths (left out of the ratio)")
+
+
+def _ruckig_jerk_chain(W, vmax, amax, jmax) -> float:
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    n, total = W.shape[1], 0.0
+    otg = Ruckig(n)
+    for a, b in zip(W[:-1], W[1:]):
+        inp = InputParameter(n)
+        inp.current_position, inp.target_position = a.tolist(), b.tolist()
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = vmax.tolist(), amax.tolist(), jmax.tolist()
+        traj = Trajectory(n)
+        if otg.calculate(inp, traj) not in (Result.Working, Result.Finished):
+            raise RuntimeError("ruckig failed")
+        total += traj.duration
+    return total
+
+
+def _jerk_violations(traj, vmax, amax, jmax) -> int:
+    t, _, qd, qdd = traj.resample(1e-3)
+    jerk = traj.sample_jerk(t)
+    tol = 1 + 1e-9
+    bad = (np.abs(qd) > vmax * tol) | (np.abs(qdd) > amax * tol) | (np.abs(jerk) > jmax * tol)
+    return int(np.sum(np.any(bad, axis=1))) + int(traj.max_violation(vmax, amax, jmax) > 1e-9)
+
+
+def _torque_samples(traj_fn, duration, dyn) -> np.ndarray:
+    ts = np.arange(0.0, duration, 5e-4)  # 1 kHz and every midpoint
+    q, qd, qdd = traj_fn(ts)
+    return np.abs(dyn.torques(q, qd, qdd))
+
+
+def _toppra_torque(W, dyn, vmax, amax, effort):
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    from armopt.timing.torque import _CurvePath, _torque_constraint, geometric_path
+
+    curve = geometric_path(W)
+    cons = [
+        constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1)),
+        constraint.JointAccelerationConstraint(np.stack([-amax, amax], axis=1)),
+        _torque_constraint(dyn, effort),
+    ]
+    inst = algo.TOPPRA(cons, _CurvePath(curve), gridpoints=np.linspace(0, curve.duration, 1000), parametrizer="ParametrizeConstAccel")
+    return inst.compute_trajectory(0, 0)
+
+
+def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
+    from armopt.control import simulate, tracking_gains
+    from armopt.timing import default_jerk_limits, effort_limits, jerk_limited, point_to_point_jerk, torque_limited
+    from armopt.timing.torque import _Dynamics, dynamics_model
+
+    jmax = default_jerk_limits(AMAX)
+    dyn = effort = None
+    if robot is not None:
+        dyn = _Dynamics(robot, dynamics_model(robot))
+        effort = effort_limits(robot)
+    stats: dict[str, dict[str, list]] = {}
+    for kind, W in cases:
+        s = stats.setdefault(
+            kind,
+            {k: [] for k in ("jv", "samples", "vs_ruckig", "vs_toppra", "p2p", "ms", "tv", "tv_ref", "t_ratio", "tms", "track", "gms")},
+        )
+        traj = jerk_limited(W, VMAX, AMAX, jmax)
+        s["jv"].append(_jerk_violations(traj, VMAX, AMAX, jmax))
+        s["samples"].append(int(traj.duration * 1000) + 1)
+        s["ms"].append(_median_ms(lambda W=W: jerk_limited(W, VMAX, AMAX, jmax)))
+        if have_ruckig:
+            s["vs_ruckig"].append(traj.duration / _ruckig_jerk_chain(W, VMAX, AMAX, jmax))
+            p2p = point_to_point_jerk(W[0], W[-1], VMAX, AMAX, jmax)
+            s["p2p"].append(p2p.duration / _ruckig_jerk_chain(W[[0, -1]], VMAX, AMAX, jmax))
+            s["jv"][-1] += _jerk_violations(p2p, VMAX, AMAX, jmax)
+        if have_toppra:
+            optimal = _toppra(traj, VMAX, AMAX)
+            if optimal is not None:
+                s["vs_toppra"].append(traj.duration / optimal.duration)
+        if dyn is None or not have_toppra:
+            continue
+        tl = torque_limited(robot, W, VMAX, AMAX)
+        s["tms"].append(_median_ms(lambda W=W: torque_limited(robot, W, VMAX, AMAX), repeats=3))
+        tau = _torque_samples(tl.sample, tl.duration, dyn)
+        s["tv"].append(int(np.sum(np.any(tau > effort * (1 + 1e-9), axis=1))) + int(tl.max_violation(VMAX, AMAX) > 1e-9))
+        ref = _toppra_torque(W, dyn, VMAX, AMAX, effort)
+        if ref is not None:
+            s["t_ratio"].append(tl.duration / ref.duration)
+            tau_ref = _torque_samples(lambda ts, ref=ref: (ref(ts), ref(ts, 1), ref(ts, 2)), ref.duration, dyn)
+            s["tv_ref"].append(int(np.sum(np.any(tau_ref > effort * (1 + 1e-9), axis=1))))
+        if kind == "planner" or len(s["track"]) < sims:
+            n = robot.n
+            t0 = time.perf_counter()
+            gains = tracking_gains(robot, traj, np.r_[np.full(n, 1e4), np.full(n, 1e2)], 1.0)
+            s["gms"].append((time.perf_counter() - t0) * 1e3)
+            sign = np.where(np.arange(n) % 2, 1.0, -1.0)
+            q0 = traj.start + 0.05 * sign
+            _, Qc, _ = simulate(robot, traj, gains, q0=q0)
+            _, Qo, _ = simulate(robot, traj, None, q0=q0)
+            closed, open_ = np.linalg.norm(Qc[-1] - traj.end), np.linalg.norm(Qo[-1] - traj.end)
+            s["track"].append(closed / open_ if np.isfinite(open_) else 0.0)
+    print("execution (issue 15): Franka limits, jerk = 10 x amax, torque/gains on the Panda's URDF inertias and efforts; medians [max]")
+    print(
+        f"{'paths':9} {'n':>4} {'jerk viol @1kHz':>18} {'jl/ruckig-stops':>16} {'jl/toppra(acc)':>15} {'p2p/ruckig':>11} {'jl ms':>6}"
+        f" {'tau viol ours|toppra @2kHz':>27} {'tl/toppra(tau)':>15} {'tl ms':>6} {'closed/open':>12} {'gains ms':>8}"
+    )
+
+    def med(x, fmt=".3f"):
+        return f"{np.median(x):{fmt}} [{np.max(x):{fmt}}]" if x else "-"
+
+    for kind, s in stats.items():
+        tau_viol = f"{sum(s['tv'])}|{sum(s['tv_ref'])} of {sum(s['samples']) * 2}" if s["tv"] else "-"
+        tms = f"{np.median(s['tms']):.2f}" if s["tms"] else "-"
+        gms = f"{np.median(s['gms']):.0f}" if s["gms"] else "-"
+        print(
+            f"{kind:9} {len(s['ms']):4d} {sum(s['jv']):6d} of {sum(s['samples']):<8d} {med(s['vs_ruckig']):>16} {med(s['vs_toppra']):>15}"
+            f" {med(s['p2p'], '.4f'):>11} {np.median(s['ms']):6.2f} {tau_viol:>27} {med(s['t_ratio']):>15}"
+            f" {tms:>6} {med(s['track'], '.1e'):>12}"
+            f" {gms:>8}"
+        )
 
 
 if __name__ == "__main__":
