@@ -1,25 +1,31 @@
-"""Torque-limited timing: TOPP-RA with the robot's inverse dynamics (pinocchio RNEA) along the spline path.
+"""Torque-limited timing: TOPP-RA with the robot's inverse dynamics (pinocchio RNEA) along a spline path.
 
-The geometric path is :func:`~armopt.timing.cubic_spline`'s curve through the waypoints (the one the
-planner's ``"spline"`` timing validates); TOPP-RA (Pham & Pham 2018, the ``toppra`` package) finds
-the time-optimal speed along it under |τ| ≤ effort, |q̇| ≤ vmax and |q̈| ≤ amax, with
-τ = M(q) q̈ + C(q, q̇) q̇ + g(q) written along the path as a(s) s̈ + b(s) ṡ² + c(s) (pinocchio RNEA
-at each grid point, the payload included). toppra is the reference implementation of exactly this
-reachability analysis, so armopt calls it. Its constraints hold on its grid only; armopt joins the
-grid's states (positions, velocities p′(s) ṡ, times from the speed profile) by cubic Hermite pieces
-(C¹: the time-optimal acceleration jumps where a constraint switches), then checks the result
-— velocity and acceleration exactly, torque by RNEA at 5 points of every piece, both ends included —
-halves the grid intervals that fail and runs TOPP-RA again (at most REFINE_ROUNDS times), and as a
-last resort slows the whole trajectory down until every check passes.
+The geometric path is the natural C² cubic spline through the waypoints over their chord length
+(:func:`geometric_path`). TOPP-RA (Pham & Pham, "A New Approach to Time-Optimal Path
+Parameterization Based on Reachability Analysis", IEEE T-RO 2018) finds the time-optimal speed
+along it under |τ| ≤ effort, |q̇| ≤ vmax and |q̈| ≤ amax, with τ = M(q) q̈ + C(q, q̇) q̇ + g(q)
+written along the path as a(s) s̈ + b(s) ṡ² + c(s) (pinocchio RNEA at each grid point, the payload
+included): a backward pass of controllable sets of ṡ², then a greedy forward pass, each stage a
+two-variable LP (:func:`topp_ra`, compiled). The ``toppra`` package implements the same algorithm and
+is the reference in the tests and benchmarks/timing.py (equal durations on its grid); armopt carries
+its own compiled loop because toppra's stages run in Python, ~35 µs each — 10–100 ms for a 7×50 path,
+where the whole torque-limited timing has to fit in a few milliseconds.
+
+TOPP-RA's constraints hold on its grid only; armopt joins the grid's states (positions, velocities
+p′(s) ṡ, times from the speed profile) by cubic Hermite pieces (C¹: the time-optimal acceleration
+jumps where a constraint switches), then checks the result — velocity and acceleration exactly,
+torque by RNEA at 5 points of every piece, both ends included — halves the grid intervals that fail
+and solves again (at most REFINE_ROUNDS times), and as a last resort slows the whole trajectory down
+until every check passes.
 """
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from armopt._validate import as_float_array, positive_float
 from armopt.errors import InvalidInputError, RobotModelError
@@ -146,52 +152,6 @@ def geometric_path(W: np.ndarray) -> TimedTrajectory:
     return TimedTrajectory(s, np.moveaxis(cs.c[::-1], 0, 1))
 
 
-class _CurvePath:
-    """A piecewise cubic p(s) as a toppra geometric path."""
-
-    def __init__(self, traj: TimedTrajectory):
-        self.traj = traj
-
-    def __call__(self, s, order: int = 0):
-        q, qd, qdd = self.traj.sample(s)
-        return (q, qd, qdd)[order]
-
-    @property
-    def dof(self) -> int:
-        return self.traj.n_joints
-
-    @property
-    def path_interval(self) -> np.ndarray:
-        return np.array([0.0, self.traj.duration])
-
-
-def _torque_constraint(dyn: _Dynamics, limit: np.ndarray):
-    from toppra.constraint import DiscretizationType, LinearConstraint
-    from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
-
-    n = len(limit)
-
-    class TorqueConstraint(LinearConstraint):
-        """|a(s) s̈ + b(s) ṡ² + c(s)| ≤ limit, a = M p′, b = M p″ + C(p, p′) p′, c = g (RNEA)."""
-
-        def __init__(self):
-            super().__init__()
-            self.set_discretization_type(DiscretizationType.Interpolation)
-            self.identical = True
-
-        def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-            P, Ps, Pss = path.traj.sample(gridpoints)
-            zero = np.zeros(n)
-            c = np.array([dyn.gravity(q) for q in P])
-            a = np.array([dyn.rnea(q, zero, qs) for q, qs in zip(P, Ps)]) - c
-            b = np.array([dyn.rnea(q, qs, qss) for q, qs, qss in zip(P, Ps, Pss)]) - c
-            F = np.vstack([np.eye(n), -np.eye(n)])
-            g = np.concatenate([limit, limit])
-            return canlinear_colloc_to_interpolate(a, b, c, F, g, None, None, gridpoints, identical=True)
-
-    return TorqueConstraint()
-
-
 def torque_limited(
     robot,
     waypoints: object,
@@ -251,38 +211,43 @@ def _topp(dyn: _Dynamics, curve: TimedTrajectory, v: np.ndarray, a: np.ndarray, 
     per_piece = max(GRID_PER_PIECE, -(-MIN_GRID // len(curve.coefficients)))
     fractions = np.arange(per_piece) / per_piece
     grid = np.append((curve.breaks[:-1, None] + np.diff(curve.breaks)[:, None] * fractions).ravel(), curve.duration)
+    rows = _path_rows(dyn, curve, grid)
+    keep = 1.0 - margin
+    bounds = np.concatenate([a, limit]) * keep
     for _ in range(REFINE_ROUNDS):
-        traj = _topp_on_grid(dyn, curve, grid, v, a, limit, margin)
+        P, Ps, A, B, C = rows
+        with np.errstate(divide="ignore", over="ignore"):
+            xmax = np.min((v * keep / np.abs(Ps)) ** 2, axis=1)
+        x = np.empty(len(grid))
+        if not topp_ra(grid, A, B, C, bounds, np.minimum(xmax, 1e300), x):
+            raise TimingError("no speed along this path keeps the torques within the effort limits (gravity alone may exceed them)")
+        sd = np.sqrt(np.maximum(x, 0.0))
+        with np.errstate(divide="ignore"):
+            dt = 2.0 * np.diff(grid) / (sd[:-1] + sd[1:])
+        if not np.all(np.isfinite(dt)):
+            raise TimingError("the effort limits allow no motion somewhere along this path")
+        traj = _hermite(np.concatenate([[0.0], np.cumsum(dt)]), P, Ps * sd[:, None])
         bad = _violating_pieces(dyn, traj, v, a, limit)
         if not bad.any():
             return traj
-        grid = np.sort(np.concatenate([grid, (grid[:-1][bad] + grid[1:][bad]) / 2]))
+        mids = (grid[:-1][bad] + grid[1:][bad]) / 2
+        new = _path_rows(dyn, curve, mids)
+        order = np.argsort(np.concatenate([grid, mids]), kind="stable")
+        grid = np.concatenate([grid, mids])[order]
+        rows = tuple(np.concatenate([r, m])[order] for r, m in zip(rows, new))
     return _within_limits(dyn, traj, v, a, limit)
 
 
-def _topp_on_grid(dyn, curve, grid, v, a, limit, margin) -> TimedTrajectory:
-    import toppra.algorithm as algo
-    import toppra.constraint as constraint
-
-    logging.getLogger("toppra").setLevel(logging.ERROR)
-    keep = 1.0 - margin
-    cons = [
-        constraint.JointVelocityConstraint(np.stack([-v * keep, v * keep], axis=1)),
-        constraint.JointAccelerationConstraint(np.stack([-a * keep, a * keep], axis=1)),
-        _torque_constraint(dyn, limit * keep),
-    ]
-    inst = algo.TOPPRA(cons, _CurvePath(curve), gridpoints=grid, solver_wrapper="seidel")
-    inst.compute_parameterization(0.0, 0.0)
-    sd = inst.problem_data.sd_vec
-    if sd is None or not np.all(np.isfinite(sd)):
-        raise TimingError("TOPP-RA found no speed profile within the torque limits along this path (gravity alone may exceed them)")
-    sd = np.maximum(sd, 0.0)
-    with np.errstate(divide="ignore"):
-        dt = 2.0 * np.diff(grid) / (sd[:-1] + sd[1:])
-    if not np.all(np.isfinite(dt)):
-        raise TimingError("TOPP-RA's speed profile stops inside the path: the torque limits allow no motion there")
-    Q, Qs, _ = curve.sample(grid)
-    return _hermite(np.concatenate([[0.0], np.cumsum(dt)]), Q, Qs * sd[:, None])
+def _path_rows(dyn: _Dynamics, curve: TimedTrajectory, s: np.ndarray):
+    """At path points s: p, p′ and the constraint rows a u + b x + c (u = s̈, x = ṡ²) of the joint
+    accelerations (a = p′, b = p″, c = 0) then the torques (a = M p′, b = M p″ + C(p, p′) p′, c = g)."""
+    P, Ps, Pss = curve.sample(s)
+    n = P.shape[1]
+    zero = np.zeros(n)
+    g = np.array([dyn.gravity(q) for q in P])
+    Mps = np.array([dyn.rnea(q, zero, qs) for q, qs in zip(P, Ps)]) - g
+    bias = np.array([dyn.rnea(q, qs, qss) for q, qs, qss in zip(P, Ps, Pss)]) - g
+    return P, Ps, np.hstack([Ps, Mps]), np.hstack([Pss, bias]), np.hstack([np.zeros_like(g), g])
 
 
 def _violating_pieces(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray) -> np.ndarray:
@@ -344,3 +309,115 @@ def _stretch(traj: TimedTrajectory, factor: float) -> TimedTrajectory:
     """The same curve, ``factor`` times slower: v/λ, a/λ², jerk/λ³."""
     scale = factor ** -np.arange(4)
     return TimedTrajectory(traj.breaks * factor, traj.coefficients * scale[None, :, None], traj.joint_names)
+
+
+# ----------------------------------------------------------------------------- compiled TOPP-RA
+_JIT = dict(cache=True, nogil=True)
+
+
+@njit(**_JIT)
+def _x_range(i, grid, A, B, C, bounds, xmax, u_row, k_lo, k_hi, out):
+    """The interval of x = ṡ² at stage i for which some u = s̈ satisfies every row at s_i and,
+    interpolated (x + 2Δu at s_{i+1}), at s_{i+1}, with x + 2Δu in [k_lo, k_hi]; out = (x_lo, x_hi).
+    Rows α u + β x ≤ γ: each with α < 0 bounds u below, α > 0 above; a pair (lower, upper) is a
+    linear condition on x. Returns False if empty."""
+    m = A.shape[1]
+    last = i == grid.shape[0] - 1
+    delta = 0.0 if last else grid[i + 1] - grid[i]
+    n_rows = 0
+    # half-planes: alpha, beta, gamma
+    for side in range(2 if not last else 1):
+        j = i + side
+        for r in range(m):
+            a_ = A[j, r] + (2.0 * delta * B[j, r] if side == 1 else 0.0)
+            b_ = B[j, r]
+            hi = bounds[r] - C[j, r]
+            lo = -bounds[r] - C[j, r]
+            u_row[n_rows, 0], u_row[n_rows, 1], u_row[n_rows, 2] = a_, b_, hi
+            u_row[n_rows + 1, 0], u_row[n_rows + 1, 1], u_row[n_rows + 1, 2] = -a_, -b_, -lo
+            n_rows += 2
+    x_lo, x_hi = 0.0, xmax[i]
+    if not last:
+        # velocity at s_{i+1}: x + 2Δu ≤ xmax_{i+1}; controllable next: k_lo ≤ x + 2Δu ≤ k_hi
+        u_row[n_rows, 0], u_row[n_rows, 1], u_row[n_rows, 2] = 2.0 * delta, 1.0, min(xmax[i + 1], k_hi)
+        u_row[n_rows + 1, 0], u_row[n_rows + 1, 1], u_row[n_rows + 1, 2] = -2.0 * delta, -1.0, -k_lo
+        n_rows += 2
+    for r in range(n_rows):
+        al, be, ga = u_row[r, 0], u_row[r, 1], u_row[r, 2]
+        if abs(al) <= 1e-12 * (abs(be) + 1e-300) or al == 0.0:
+            if be > 0.0:
+                x_hi = min(x_hi, ga / be)
+            elif be < 0.0:
+                x_lo = max(x_lo, ga / be)
+            elif ga < -1e-12:
+                return False
+    for l in range(n_rows):
+        al, bl, gl = u_row[l, 0], u_row[l, 1], u_row[l, 2]
+        if not al < 0.0 or abs(al) <= 1e-12 * (abs(bl) + 1e-300):
+            continue
+        pl, ql = gl / al, -bl / al  # u ≥ pl + ql x
+        for k in range(n_rows):
+            ak, bk, gk = u_row[k, 0], u_row[k, 1], u_row[k, 2]
+            if not ak > 0.0 or abs(ak) <= 1e-12 * (abs(bk) + 1e-300):
+                continue
+            pk, qk = gk / ak, -bk / ak  # u ≤ pk + qk x
+            dq, dp = ql - qk, pk - pl
+            if dq > 0.0:
+                x_hi = min(x_hi, dp / dq)
+            elif dq < 0.0:
+                x_lo = max(x_lo, dp / dq)
+            elif dp < -1e-12:
+                return False
+    out[0], out[1] = x_lo, x_hi
+    return x_hi >= x_lo - 1e-12
+
+
+@njit(**_JIT)
+def _u_max(i, grid, A, B, C, bounds, xmax, u_row, k_lo, k_hi, x):
+    """The largest u = s̈ at stage i and x (the forward pass's greedy step); NaN if none."""
+    m = A.shape[1]
+    delta = grid[i + 1] - grid[i]
+    u_lo, u_hi = -np.inf, np.inf
+    for side in range(2):
+        j = i + side
+        for r in range(m):
+            a_ = A[j, r] + (2.0 * delta * B[j, r] if side == 1 else 0.0)
+            b_ = B[j, r]
+            for sign in (1.0, -1.0):
+                al = sign * a_
+                rhs = (bounds[r] - sign * C[j, r]) - sign * b_ * x
+                if al > 1e-300:
+                    u_hi = min(u_hi, rhs / al)
+                elif al < -1e-300:
+                    u_lo = max(u_lo, rhs / al)
+    u_hi = min(u_hi, (min(k_hi, xmax[i + 1]) - x) / (2.0 * delta))
+    u_lo = max(u_lo, (k_lo - x) / (2.0 * delta))
+    if u_hi < u_lo:
+        return u_lo  # rounding at the edge of the controllable set: the least-bad step
+    return u_hi
+
+
+@njit(**_JIT)
+def topp_ra(grid, A, B, C, bounds, xmax, x):
+    """Time-optimal ṡ² profile x (N+1,) on the grid from rest to rest (Pham & Pham 2018, TOPP-RA):
+    backward pass of controllable sets, then the greedy forward pass. Constraints |a u + b x + c| ≤
+    bounds per row, at each grid point and (first-order interpolation) at the next; x ≤ xmax.
+    Returns False if the start is not controllable (no feasible profile)."""
+    N = grid.shape[0] - 1
+    m = A.shape[1]
+    u_row = np.empty((4 * m + 2, 3))
+    K = np.empty((N + 1, 2))
+    K[N, 0], K[N, 1] = 0.0, 0.0
+    out = np.empty(2)
+    for i in range(N - 1, -1, -1):
+        if not _x_range(i, grid, A, B, C, bounds, xmax, u_row, K[i + 1, 0], K[i + 1, 1], out):
+            return False
+        K[i, 0], K[i, 1] = out[0], out[1]
+    if K[0, 0] > 1e-12:
+        return False
+    x[0] = 0.0
+    for i in range(N):
+        u = _u_max(i, grid, A, B, C, bounds, xmax, u_row, K[i + 1, 0], K[i + 1, 1], x[i])
+        x[i + 1] = min(max(x[i] + 2.0 * (grid[i + 1] - grid[i]) * u, K[i + 1, 0]), K[i + 1, 1])
+        x[i + 1] = max(x[i + 1], 0.0)
+    return True
