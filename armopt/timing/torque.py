@@ -40,14 +40,17 @@ from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoi
 DEFAULT_MARGIN = 0.01
 #: Grid points per piece of the geometric path to start from (TOPP-RA: ~100 points for a 7×50 path).
 GRID_PER_PIECE = 2
-#: Grid points at least, however few the pieces (a coarse grid misses where the limits switch).
-MIN_GRID = 100
+#: Grid points at least, however few the pieces: TOPP-RA's interpolated constraints are conservative
+#: on a coarse grid. Duration over a 1000-point toppra on the same path (Panda, Franka limits, 7×50
+#: random walks | smooth paths): 100 points 1.05–1.08 | 1.011, 200: 1.03 | 1.010, 300: 1.02 | 1.009,
+#: 500: 1.014 | 1.009, each step costing ~+30 % time.
+MIN_GRID = 300
 #: TOPP-RA runs at most: after each, the grid intervals whose joined motion crosses a limit are halved.
 REFINE_ROUNDS = 4
 #: Torque checks per piece of the result (its ends and evenly between).
 CHECKS_PER_PIECE = 4
-#: Slow-down rounds at most (each stretches time by 2 %) before giving up.
-MAX_STRETCH_ROUNDS = 30
+#: Slow-down rounds at most before giving up (each stretches by the factor its checks ask for).
+MAX_STRETCH_ROUNDS = 5
 
 
 @dataclass(frozen=True)
@@ -291,17 +294,22 @@ def _hermite(times: np.ndarray, Q: np.ndarray, Qd: np.ndarray) -> TimedTrajector
 
 
 def _within_limits(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray) -> TimedTrajectory:
-    """Stretch time until |q̇| ≤ v, |q̈| ≤ a exactly and |τ| ≤ limit at the points of :func:`_piece_states`."""
+    """Slow the whole trajectory down by the least factor λ that brings |q̇| ≤ v, |q̈| ≤ a (exactly)
+    and |τ| ≤ limit at the points of :func:`_piece_states`: a stretch keeps g and divides the rest of
+    τ, d = τ − g, by λ², so each point needs λ² ≥ d / (±limit − g)."""
     for _ in range(MAX_STRETCH_ROUNDS):
         ratio = max(float(np.max(traj.peak_velocity() / v)), float(np.sqrt(np.max(traj.peak_acceleration() / a))))
-        if ratio > 1.0:
-            traj = _stretch(traj, ratio * (1.0 + 1e-9))
-            continue
         q, qd, qdd = _piece_states(traj)
-        over = float(np.max(np.abs(dyn.torques(q, qd, qdd)) / limit))
-        if over <= 1.0:
+        tau = dyn.torques(q, qd, qdd)
+        if ratio <= 1.0 and np.all(np.abs(tau) <= limit):
             return traj
-        traj = _stretch(traj, 1.02)
+        g = np.array([dyn.gravity(p) for p in q])
+        if np.any(np.abs(g) >= limit):
+            break
+        d = tau - g
+        need = np.where(d > 0, d / (limit - g), -d / (limit + g))
+        factor = max(ratio, float(np.sqrt(max(np.max(need), 1.0))))
+        traj = _stretch(traj, factor * (1.0 + 1e-9) if factor > 1.0 else 1.001)
     raise TimingError(f"no timing of this path within the effort limits {limit.tolist()} (gravity alone may exceed them)")
 
 
