@@ -91,7 +91,7 @@ class Viewer:
                 self._path(robot, result.trajectory, result.waypoints)
             if self._traj is not None:
                 self.time_slider.max = max(self._traj.duration, 0.01)
-                self._plots_for(self._traj, robot)
+                self._plots_for(self._traj, robot, record["request"].get("options") or {})
             self._clock = 0.0
             self.time_slider.value = 0.0
             self._set_time(0.0)
@@ -191,10 +191,10 @@ class Viewer:
             "/plan/ee_path", np.stack([P[:-1], P[1:]], axis=1), (30, 120, 255), thickness=0.005
         )
 
-    def _plots_for(self, traj: TimedTrajectory, robot: armopt.Robot) -> None:
+    def _plots_for(self, traj: TimedTrajectory, robot: armopt.Robot, options: dict | None = None) -> None:
         for p in self._plots:
             p.remove()
-        t, q, qd, _ = traj.resample(max(traj.duration / 300, 1e-3))
+        t, q, qd, qdd = traj.resample(max(traj.duration / 300, 1e-3))
         names = robot.joint_names
         series = (
             uplot.Series(label="t [s]"),
@@ -206,6 +206,26 @@ class Viewer:
             gui.add_uplot((t, *q.T), series, title="joint positions [rad]", aspect=1.6, scales=scales),
             gui.add_uplot((t, *qd.T), series, title="joint velocities [rad/s]", aspect=1.6, scales=scales),
         ]
+        # Acceleration, jerk and torque as fractions of their limits, the limits ±1 drawn dashed.
+        options = options or {}
+        amax = robot.acceleration_limits * float(options.get("acceleration_scaling", 1.0))
+        jmax = options.get("jerk_limits")
+        jmax = armopt.timing.default_jerk_limits(amax, robot.n) if jmax is None else np.broadcast_to(np.asarray(jmax, float), (robot.n,))
+        ratios = [("accelerations / limit", qdd / amax), ("jerk / limit", traj.sample_jerk(t) / jmax)]
+        try:
+            payload = options.get("payload")
+            payload = armopt.Payload(**payload) if payload else None
+            tau = armopt.timing.inverse_dynamics(robot, traj, t, payload)
+            ratios.append(("torques / effort (RNEA)", tau / armopt.timing.effort_limits(robot)))
+        except armopt.ArmoptError:
+            pass  # no inertias or efforts in this robot's URDF: no torque plot
+        bounds = (
+            uplot.Series(label="+limit", stroke="#888", width=1, dash=(4.0, 4.0)),
+            uplot.Series(label="−limit", stroke="#888", width=1, dash=(4.0, 4.0)),
+        )
+        one = np.ones_like(t)
+        for title, r in ratios:
+            self._plots.append(gui.add_uplot((t, *r.T, one, -one), series + bounds, title=title, aspect=1.6, scales=scales))
 
     def _set_time(self, t: float) -> None:
         with self._lock:
