@@ -264,7 +264,25 @@ def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
     for kind, W in cases:
         s = stats.setdefault(
             kind,
-            {k: [] for k in ("jv", "samples", "vs_ruckig", "vs_toppra", "p2p", "ms", "tv", "tv_ref", "t_ratio", "tms", "track", "gms")},
+            {
+                k: []
+                for k in (
+                    "jv",
+                    "samples",
+                    "vs_ruckig",
+                    "vs_toppra",
+                    "p2p",
+                    "ms",
+                    "tv",
+                    "tv_ref",
+                    "t_ratio",
+                    "tms",
+                    "track",
+                    "closed",
+                    "diverged",
+                    "gms",
+                )
+            },
         )
         traj = jerk_limited(W, VMAX, AMAX, jmax)
         s["jv"].append(_jerk_violations(traj, VMAX, AMAX, jmax))
@@ -300,7 +318,11 @@ def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
             _, Qc, _ = simulate(robot, traj, gains, q0=q0)
             _, Qo, _ = simulate(robot, traj, None, q0=q0)
             closed, open_ = np.linalg.norm(Qc[-1] - traj.end), np.linalg.norm(Qo[-1] - traj.end)
-            s["track"].append(closed / open_ if np.isfinite(open_) else 0.0)
+            s["closed"].append(closed)
+            if np.isfinite(open_):
+                s["track"].append(closed / open_)
+            else:
+                s["diverged"].append(1)  # the open-loop arm fell until the integration overflowed
     print("execution (issue 15): Franka limits, jerk = 10 x amax, torque/gains on the Panda's URDF inertias and efforts; medians [max]")
     print(
         f"{'paths':9} {'n':>4} {'jerk viol @1kHz':>18} {'jl/ruckig-stops':>16} {'jl/toppra(acc)':>15} {'p2p/ruckig':>11} {'jl ms':>6}"
@@ -320,6 +342,11 @@ def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
             f" {tms:>6} {med(s['track'], '.1e'):>12}"
             f" {gms:>8}"
         )
+        if s["closed"]:
+            print(
+                f"          closed-loop end error {med(s['closed'], '.1e')} rad over {len(s['closed'])} runs;"
+                f" open loop diverged (inf error) in {len(s['diverged'])}, ratio over the others"
+            )
 
 
 if __name__ == "__main__":
