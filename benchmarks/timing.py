@@ -308,7 +308,7 @@ def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
             s["t_ratio"].append(tl.duration / ref.duration)
             tau_ref = _torque_samples(lambda ts, ref=ref: (ref(ts), ref(ts, 1), ref(ts, 2)), ref.duration, dyn)
             s["tv_ref"].append(int(np.sum(np.any(tau_ref > effort * (1 + 1e-9), axis=1))))
-        if kind == "planner" or len(s["track"]) < sims:
+        if kind == "planner" or len(s["closed"]) < sims:
             n = robot.n
             t0 = time.perf_counter()
             gains = tracking_gains(robot, traj, np.r_[np.full(n, 1e4), np.full(n, 1e2)], 1.0)

@@ -50,6 +50,10 @@ REFINE_ROUNDS = 4
 #: Torque checks per piece of the result, plus one (its ends and evenly between): 2 (ends and middle)
 #: gave 0 violations at 2 kHz on the benchmark paths, as 4 did, at 40 % fewer RNEA calls.
 CHECKS_PER_PIECE = 2
+#: The checks ask |τ| ≤ (1 − CHECK_MARGIN) effort, for the peaks between check points: on the 7×50
+#: random walks of benchmarks/timing.py one peak inside a piece passed its checks (ends and middle)
+#: by 6e-5 of the effort; 1e-3 covers that by an order of magnitude.
+CHECK_MARGIN = 1e-3
 #: Slow-down rounds at most before giving up (each stretches by the factor its checks ask for).
 MAX_STRETCH_ROUNDS = 5
 
@@ -266,7 +270,7 @@ def _violating_pieces(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: n
     bad = np.any((vel > v) | (acc > a), axis=1)
     q, qd, qdd = _piece_states(traj)
     over = np.max(np.abs(dyn.torques(q, qd, qdd)) / limit, axis=1).reshape(-1, CHECKS_PER_PIECE + 1)
-    return bad | np.any(over > 1.0, axis=1)
+    return bad | np.any(over > 1.0 - CHECK_MARGIN, axis=1)
 
 
 def _piece_states(traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -298,6 +302,7 @@ def _within_limits(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.n
     """Slow the whole trajectory down by the least factor λ that brings |q̇| ≤ v, |q̈| ≤ a (exactly)
     and |τ| ≤ limit at the points of :func:`_piece_states`: a stretch keeps g and divides the rest of
     τ, d = τ − g, by λ², so each point needs λ² ≥ d / (±limit − g)."""
+    limit = limit * (1.0 - CHECK_MARGIN)
     for _ in range(MAX_STRETCH_ROUNDS):
         ratio = max(float(np.max(traj.peak_velocity() / v)), float(np.sqrt(np.max(traj.peak_acceleration() / a))))
         q, qd, qdd = _piece_states(traj)
