@@ -176,3 +176,13 @@ def _toppra_torque(W, dyn, vmax, amax, effort, grid=1000):
     ]
     inst = algo.TOPPRA(cons, _CurvePath(curve), gridpoints=np.linspace(0, curve.duration, grid), parametrizer="ParametrizeConstAccel")
     return inst.compute_trajectory(0, 0)
+
+
+def test_compiled_rnea_equals_pinocchio(iiwa, ur5e):
+    rng = np.random.default_rng(5)
+    for robot in (iiwa, ur5e):  # iiwa joint 4 is a revolute about −y: pinocchio's RevoluteUnaligned
+        dyn = _Dynamics(robot, dynamics_model(robot, Payload(1.5, (0.02, -0.01, 0.05))))
+        assert dyn.chain is not None
+        Q, V, A = (rng.normal(size=(20, robot.n)) for _ in range(3))
+        ref = np.array([pin.rnea(dyn.model, dyn.data, q, v, a) for q, v, a in zip(Q, V, A)])
+        np.testing.assert_allclose(dyn.torques(Q, V, A), ref, atol=1e-10)

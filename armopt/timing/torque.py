@@ -5,8 +5,10 @@ The geometric path is the natural C² cubic spline through the waypoints over th
 Parameterization Based on Reachability Analysis", IEEE T-RO 2018) finds the time-optimal speed
 along it under |τ| ≤ effort, |q̇| ≤ vmax and |q̈| ≤ amax, with τ = M(q) q̈ + C(q, q̇) q̇ + g(q)
 written along the path as a(s) s̈ + b(s) ṡ² + c(s) (pinocchio RNEA at each grid point, the payload
-included): a backward pass of controllable sets of ṡ², then a greedy forward pass, each stage a
-two-variable LP (:func:`topp_ra`, compiled). The ``toppra`` package implements the same algorithm and
+included; a compiled RNEA, :func:`rnea_batch`, over all grid points at once, tested equal to
+pinocchio's — which costs ~2 µs a call from Python, the compiled one 0.6 µs a state): a backward
+pass of controllable sets of ṡ², then a greedy forward pass, each stage a two-variable LP
+(:func:`topp_ra`, compiled). The ``toppra`` package implements the same algorithm and
 is the reference in the tests and benchmarks/timing.py (equal durations on its grid); armopt carries
 its own compiled loop because toppra's stages run in Python, ~35 µs each — 10–100 ms for a 7×50 path,
 where the whole torque-limited timing has to fit in a few milliseconds.
@@ -21,6 +23,7 @@ until every check passes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,12 +119,40 @@ def effort_limits(robot) -> np.ndarray:
     return np.asarray(robot.model.effortLimit, dtype=float).copy()
 
 
+_AXES = {"RX": (0, 1, 0, 0), "RY": (0, 0, 1, 0), "RZ": (0, 0, 0, 1), "PX": (1, 1, 0, 0), "PY": (1, 0, 1, 0), "PZ": (1, 0, 0, 1)}
+
+
+def _chain_arrays(model: pin.Model):
+    """The serial chain's placements, joint axes and link inertias for :func:`rnea_batch`, or None
+    if the model is not one (a tree, continuous joints) — then pinocchio's own RNEA runs, per state."""
+    n = model.nv
+    if model.nq != n or list(model.parents)[1:] != list(range(n)):
+        return None
+    R, p, axis = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
+    prismatic = np.zeros(n, dtype=np.bool_)
+    mass, com, Ic = np.empty(n), np.empty((n, 3)), np.empty((n, 3, 3))
+    for i in range(n):
+        joint = model.joints[i + 1]
+        kind = joint.shortname().replace("JointModel", "")
+        if kind in _AXES:
+            prismatic[i], axis[i] = bool(_AXES[kind][0]), _AXES[kind][1:]
+        elif kind in ("RevoluteUnaligned", "PrismaticUnaligned"):
+            prismatic[i], axis[i] = kind.startswith("Prismatic"), np.asarray(joint.extract().axis, dtype=float)
+        else:
+            return None
+        placement, inertia = model.jointPlacements[i + 1], model.inertias[i + 1]
+        R[i], p[i] = placement.rotation, placement.translation
+        mass[i], com[i], Ic[i] = inertia.mass, inertia.lever, inertia.inertia
+    return R, p, axis, prismatic, mass, com, Ic, np.asarray(model.gravity.linear, dtype=float).copy()
+
+
 class _Dynamics:
     """Inverse dynamics of a robot model for joint vectors in armopt's order (continuous joints as angles)."""
 
     def __init__(self, robot, model: pin.Model):
         self.robot, self.model, self.data = robot, model, model.createData()
         self.plain = model.nq == model.nv
+        self.chain = _chain_arrays(model)
 
     def q(self, q: np.ndarray) -> np.ndarray:
         return q if self.plain else self.robot._pin_q(q)
@@ -133,8 +164,16 @@ class _Dynamics:
         return pin.computeGeneralizedGravity(self.model, self.data, self.q(q))
 
     def torques(self, Q: np.ndarray, Qd: np.ndarray, Qdd: np.ndarray) -> np.ndarray:
-        """τ (k, n) for k states."""
+        """τ (k, n) for k states (compiled, :func:`rnea_batch`, for a serial chain)."""
+        if self.chain is not None:
+            out = np.empty(Q.shape)
+            rnea_batch(np.ascontiguousarray(Q), np.ascontiguousarray(Qd), np.ascontiguousarray(Qdd), *self.chain, out)
+            return out
         return np.array([self.rnea(q, v, a) for q, v, a in zip(Q, Qd, Qdd)])
+
+    def gravities(self, Q: np.ndarray) -> np.ndarray:
+        zero = np.zeros_like(Q)
+        return self.torques(Q, zero, zero)
 
 
 def inverse_dynamics(robot, trajectory: TimedTrajectory, times: object, payload: Payload | None = None) -> np.ndarray:
@@ -250,11 +289,9 @@ def _path_rows(dyn: _Dynamics, curve: TimedTrajectory, s: np.ndarray):
     """At path points s: p, p′ and the constraint rows a u + b x + c (u = s̈, x = ṡ²) of the joint
     accelerations (a = p′, b = p″, c = 0) then the torques (a = M p′, b = M p″ + C(p, p′) p′, c = g)."""
     P, Ps, Pss = curve.sample(s)
-    n = P.shape[1]
-    zero = np.zeros(n)
-    g = np.array([dyn.gravity(q) for q in P])
-    Mps = np.array([dyn.rnea(q, zero, qs) for q, qs in zip(P, Ps)]) - g
-    bias = np.array([dyn.rnea(q, qs, qss) for q, qs, qss in zip(P, Ps, Pss)]) - g
+    g = dyn.gravities(P)
+    Mps = dyn.torques(P, np.zeros_like(P), Ps) - g
+    bias = dyn.torques(P, Ps, Pss) - g
     return P, Ps, np.hstack([Ps, Mps]), np.hstack([Pss, bias]), np.hstack([np.zeros_like(g), g])
 
 
@@ -309,7 +346,7 @@ def _within_limits(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.n
         tau = dyn.torques(q, qd, qdd)
         if ratio <= 1.0 and np.all(np.abs(tau) <= limit):
             return traj
-        g = np.array([dyn.gravity(p) for p in q])
+        g = dyn.gravities(q)
         if np.any(np.abs(g) >= limit):
             break
         d = tau - g
@@ -435,3 +472,106 @@ def topp_ra(grid, A, B, C, bounds, xmax, x):
         x[i + 1] = min(max(x[i] + 2.0 * (grid[i + 1] - grid[i]) * u, K[i + 1, 0]), K[i + 1, 1])
         x[i + 1] = max(x[i + 1], 0.0)
     return True
+
+
+@njit(**_JIT)
+def _crs(a, b, out):
+    """out = a × b (3-vectors, no allocation)."""
+    x = a[1] * b[2] - a[2] * b[1]
+    y = a[2] * b[0] - a[0] * b[2]
+    z = a[0] * b[1] - a[1] * b[0]
+    out[0], out[1], out[2] = x, y, z
+
+
+@njit(**_JIT)
+def rnea_batch(Q, V, A, R0, p0, axis, prismatic, mass, com, Ic, gravity, out):
+    """Joint torques out (k, n) = RNEA(q, q̇, q̈) for k states of a serial chain (Featherstone's
+    recursive Newton–Euler in each joint's frame, pinocchio's conventions: joint i sits at placement
+    (R0[i], p0[i]) in joint i − 1's frame and turns (slides) about (along) ``axis[i]``; link i has
+    ``mass``, centre of mass ``com`` and rotational inertia ``Ic`` about it, in joint i's frame;
+    the base accelerates by −gravity). Tested equal to ``pinocchio.rnea``."""
+    k, n = Q.shape
+    w, vl, dw, al = np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
+    fl, fm = np.empty((n, 3)), np.empty((n, 3))
+    Rs, ps = np.empty((n, 3, 3)), np.empty((n, 3))
+    t1, t2, t3, hl, ha, gl = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for s in range(k):
+        for c in range(3):
+            al[0, c] = -gravity[c]  # row 0: the base; row i + 1: joint i
+        for i in range(n):
+            ax = axis[i]
+            R, p = Rs[i], ps[i]
+            if prismatic[i]:
+                for r in range(3):
+                    p[r] = p0[i, r] + (R0[i, r, 0] * ax[0] + R0[i, r, 1] * ax[1] + R0[i, r, 2] * ax[2]) * Q[s, i]
+                    for c in range(3):
+                        R[r, c] = R0[i, r, c]
+            else:
+                cq, sq = math.cos(Q[s, i]), math.sin(Q[s, i])
+                x, y, z = ax[0], ax[1], ax[2]
+                C = 1.0 - cq
+                # Rodrigues: rotation by q about the unit axis
+                J00, J01, J02 = cq + x * x * C, x * y * C - z * sq, x * z * C + y * sq
+                J10, J11, J12 = y * x * C + z * sq, cq + y * y * C, y * z * C - x * sq
+                J20, J21, J22 = z * x * C - y * sq, z * y * C + x * sq, cq + z * z * C
+                for r in range(3):
+                    a0, a1, a2 = R0[i, r, 0], R0[i, r, 1], R0[i, r, 2]
+                    R[r, 0] = a0 * J00 + a1 * J10 + a2 * J20
+                    R[r, 1] = a0 * J01 + a1 * J11 + a2 * J21
+                    R[r, 2] = a0 * J02 + a1 * J12 + a2 * J22
+                    p[r] = p0[i, r]
+            # parent motion carried to this frame: ω = Rᵀ ω_p, v = Rᵀ (v_p + ω_p × p) (and their rates)
+            _crs(w[i], p, t1)
+            _crs(dw[i], p, t2)
+            for c in range(3):
+                w[i + 1, c] = R[0, c] * w[i, 0] + R[1, c] * w[i, 1] + R[2, c] * w[i, 2]
+                dw[i + 1, c] = R[0, c] * dw[i, 0] + R[1, c] * dw[i, 1] + R[2, c] * dw[i, 2]
+                vl[i + 1, c] = R[0, c] * (vl[i, 0] + t1[0]) + R[1, c] * (vl[i, 1] + t1[1]) + R[2, c] * (vl[i, 2] + t1[2])
+                al[i + 1, c] = R[0, c] * (al[i, 0] + t2[0]) + R[1, c] * (al[i, 1] + t2[1]) + R[2, c] * (al[i, 2] + t2[2])
+            qd, qdd = V[s, i], A[s, i]
+            for c in range(3):
+                t3[c] = qd * ax[c]  # S q̇
+            if prismatic[i]:
+                _crs(w[i + 1], t3, t1)
+                for c in range(3):
+                    al[i + 1, c] += qdd * ax[c] + t1[c]
+                    vl[i + 1, c] += t3[c]
+            else:
+                _crs(vl[i + 1], t3, t1)
+                _crs(w[i + 1], t3, t2)
+                for c in range(3):
+                    al[i + 1, c] += t1[c]
+                    dw[i + 1, c] += qdd * ax[c] + t2[c]
+                    w[i + 1, c] += t3[c]
+            # f = I a + v ×* (I v): momentum h of the velocity, g of the acceleration
+            cm, m, I = com[i], mass[i], Ic[i]
+            _crs(w[i + 1], cm, t1)
+            _crs(dw[i + 1], cm, t2)
+            for c in range(3):
+                hl[c] = m * (vl[i + 1, c] + t1[c])
+                gl[c] = m * (al[i + 1, c] + t2[c])
+            _crs(cm, hl, t1)
+            _crs(cm, gl, t2)
+            for c in range(3):
+                ha[c] = I[c, 0] * w[i + 1, 0] + I[c, 1] * w[i + 1, 1] + I[c, 2] * w[i + 1, 2] + t1[c]
+                fm[i, c] = I[c, 0] * dw[i + 1, 0] + I[c, 1] * dw[i + 1, 1] + I[c, 2] * dw[i + 1, 2] + t2[c]
+            _crs(w[i + 1], hl, t1)
+            for c in range(3):
+                fl[i, c] = gl[c] + t1[c]
+            _crs(w[i + 1], ha, t1)
+            _crs(vl[i + 1], hl, t2)
+            for c in range(3):
+                fm[i, c] += t1[c] + t2[c]
+        for i in range(n - 1, -1, -1):
+            ax = axis[i]
+            f = fl[i] if prismatic[i] else fm[i]
+            out[s, i] = ax[0] * f[0] + ax[1] * f[1] + ax[2] * f[2]
+            if i > 0:
+                R, p = Rs[i], ps[i]
+                for r in range(3):
+                    t1[r] = R[r, 0] * fl[i, 0] + R[r, 1] * fl[i, 1] + R[r, 2] * fl[i, 2]
+                    t2[r] = R[r, 0] * fm[i, 0] + R[r, 1] * fm[i, 1] + R[r, 2] * fm[i, 2]
+                _crs(p, t1, t3)
+                for r in range(3):
+                    fl[i - 1, r] += t1[r]
+                    fm[i - 1, r] += t2[r] + t3[r]
