@@ -367,7 +367,7 @@ _JIT = dict(cache=True, nogil=True)
 
 
 @njit(**_JIT)
-def _x_range(i, grid, A, B, C, bounds, xmax, u_row, k_lo, k_hi, out):
+def _x_range(i, grid, A, B, C, bounds, xmax, u_row, lines, k_lo, k_hi, out):
     """The interval of x = ṡ² at stage i for which some u = s̈ satisfies every row at s_i and,
     interpolated (x + 2Δu at s_{i+1}), at s_{i+1}, with x + 2Δu in [k_lo, k_hi]; out = (x_lo, x_hi).
     Rows α u + β x ≤ γ: each with α < 0 bounds u below, α > 0 above; a pair (lower, upper) is a
@@ -402,17 +402,22 @@ def _x_range(i, grid, A, B, C, bounds, xmax, u_row, k_lo, k_hi, out):
                 x_lo = max(x_lo, ga / be)
             elif ga < -1e-12:
                 return False
-    for l in range(n_rows):
-        al, bl, gl = u_row[l, 0], u_row[l, 1], u_row[l, 2]
-        if not al < 0.0 or abs(al) <= 1e-12 * (abs(bl) + 1e-300):
+    # u ≥ pl + ql x (rows with α < 0) and u ≤ pk + qk x (α > 0), then every (lower, upper) pair
+    n_lo = n_up = 0
+    for r in range(n_rows):
+        al, be, ga = u_row[r, 0], u_row[r, 1], u_row[r, 2]
+        if abs(al) <= 1e-12 * (abs(be) + 1e-300):
             continue
-        pl, ql = gl / al, -bl / al  # u ≥ pl + ql x
-        for k in range(n_rows):
-            ak, bk, gk = u_row[k, 0], u_row[k, 1], u_row[k, 2]
-            if not ak > 0.0 or abs(ak) <= 1e-12 * (abs(bk) + 1e-300):
-                continue
-            pk, qk = gk / ak, -bk / ak  # u ≤ pk + qk x
-            dq, dp = ql - qk, pk - pl
+        if al < 0.0:
+            lines[0, n_lo], lines[1, n_lo] = ga / al, -be / al
+            n_lo += 1
+        else:
+            lines[2, n_up], lines[3, n_up] = ga / al, -be / al
+            n_up += 1
+    for l in range(n_lo):
+        pl, ql = lines[0, l], lines[1, l]
+        for k in range(n_up):
+            dq, dp = ql - lines[3, k], lines[2, k] - pl
             if dq > 0.0:
                 x_hi = min(x_hi, dp / dq)
             elif dq < 0.0:
@@ -457,11 +462,12 @@ def topp_ra(grid, A, B, C, bounds, xmax, x):
     N = grid.shape[0] - 1
     m = A.shape[1]
     u_row = np.empty((4 * m + 2, 3))
+    lines = np.empty((4, 4 * m + 2))
     K = np.empty((N + 1, 2))
     K[N, 0], K[N, 1] = 0.0, 0.0
     out = np.empty(2)
     for i in range(N - 1, -1, -1):
-        if not _x_range(i, grid, A, B, C, bounds, xmax, u_row, K[i + 1, 0], K[i + 1, 1], out):
+        if not _x_range(i, grid, A, B, C, bounds, xmax, u_row, lines, K[i + 1, 0], K[i + 1, 1], out):
             return False
         K[i, 0], K[i, 1] = out[0], out[1]
     if K[0, 0] > 1e-12:
