@@ -344,7 +344,7 @@ class Robot:
 
     def link_poses(self, Q: np.ndarray) -> np.ndarray:
         """World poses (k, L, 4, 4) of :attr:`collision_links` for configurations (k, n)."""
-        ids = np.array([c.frame_id for c in self.collision_links])
+        ids = np.array([c.frame_id for c in self.collision_links], dtype=np.int64)
         return self.chain.frame_poses(Q, ids)
 
     def _pin_q(self, q: np.ndarray) -> np.ndarray:
