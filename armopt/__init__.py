@@ -5,6 +5,7 @@ The public API is what this module exports; see ``__all__``.
 
 from armopt import control, ik, sco, timing  # noqa: E402  (subpackages)
 from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
+from armopt.constraints import ConstraintCheck, LinearMotion, PoseConstraint
 from armopt.errors import (
     ArmoptError,
     InvalidInputError,
@@ -25,6 +26,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "sco",
+    "ConstraintCheck",
+    "LinearMotion",
+    "PoseConstraint",
     "plan",
     "TimeParameterization",
     "PoseGoal",

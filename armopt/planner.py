@@ -8,6 +8,7 @@ all pass — independently of the optimizer's own linearized model.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -15,6 +16,7 @@ from enum import Enum
 
 import numpy as np
 
+from armopt import tasks
 from armopt._validate import as_positive_vector, positive_float
 from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
@@ -56,7 +58,13 @@ class JointGoal:
 
 @dataclass(frozen=True)
 class PoseGoal:
-    """Bring ``frame`` to a pose, within ``position_tolerance`` [m] and ``orientation_tolerance`` [rad]."""
+    """Bring ``frame`` to a pose, within ``position_tolerance`` [m] and ``orientation_tolerance`` [rad].
+
+    A scalar tolerance bounds the error's norm; three numbers bound each axis of the goal frame
+    (R_goal⁻¹(p − p_goal) and log(R_goal⁻¹ R), as :class:`armopt.PoseConstraint`), ``inf`` freeing
+    one: ``orientation_tolerance=(0.05, 0.05, inf)`` leaves the yaw about the tool axis free (IK
+    then solves with that component's weight 0).
+    """
 
     frame: str | None
     position: object
@@ -160,6 +168,7 @@ class PlanStatus(str, Enum):
     GOAL_UNREACHABLE = "goal_unreachable"  # a pose goal with no collision-free IK solution
     TIME_LIMIT = "time_limit"
     TORQUE_LIMITS = "torque_limits"  # "torque_limited" timing found no motion within the effort limits
+    CONSTRAINT_VIOLATED = "constraint_violated"  # a path constraint fails somewhere on the timed motion (or at the start/goal)
 
 
 @dataclass
@@ -306,6 +315,7 @@ def plan(
     *,
     checker: CollisionChecker | None = None,
     callback: Callable | None = None,
+    constraints: list | None = None,
 ) -> PlanResult:
     """Plan a collision-free, timed motion from ``start`` to ``goal``.
 
@@ -317,6 +327,8 @@ def plan(
         options: :class:`PlanOptions`.
         checker: a :class:`CollisionChecker` to reuse (must be for this robot and scene).
         callback: ``callback(Q, record)`` after every QP solve, Q the (T, n) iterate (live progress).
+        constraints: :class:`armopt.PoseConstraint` / :class:`armopt.LinearMotion` path constraints,
+            optimized at every waypoint and proven on the timed trajectory (:mod:`armopt.constraints`).
 
     Returns:
         A :class:`PlanResult`; impossible problems give ``success=False`` and a status, not an exception.
@@ -371,8 +383,7 @@ def plan(
         T_goals = [pose_to_matrix(g.position, g.quaternion_wxyz) for g in pose_goals]
         for g in pose_goals:
             robot.frame_id(g.frame)
-            positive_float(g.position_tolerance, "goal.position_tolerance")
-            positive_float(g.orientation_tolerance, "goal.orientation_tolerance")
+            tasks.goal_tolerances(g)
         frames = [g.frame for g in pose_goals]
         if len(set(f or robot.tip_link for f in frames)) < len(frames):
             raise InvalidInputError(f"each pose goal must name a different frame; got {frames}")
@@ -388,6 +399,7 @@ def plan(
                 scene=checker,
                 n_solutions=n,
                 options=IKOptions(max_attempts=IK_ATTEMPTS),
+                weights=tasks.ik_weights(pose_goals),
                 rng=opts.seed,
             )
             times["ik"] += time.perf_counter() - t_ik
@@ -417,16 +429,28 @@ def plan(
             f"goal must be an armopt.JointGoal, an armopt.PoseGoal or a list of PoseGoals (one per frame); got {type(goal).__name__}"
         )
 
+    joint_goal = goals[0] if isinstance(goal, JointGoal) else None
+    path = tasks.resolve(robot, constraints, q_start, joint_goal, None if joint_goal is not None else list(zip(pose_goals, T_goals)))
+    Q_line = None
+    if path:
+        why = tasks.endpoint_violation(robot, path, q_start, joint_goal)
+        if why:
+            return finish(PlanStatus.CONSTRAINT_VIOLATED, why)
+        opts, Q_line = tasks.prepare(robot, path, q_start, joint_goal, goals, opts, checker)
     rng = np.random.default_rng(opts.seed)
     best: tuple[float, np.ndarray, OptResult, PlanStatus] | None = None
     inits = _initializations(robot, checker, q_start, goals, opts, rng, more_goals)
+    if Q_line is not None:
+        inits = itertools.chain([("line", Q_line, Q_line[-1])], inits)
     T_check = None if isinstance(goal, JointGoal) else list(zip(pose_goals, T_goals))
 
     def attempt(Q0: np.ndarray, q_goal: np.ndarray):
         t0 = time.perf_counter()
-        res = _optimize(robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (t0 - t_start))
+        res = _optimize(robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (t0 - t_start), path)
         t1, timed = time.perf_counter(), times["timing"]
         status, check, traj, method = _validate_and_time(robot, checker, res.Q, q_start, goal, T_check, opts, times)
+        if path and status is PlanStatus.SUCCESS:
+            status, traj, method = tasks.enforce(robot, path, res.Q, traj, method, opts)
         times["optimize"] += t1 - t0
         times["validate"] += time.perf_counter() - t1 - (times["timing"] - timed)
         diag.iterations += res.iterations
@@ -438,6 +462,10 @@ def plan(
             break
         res, status, check, traj, method = attempt(Q0, q_goal)
         for _ in range(REPAIRS):
+            if status is PlanStatus.CONSTRAINT_VIOLATED and time.perf_counter() - t_start < opts.time_limit:
+                res, status, check, traj, method = attempt(tasks.densify(res.Q), res.Q[-1])  # twice the waypoints
+                init_name += "+densified"
+                continue
             if status is not PlanStatus.COLLISION or check.segment is None or time.perf_counter() - t_start > opts.time_limit:
                 break
             # Repair: the swept hull of a segment can miss a rotating link's arc. The exact check
@@ -545,7 +573,7 @@ def _initializations(robot, checker, q_start, goals: list, opts: PlanOptions, rn
         made += 1
 
 
-def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_args, callback, budget: float) -> OptResult:
+def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_args, callback, budget: float, path=()) -> OptResult:
     T, n = Q0.shape
     layout = Layout(T, n)
     lower, upper = np.tile(robot.lower, (T, 1)), np.tile(robot.upper, (T, 1))
@@ -559,7 +587,8 @@ def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_
         lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound
     else:
         for frame, T_goal, ptol, otol in pose_term_args:
-            terms.append(PoseGoalTerm(layout, robot, frame, T_goal, ptol * 0.5, otol * 0.5))
+            terms.append(PoseGoalTerm(layout, robot, frame, T_goal, np.multiply(ptol, 0.5), np.multiply(otol, 0.5)))
+    terms += tasks.path_terms(layout, robot, path)
     problem = TrajectoryProblem(layout, lower, upper, terms)
     params = replace(opts.sqp, max_time=max(budget, 1e-3) if opts.sqp.max_time is None else min(opts.sqp.max_time, budget))
     return optimize(problem, Q0, params, callback)
@@ -585,8 +614,7 @@ def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptio
             return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
     else:
         for g, T in T_goal:
-            ep, er = pose_errors(robot.fk(Q[-1], g.frame), T)
-            if np.linalg.norm(ep) > g.position_tolerance or np.linalg.norm(er) > g.orientation_tolerance:
+            if not tasks.goal_reached(g, *pose_errors(robot.fk(Q[-1], g.frame), T)):
                 return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
     check = checker.check_path(Q, tolerance=CONTACT_TOLERANCE)
     if not check.collision_free:

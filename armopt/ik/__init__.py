@@ -116,7 +116,9 @@ def solve_ik(
         scene: if given, solutions in collision with it (or self-colliding) are rejected.
         n_solutions: how many distinct solutions to collect.
         weights: (6,) weights of position and orientation error components in the target frame
-            (see :class:`armopt.ik.PoseTarget`); e.g. ``[1, 1, 1, 0, 0, 0]`` for position only.
+            (see :class:`armopt.ik.PoseTarget`); e.g. ``[1, 1, 1, 0, 0, 0]`` for position only,
+            ``[1, 1, 1, 1, 1, 0]`` for a free yaw about the target's z axis; with a list of frames,
+            a list of one (6,) per frame may be given.
         options: :class:`IKOptions` (tolerances, budgets).
         rng: seed or generator for the random restarts.
 
@@ -140,7 +142,8 @@ def solve_ik(
     if several:
         if not isinstance(target, (list, tuple)) or len(target) != len(frame) or not frame:
             raise InvalidInputError(f"with a list of {len(frame)} frames, target must be a list of as many targets")
-        poses = [PoseTarget.make(t, weights) for t in target]
+        per_frame = isinstance(weights, (list, tuple)) and len(weights) == len(frame) and all(np.ndim(w) == 1 for w in weights)
+        poses = [PoseTarget.make(t, w) for t, w in zip(target, weights if per_frame else [weights] * len(target))]
         fids = [robot.frame_id(f) for f in frame]
         if len(set(fids)) < len(fids):
             raise InvalidInputError(f"frames must be distinct; got {list(frame)}")

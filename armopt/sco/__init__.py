@@ -1,6 +1,7 @@
 """Sequential convex optimization (TrajOpt's trust-region penalty SQP) over joint trajectories."""
 
 from armopt.sco.optimizer import IterationRecord, OptResult, OptStatus, SQPParameters, TrajectoryProblem, optimize
+from armopt.sco.path import PathPoseTerm
 from armopt.sco.qp import ConvexQP
 from armopt.sco.terms import (
     CollisionTerm,
@@ -26,6 +27,7 @@ __all__ = [
     "Mode",
     "OptResult",
     "OptStatus",
+    "PathPoseTerm",
     "Penalty",
     "PoseGoalTerm",
     "Quadratic",

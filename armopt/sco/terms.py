@@ -149,7 +149,8 @@ class PoseGoalTerm:
     pose error (position, SO(3) log; target frame), linearized through the frame Jacobian.
 
     Per-component tolerances are the position and orientation tolerances divided by √3, so the
-    error norms are within them when every component is.
+    error norms are within them when every component is; a tolerance of three numbers is per
+    component already (``inf`` frees a component: its rows are left out).
     """
 
     name = "pose_goal"
@@ -167,11 +168,16 @@ class PoseGoalTerm:
     ):
         self.layout, self.coeff, self.mode = layout, coeff, mode
         self.problem = PoseProblem(robot, robot.frame_id(frame), PoseTarget(T_world_target, np.ones(6)), IKOptions())
-        self.tol = np.r_[np.full(3, position_tolerance), np.full(3, orientation_tolerance)] / np.sqrt(3.0)
+        tol = [
+            np.full(3, t / np.sqrt(3.0)) if np.ndim(t) == 0 else np.asarray(t, dtype=float)
+            for t in (position_tolerance, orientation_tolerance)
+        ]
+        self.mask = np.isfinite(np.concatenate(tol))
+        self.tol = np.concatenate(tol)[self.mask]
         self.cols = layout.index(layout.T - 1, np.arange(layout.n))
 
     def violations(self, Q: np.ndarray) -> np.ndarray:
-        r = self.problem.evaluate(Q[-1], jacobian=False)[0]
+        r = self.problem.evaluate(Q[-1], jacobian=False)[0][self.mask]
         return np.maximum(np.abs(r) - self.tol, 0.0)
 
     def value(self, Q: np.ndarray) -> float:
@@ -179,11 +185,13 @@ class PoseGoalTerm:
 
     def convex(self, Q: np.ndarray) -> Rows:
         r, J, _, _ = self.problem.evaluate(Q[-1])
-        rows = np.repeat(np.arange(12), self.layout.n)
-        cols = np.tile(self.cols, 12)
+        r, J = r[self.mask], J[self.mask]
+        m = 2 * len(r)
+        rows = np.repeat(np.arange(m), self.layout.n)
+        cols = np.tile(self.cols, m)
         vals = np.vstack([J, -J]).ravel()
-        G = sp.csr_matrix((vals, (rows, cols)), shape=(12, self.layout.size))
-        return Rows(G, np.r_[r - self.tol, -r - self.tol], np.full(12, self.coeff), Penalty.HINGE)
+        G = sp.csr_matrix((vals, (rows, cols)), shape=(m, self.layout.size))
+        return Rows(G, np.r_[r - self.tol, -r - self.tol], np.full(m, self.coeff), Penalty.HINGE)
 
 
 class CollisionTerm:
