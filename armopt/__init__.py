@@ -17,6 +17,7 @@ from armopt.errors import (
 from armopt.ik import IKOptions, IKResult, IKStatus, solve_ik
 from armopt.planner import JointGoal, PlanOptions, PlanResult, PlanStatus, PoseGoal, TimeParameterization, plan
 from armopt.problem import Problem, load_problem, load_robot
+from armopt.program import ProgramResult, Segment, plan_program
 from armopt.robot import Robot
 from armopt.scene import Obstacle, Scene, Shape
 from armopt.timing import Payload, TimedTrajectory, TimingError
@@ -29,6 +30,9 @@ __all__ = [
     "ConstraintCheck",
     "LinearMotion",
     "PoseConstraint",
+    "ProgramResult",
+    "Segment",
+    "plan_program",
     "plan",
     "TimeParameterization",
     "PoseGoal",
