@@ -101,6 +101,26 @@ def test_nonconvex_constraint_outside_a_circle(solver):
     np.testing.assert_allclose(res.Q.ravel(), [1.0, 0.0], atol=5e-3)
 
 
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_a_qp_that_cannot_be_solved_is_a_failure_not_a_convergence(solver):
+    # The constraint's linearization is NaN: no QP can be solved. TrajOpt reports that as a
+    # failure; reading the unchanged start point as "no improvement predicted" would call it converged.
+    L = Layout(1, 1)
+    broken = FunctionConstraint("broken", lambda x: 1.0 - x[0], lambda x: np.array([np.nan]))
+    res = _solve(L, [QuadraticTerm([[2.0]], [0.0]), broken], [-3.0], solver)
+    assert res.status is OptStatus.FAILED and not res.feasible
+    assert res.iterations == 1 and res.Q[0, 0] == -3.0
+    assert res.history[-1].qp_status not in ("solved", "solved inaccurate")
+
+
+def test_feasible_uses_the_runs_own_constraint_tolerance():
+    L = Layout(1, 1)
+    terms = [QuadraticTerm([[2.0]], [0.0]), FunctionConstraint("x>=1", lambda x: 1.0 - x[0], lambda x: np.array([-1.0]))]
+    fixed = np.full((1, 1), 0.99)  # violation 0.01, forever
+    assert not _solve(L, terms, [0.99], "osqp", lower=fixed, upper=fixed).feasible
+    assert _solve(L, terms, [0.99], "osqp", lower=fixed, upper=fixed, cnt_tolerance=0.02).feasible
+
+
 def test_penalty_stops_rising_once_the_violation_does_not_fall():
     # min x²  s.t.  x ≥ 1 with x fixed at 0 by its bounds: the violation (1) cannot change.
     L = Layout(1, 1)

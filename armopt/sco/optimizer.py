@@ -66,6 +66,7 @@ class OptStatus(str, Enum):
     PENALTY_LIMIT = "penalty_limit"  # μ was raised the maximum number of times; constraints still fail
     ITERATION_LIMIT = "iteration_limit"
     TIME_LIMIT = "time_limit"
+    FAILED = "failed"  # a QP could not be solved (its solver's status is the last history record's qp_status)
 
 
 @dataclass(frozen=True)
@@ -104,10 +105,12 @@ class OptResult:
     merit_coeff: float
     history: list[IterationRecord] = field(default_factory=list)
     time: float = 0.0
+    cnt_tolerance: float = SQPParameters.cnt_tolerance
 
     @property
     def feasible(self) -> bool:
-        return all(v <= 1e-4 for v in self.violations.values())
+        """Every constraint within the run's ``cnt_tolerance``."""
+        return all(v <= self.cnt_tolerance for v in self.violations.values())
 
 
 class TrajectoryProblem:
@@ -185,6 +188,10 @@ def optimize(
             while trust >= p.min_trust_box_size and iterations < p.max_iterations:
                 sol = qp.solve(trust)
                 iterations += 1
+                if not sol.ok:  # never read as "no improvement predicted": that would be a convergence
+                    history.append(IterationRecord(iterations, merit, np.nan, merit, trust, False, mu, sol.status, sol.iterations))
+                    status = OptStatus.FAILED
+                    break
                 model_new = qp.model(sol.x)
                 model_improve = merit - model_new
                 if model_improve < p.min_approx_improve or model_improve < p.min_approx_improve_frac * abs(merit):
@@ -204,11 +211,13 @@ def optimize(
                     trust *= p.trust_expand_ratio
                     break
                 trust *= p.trust_shrink_ratio
+            if status is OptStatus.FAILED:
+                break
             if converged or trust < p.min_trust_box_size:
                 converged = True
                 break
         Q = x.reshape(L.T, L.n)
-        if status is OptStatus.TIME_LIMIT:
+        if status in (OptStatus.TIME_LIMIT, OptStatus.FAILED):
             break
         violations = problem.max_violations(Q)
         if all(v <= p.cnt_tolerance for v in violations.values()):
@@ -226,5 +235,14 @@ def optimize(
         trust = max(trust, p.min_trust_box_size / p.trust_shrink_ratio * 1.5)
     Q = x.reshape(L.T, L.n).copy()
     return OptResult(
-        Q, status, iterations, convexifications, problem.cost_values(Q), problem.max_violations(Q), mu, history, time.perf_counter() - t0
+        Q,
+        status,
+        iterations,
+        convexifications,
+        problem.cost_values(Q),
+        problem.max_violations(Q),
+        mu,
+        history,
+        time.perf_counter() - t0,
+        p.cnt_tolerance,
     )

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
+from osqp.interface import OSQPException
 import scipy.sparse as sp
 
 from armopt.errors import InvalidInputError
@@ -45,11 +46,20 @@ def check_solver(name: object) -> str:
     return name
 
 
+#: OSQP statuses whose iterate is a usable step: solved, or the last iterate of a budgeted run
+#: (400 ADMM iterations; every step is judged by the true merit, see the module docstring).
+USABLE_STATUSES = ("solved", "solved inaccurate", "maximum iterations reached")
+
+
 @dataclass
 class QPSolution:
+    """A QP's solution: x (the start point when the solve failed), the solver's status, its
+    iterations, and ``ok``: whether x is a solution (or a usable budgeted iterate) at all."""
+
     x: np.ndarray
     status: str
     iterations: int
+    ok: bool = True
 
 
 class ConvexQP:
@@ -76,6 +86,13 @@ class ConvexQP:
         self.solver = solver
         N = len(x0)
         self.rows = [(r, mult) for r, mult in rows if len(r)]
+        # A NaN or inf in a linearization makes any backend's answer meaningless (OSQP refuses it,
+        # others may return a "solved" point): such a QP fails before it reaches a solver.
+        self.finite = bool(
+            np.all(np.isfinite(quad.q))
+            and np.all(np.isfinite(quad.P.data))
+            and all(np.all(np.isfinite(r.G.data)) and np.all(np.isfinite(r.g0)) for r, _ in self.rows)
+        )
         # A = [I_N 0; 0 I_M; G_k  −E_k ...] assembled from one set of COO triplets (E_k picks each
         # block's slacks; an ABS row block appears twice, as +G and −G, on the same slacks).
         blocks, ubs, weights = [], [], []
@@ -117,21 +134,26 @@ class ConvexQP:
         return l, u
 
     def solve(self, trust: float) -> QPSolution:
+        if not self.finite:
+            return QPSolution(self.x0.copy(), "non-finite QP data (NaN or inf in a linearization)", 0, ok=False)
         l, u = self.bounds(trust)
         if self.solver != "osqp":
             return self._solve_qpsolvers(l, u)
-        if self._solver is None:
-            # The built-in linear algebra, named: OSQP() alone probes for its CUDA and MKL modules
-            # with a failing import on every construction (~0.4 ms, 4 % of a plan).
-            self._solver = osqp.OSQP(algebra="builtin")
-            self._solver.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
-        else:
-            self._solver.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
-        res = self._solver.solve(raise_error=False)  # the status is read below (unnamed, OSQP warns on every solve)
+        try:
+            if self._solver is None:
+                # The built-in linear algebra, named: OSQP() alone probes for its CUDA and MKL modules
+                # with a failing import on every construction (~0.4 ms, 4 % of a plan).
+                self._solver = osqp.OSQP(algebra="builtin")
+                self._solver.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
+            else:
+                self._solver.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
+            res = self._solver.solve(raise_error=False)  # the status is read below (unnamed, OSQP warns on every solve)
+        except (ValueError, OSQPException) as exc:  # OSQP refuses the data (NaN in a linearization, ...)
+            return QPSolution(self.x0.copy(), f"setup failed: {exc}", 0, ok=False)
         x = res.x[: len(self.x0)] if res.x is not None else None
         status = str(res.info.status)
-        if x is None or not np.all(np.isfinite(x)):
-            return QPSolution(self.x0.copy(), status, int(res.info.iter))
+        if x is None or not np.all(np.isfinite(x)) or status not in USABLE_STATUSES:
+            return QPSolution(self.x0.copy(), status, int(res.info.iter), ok=False)
         return QPSolution(np.clip(x, np.minimum(l[: len(x)], u[: len(x)]), u[: len(x)]), status, int(res.info.iter))
 
     def _solve_qpsolvers(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
@@ -142,10 +164,13 @@ class ConvexQP:
         P = (self.P + sp.triu(self.P, k=1).T).tocsc()
         dense = self.solver in ("daqp", "quadprog", "qpoases")
         args = (P.toarray(), self.c, G.toarray()) if dense else (P, self.c, G.tocsc())
-        z = qpsolvers.solve_qp(*args, u[nz:], lb=l[:nz], ub=u[:nz], solver=self.solver)
+        try:
+            z = qpsolvers.solve_qp(*args, u[nz:], lb=l[:nz], ub=u[:nz], solver=self.solver)
+        except (ValueError, qpsolvers.exceptions.QPError) as exc:
+            return QPSolution(self.x0.copy(), f"failed: {exc}", 0, ok=False)
         n = len(self.x0)
         if z is None or not np.all(np.isfinite(z[:n])):
-            return QPSolution(self.x0.copy(), "failed", 0)
+            return QPSolution(self.x0.copy(), "failed", 0, ok=False)
         return QPSolution(np.clip(z[:n], np.minimum(l[:n], u[:n]), u[:n]), "solved", 0)
 
     def model(self, x: np.ndarray) -> float:
