@@ -57,6 +57,7 @@ def _serve(args: argparse.Namespace) -> int:
         args.workers,
         demo=not args.no_demo,
         log_level=args.log_level,
+        viewer_host=args.viewer_host,
     )
     return 0
 
@@ -175,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--viewer-port", type=int, default=8080)
+    serve.add_argument("--viewer-host", default="127.0.0.1", help="the viewer's bind address (default 127.0.0.1, whatever --host is)")
     serve.add_argument("--no-viewer", action="store_true")
     serve.add_argument("--data-dir", default="armopt-data", help="SQLite plan store and registered robots")
     serve.add_argument("--workers", type=int, default=None, help="solver processes (default: one per core)")

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from armopt.errors import RobotModelError
+
 
 @dataclass(frozen=True)
 class _Joint:
@@ -40,6 +42,8 @@ class KinematicChain:
             lin, ang = S[:3], S[3:]
             revolute = bool(np.linalg.norm(ang) > 0.5)
             axis = ang if revolute else lin
+            if not np.linalg.norm(axis) > 1e-9:
+                raise RobotModelError(f"joint {model.names[j]!r} has a zero axis; give its <axis xyz> a nonzero direction")
             joints.append(
                 _Joint(
                     parent=model.parents[j] - 1,

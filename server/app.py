@@ -10,34 +10,68 @@ import asyncio
 import logging
 import multiprocessing
 import os
+import secrets
 import signal
 import sys
 import time
 import uuid
-from collections.abc import Awaitable, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Annotated
 
 import orjson
-from armopt_server import worker
-from armopt_server.models import CheckRequest, IKRequest, PlanRequest, RobotRegistration, TimingRequest
-from armopt_server.pool import ProcessPool, SolveTimeout, WorkerDied
-from armopt_server.registry import RobotRegistry, robot_info
+from armopt_server import limits, worker
+from armopt_server.limits import MAX_BODY
+from armopt_server.models import (
+    CheckReply,
+    CheckRequest,
+    ErrorReply,
+    Health,
+    IKReply,
+    IKRequest,
+    PlanList,
+    PlanReply,
+    PlanRequest,
+    RobotInfo,
+    RobotRegistration,
+    StoredPlan,
+    TimingReply,
+    TimingRequest,
+    ViewerState,
+)
+from armopt_server.pool import CallFailed, ProcessPool, SolveTimeout, WorkerDied
+from armopt_server.registry import RobotExists, RobotRegistry, robot_info
 from armopt_server.store import PlanStore
 from fastapi import FastAPI, HTTPException, Query, Request
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
-from starlette.background import BackgroundTask
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import armopt
 from armopt.errors import ArmoptError, UnknownNameError
 
 logger = logging.getLogger("armopt.server")
 
-#: Largest request body [bytes] (robot registration carries meshes).
-MAX_BODY = 200 * 1024 * 1024
-#: Seconds a solve may take beyond its own time limit before the request gives up.
-TIMEOUT_MARGIN = 30.0
+#: The error replies every route can send (each with an :class:`ErrorReply` body), for the OpenAPI document.
+_ERRORS = {
+    400: "the body is not JSON the service can read",
+    401: "missing or wrong bearer token (when the service has ARMOPT_TOKEN)",
+    404: "no such robot or plan",
+    409: "a robot with this id exists already",
+    413: f"the request body exceeds {MAX_BODY} bytes",
+    422: "the request is invalid: detail says which field and why",
+    503: "the solver process died during the request (it was replaced; retry) or the viewer is not answering",
+    504: "the solve overran its time limit (its process was replaced)",
+}
+
+
+def _responses(*codes: int) -> dict:
+    return {c: {"model": ErrorReply, "description": _ERRORS[c]} for c in codes}
+
+
+_ALL = (400, 401, 404, 413, 422, 503, 504)
+PlanId = Annotated[str, PathParam(max_length=64, description="a plan id (from POST /v1/plan or GET /v1/plans)")]
 
 
 def _json(data: dict) -> Response:
@@ -46,10 +80,20 @@ def _json(data: dict) -> Response:
     return Response(orjson.dumps(data, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
 
 
+def token_matches(token: str, offered: bytes | str | None) -> bool:
+    """Constant-time comparison of an offered secret with the token (no timing side channel)."""
+    if offered is None:
+        return False
+    offered = offered.encode("utf-8", "surrogateescape") if isinstance(offered, str) else offered
+    return secrets.compare_digest(offered, token.encode())
+
+
 class _Guard:
-    """The body-size limit, and the bearer token on every route but health. A plain ASGI
-    middleware: Starlette's ``@app.middleware("http")`` wraps every request in extra tasks and
-    streams (measured ~0.5 ms a request here)."""
+    """The bearer token on every route but health, and the body limits: the body is read here,
+    its bytes counted as they stream in (a chunked body has no Content-Length), 413 past
+    :data:`MAX_BODY`; a JSON body nested deeper than :data:`limits.MAX_DEPTH` is refused (422)
+    before any route parses it. A plain ASGI middleware: Starlette's ``@app.middleware("http")``
+    wraps every request in extra tasks and streams (measured ~0.5 ms a request here)."""
 
     def __init__(self, app, service: Service):
         self.app, self.service = app, service
@@ -58,25 +102,67 @@ class _Guard:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         headers = dict(scope["headers"])
+        token = self.service.token
+        if token and scope["path"] != "/v1/health" and not token_matches(f"Bearer {token}", headers.get(b"authorization")):
+            return await _reply(
+                scope,
+                receive,
+                send,
+                401,
+                "missing or wrong bearer token: send 'Authorization: Bearer <ARMOPT_TOKEN>'",
+                {"WWW-Authenticate": "Bearer"},
+                close=True,
+            )
         size = headers.get(b"content-length", b"")
         if size.isdigit() and int(size) > MAX_BODY:
-            response = JSONResponse({"detail": f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes"}, status_code=413)
-            return await response(scope, receive, send)
-        token = self.service.token
-        if token and scope["path"] != "/v1/health" and headers.get(b"authorization") != f"Bearer {token}".encode():
-            response = JSONResponse(
-                {"detail": "missing or wrong bearer token: send 'Authorization: Bearer <ARMOPT_TOKEN>'"},
-                status_code=401,
-                headers={"WWW-Authenticate": "Bearer"},
-            )
-            return await response(scope, receive, send)
-        await self.app(scope, receive, send)
+            return await _reply(scope, receive, send, 413, f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes")
+        chunks, total, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":  # the client went away
+                return
+            chunk = message.get("body", b"")
+            total += len(chunk)
+            if total > MAX_BODY:
+                return await _reply(scope, receive, send, 413, f"request body exceeds the limit of {MAX_BODY} bytes", close=True)
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        kind = headers.get(b"content-type", b"")
+        if body and (not kind or b"json" in kind):
+            try:
+                deep = limits.json_depth_exceeds(orjson.loads(body))
+            except orjson.JSONDecodeError as exc:  # malformed JSON is the route's to report; too deep is ours
+                if "utf-8" in str(exc).lower():
+                    return await _reply(scope, receive, send, 400, f"the body is not UTF-8 text, so not JSON: {exc}")
+                deep = "recursion" in str(exc)
+            if deep:
+                return await _reply(scope, receive, send, 422, f"the JSON body nests arrays/objects deeper than {limits.MAX_DEPTH} levels")
+        replayed = False
+
+        async def replay():
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
+async def _reply(scope, receive, send, status: int, detail: str, headers: dict | None = None, close: bool = False) -> None:
+    headers = dict(headers or {})
+    if close:  # the rest of the body is not read: the connection cannot carry another request
+        headers["Connection"] = "close"
+    await JSONResponse({"detail": detail}, status_code=status, headers=headers)(scope, receive, send)
 
 
 class Service:
     """State shared by the routes: the pool, the store, the robots, the viewer."""
 
     def __init__(self, data_dir: Path, workers: int, token: str | None, viewer_host: str | None, viewer_port: int | None, demo: bool):
+        if token is not None and not token.isprintable():
+            raise ValueError("ARMOPT_TOKEN must be printable text (it is sent in an HTTP header)")
         self.data_dir = Path(data_dir)
         self.workers = workers
         self.token = token
@@ -96,7 +182,12 @@ class Service:
             from armopt_server.viewer import ViewerProcess
 
             self.viewer = ViewerProcess(
-                self.viewer_host or "127.0.0.1", self.viewer_port, self.data_dir, multiprocessing.get_context("spawn"), os.getpid()
+                self.viewer_host or "127.0.0.1",
+                self.viewer_port,
+                self.data_dir,
+                multiprocessing.get_context("spawn"),
+                os.getpid(),
+                token=self.token,
             )
             initializers.append((worker.send_progress_to, (self.viewer.queue,)))
         self.pool = ProcessPool(self.workers, initializers)
@@ -107,7 +198,9 @@ class Service:
             await self.demo_plan()
         if self.viewer is not None and self.store.latest_id() is not None:
             self.viewer.new_plan(self.store.latest_id())
-        where = f"; viewer at http://{self.viewer_host or '127.0.0.1'}:{self.viewer.port}" if self.viewer is not None else ""
+        where = f"; viewer at http://{self.viewer_host or '127.0.0.1'}:{self.viewer.port}/" if self.viewer is not None else ""
+        if where and self.token:
+            where += "?token=<ARMOPT_TOKEN> (the viewer needs the token too)"
         logger.info("armopt service ready: %d workers, data in %s%s", self.workers, self.data_dir, where)
 
     async def stop(self) -> None:
@@ -138,9 +231,15 @@ class Service:
         self._robots[robot_id] = robot
 
     def robot(self, robot_id: str) -> armopt.Robot:
+        """The loaded robot (loads it the first time: call it off the event loop)."""
         if robot_id not in self._robots:
             self._robots[robot_id] = self.registry.get(robot_id).load()
         return self._robots[robot_id]
+
+    def health(self) -> dict:
+        state = self.pool.state()
+        ok = state["alive"] == state["workers"]
+        return {"status": "ok" if ok else "degraded", "version": armopt.__version__, **state}
 
     async def run(self, fn, *args, timeout: float) -> dict:
         try:
@@ -154,6 +253,8 @@ class Service:
             raise HTTPException(
                 503, "the solver process died during this request; it has been restarted, so the request can be retried"
             ) from None
+        except CallFailed as exc:
+            raise HTTPException(422, str(exc)) from None
         if "error" in out:
             err = out["error"]
             raise HTTPException(404 if err["kind"] == "not_found" else 422, f"{err['type']}: {err['message']}")
@@ -165,47 +266,31 @@ class Service:
         bench = orjson.loads(scene_path(DEFAULT_SCENE).read_bytes())
         bench["robot"] = DEFAULT_ROBOT
         try:
-            _, _, keep = await self.plan(PlanRequest.model_validate(bench))  # the reply is not needed
-            await keep()
+            await self.plan(PlanRequest.model_validate(bench))  # the reply is not needed
         except HTTPException as exc:
             logger.warning("demo plan failed: %s", exc.detail)
 
-    async def plan(self, req: PlanRequest) -> tuple[bytes, dict[str, float], Callable[[], Awaitable[None]]]:
-        """Run one plan: its response (JSON), where the time went [s], and ``keep``, which stores
-        it and shows it in the viewer.
+    async def plan(self, req: PlanRequest) -> tuple[bytes, dict[str, float]]:
+        """Run one plan and store it: its response (JSON) and where the time went [s].
 
-        The route sends the response first and then awaits ``keep`` without yielding to the event
-        loop in between, so no other request (a ``GET /v1/plans/{id}`` that follows at once) can run
-        before the plan is stored, and the client does not wait for the write.
+        The plan is in the store (committed: it survives the service being killed) before the
+        reply is sent, so every plan whose reply arrived can be fetched, also after a restart.
         """
         t0 = time.perf_counter()
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
-        timeout = req.options.time_limit + TIMEOUT_MARGIN
+        timeout = req.options.time_limit + limits.TIME_LIMIT_MARGIN
         live = self.viewer is not None and self.viewer.alive  # the solver sends its iterates to the viewer
         out = await self.run(worker.plan, spec, req, plan_id, live, timeout=timeout)
         created = time.time()
-
-        async def keep() -> None:
-            try:
-                self.store.put(
-                    plan_id,
-                    req.robot,
-                    req.model_dump_json(),
-                    out["json"].decode(),
-                    success=out["success"],
-                    status=out["status"],
-                    created=created,
-                )
-            except Exception:
-                logger.exception("plan %s could not be stored", plan_id)
-                return
-            if self.viewer is not None:
-                self.viewer.new_plan(plan_id)
-
+        self.store.put(
+            plan_id, req.robot, req.model_dump_json(), out["json"].decode(), success=out["success"], status=out["status"], created=created
+        )
+        if self.viewer is not None:
+            self.viewer.new_plan(plan_id)
         head = orjson.dumps({"id": plan_id, "created": created, "robot": req.robot})
         times = {"solve": time.perf_counter() - t0, "worker": out["worker_time"], "plan": out["plan_time"]}
-        return b"".join((head[:-1], b",", memoryview(out["json"])[1:])), times, keep
+        return b"".join((head[:-1], b",", memoryview(out["json"])[1:])), times
 
 
 def create_app(
@@ -264,6 +349,20 @@ def create_app(
         ]
         return JSONResponse({"detail": "; ".join(msgs[:10]) or "invalid request", "errors": errors}, status_code=422)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException):
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:  # every method of the path (Starlette names only its first route's)
+            methods = sorted(
+                {m for r in app.routes if getattr(r, "path", None) and r.matches(request.scope)[0].name != "NONE" for m in r.methods or ()}
+            )
+            headers["Allow"] = ", ".join(methods)
+        return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
+
+    @app.exception_handler(RobotExists)
+    async def exists(request: Request, exc: RobotExists):
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
     @app.exception_handler(UnknownNameError)
     async def unknown(request: Request, exc: UnknownNameError):
         return JSONResponse({"detail": str(exc)}, status_code=404 if exc.kind == "robot" else 422)
@@ -272,65 +371,76 @@ def create_app(
     async def armopt_error(request: Request, exc: ArmoptError):
         return JSONResponse({"detail": f"{type(exc).__name__}: {exc}"}, status_code=422)
 
-    @app.get("/v1/health")
-    async def health():
-        """Liveness; never needs the token."""
-        return {"status": "ok", "version": armopt.__version__, "workers": svc.workers}
+    async def off_loop(fn, *args):
+        return await asyncio.get_running_loop().run_in_executor(None, fn, *args)
 
-    @app.get("/v1/robots")
+    @app.get("/v1/health", response_model=Health, responses=_responses(400, 413))
+    async def health():
+        """Liveness and the solver pool's state; never needs the token. ``status`` is "degraded"
+        while a solver process is down."""
+        return svc.health()
+
+    @app.get("/v1/robots", response_model=list[RobotInfo], responses=_responses(*_ALL))
     async def robots():
         """Bundled and registered robots with their joint names and limits."""
-        return [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()]
+        return await off_loop(lambda: [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()])
 
-    @app.post("/v1/robots", status_code=201)
+    @app.post("/v1/robots", status_code=201, response_model=RobotInfo, responses=_responses(*_ALL, 409))
     async def register(reg: RobotRegistration):
         """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
-        loop = asyncio.get_running_loop()
-        spec, robot = await loop.run_in_executor(
-            None, lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link)
-        )
+        spec, robot = await off_loop(lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link))
         svc.remember(spec.id, robot)
         return robot_info(spec, robot)
 
-    @app.post("/v1/plan")
+    @app.post("/v1/plan", response_model=PlanReply, responses=_responses(*_ALL))
     async def plan(req: PlanRequest):
-        """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``)."""
-        body, times, keep = await svc.plan(req)
+        """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``).
+        The reply comes once the plan is stored."""
+        body, times = await svc.plan(req)
         timing = ", ".join(f"{k};dur={v * 1000:.2f}" for k, v in times.items())
-        return Response(body, media_type="application/json", headers={"Server-Timing": timing}, background=BackgroundTask(keep))
+        return Response(body, media_type="application/json", headers={"Server-Timing": timing})
 
-    @app.get("/v1/plans/{plan_id}")
-    async def get_plan(plan_id: str):
+    @app.get("/v1/plans/{plan_id}", response_model=StoredPlan, responses=_responses(*_ALL))
+    async def get_plan(plan_id: PlanId):
+        """A stored plan with its request."""
         record = svc.store.get(plan_id)
         if record is None:
             raise HTTPException(404, f"no plan with id {plan_id!r}; GET /v1/plans lists them")
         return _json(record)
 
-    @app.get("/v1/plans")
-    async def list_plans(limit: int = Query(20, ge=1, le=500), offset: int = Query(0, ge=0)):
+    @app.get("/v1/plans", response_model=PlanList, responses=_responses(*_ALL))
+    async def list_plans(
+        limit: int = Query(20, ge=1, le=limits.MAX_PAGE, description="plans per page"),
+        offset: int = Query(0, ge=0, le=limits.MAX_OFFSET, description="plans to skip (newest first)"),
+    ):
+        """Stored plans, newest first."""
         items, total = svc.store.list(limit, offset)
         return {"items": items, "total": total, "limit": limit, "offset": offset}
 
-    @app.post("/v1/ik")
+    @app.post("/v1/ik", response_model=IKReply, responses=_responses(*_ALL))
     async def ik(req: IKRequest):
-        return _json(await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0))
+        """Inverse kinematics for a pose of a frame (default: the tip link)."""
+        return _json(await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
-    @app.post("/v1/timing")
+    @app.post("/v1/timing", response_model=TimingReply, responses=_responses(*_ALL))
     async def timing(req: TimingRequest):
+        """Time-parameterize a joint path within velocity and acceleration limits."""
         spec = svc.registry.get(req.robot) if req.robot is not None else None
-        return _json(await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=60.0))
+        return _json(await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
-    @app.post("/v1/check")
+    @app.post("/v1/check", response_model=CheckReply, responses=_responses(*_ALL))
     async def check(req: CheckRequest):
-        return _json(await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=60.0))
+        """Collision check of a configuration (distances, contacts) or of a path (continuous)."""
+        return _json(await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
-    @app.get("/v1/viewer")
+    @app.get("/v1/viewer", response_model=ViewerState, responses=_responses(*_ALL))
     async def viewer_state():
         """What the viewer shows (for scripts and tests); it reflects every plan answered before."""
         return await svc.viewer_call("state")
 
-    @app.post("/v1/viewer/show/{plan_id}")
-    async def viewer_show(plan_id: str):
+    @app.post("/v1/viewer/show/{plan_id}", response_model=ViewerState, responses=_responses(*_ALL))
+    async def viewer_show(plan_id: PlanId):
+        """Show a stored plan in the viewer."""
         state = await svc.viewer_call("show", plan_id)
         if state is None:
             raise HTTPException(404, f"no plan with id {plan_id!r}")
@@ -347,13 +457,17 @@ def serve(
     workers: int | None = None,
     demo: bool = True,
     log_level: str = "info",
+    viewer_host: str = "127.0.0.1",
 ) -> None:
-    """Run the service (blocking)."""
+    """Run the service (blocking). The viewer binds ``viewer_host`` (default this machine only,
+    whatever ``host`` the API binds); with ``$ARMOPT_TOKEN`` it needs the token too."""
     import uvicorn
 
-    app = create_app(data_dir, workers=workers, viewer_host=host, viewer_port=viewer_port, demo=demo)
+    app = create_app(data_dir, workers=workers, viewer_host=viewer_host, viewer_port=viewer_port, demo=demo)
     # uvicorn re-raises SIGTERM once it has shut down gracefully. Leave through Python then, so that
     # exit handlers run (multiprocessing's unlink the viewer queue's semaphores; killed by the signal,
     # the process would leave that to its resource tracker, which warns of a leak).
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
-    uvicorn.run(app, host=host, port=port, log_level=log_level)
+    # Requests still running at a SIGTERM get this long [s]; then they are cancelled (their solver
+    # processes are stopped with the pool), so a stop never waits on a long solve.
+    uvicorn.run(app, host=host, port=port, log_level=log_level, timeout_graceful_shutdown=5)

@@ -7,7 +7,8 @@ measured ~1.4 ms a call on this 2-core machine, against ~0.9 ms here, on a plan'
 
 A call that overruns its time limit gets :class:`SolveTimeout` and its process is replaced (the
 solve is abandoned, not left occupying a worker); a process that dies mid-call is replaced too and
-the call gets :class:`WorkerDied`. Either way the pool keeps its size.
+the call gets :class:`WorkerDied`; a call whose arguments or reply cannot be pickled gets
+:class:`CallFailed` and its process serves on. Whatever a call does, the pool keeps its size.
 """
 
 from __future__ import annotations
@@ -28,23 +29,33 @@ class SolveTimeout(TimeoutError):
     """The call did not finish within its time limit; its process was replaced."""
 
 
+class CallFailed(RuntimeError):
+    """The call's arguments or its reply could not be passed between the processes (e.g. nested too
+    deep to pickle); the process serves on."""
+
+
 def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None:
     """A solver process: run the initializers, then answer calls until the pipe closes."""
     for fn, args in initializers:
         fn(*args)
     while True:
         try:
-            fn, args = pickle.loads(conn.recv_bytes())
+            data = conn.recv_bytes()
         except (EOFError, OSError):
             return
         try:
-            reply = (True, fn(*args))
-        except Exception as exc:  # handed back to the caller, which re-raises it
-            reply = (False, exc)
+            fn, args = pickle.loads(data)
+        except Exception as exc:
+            reply = (False, CallFailed(f"the request could not be unpickled in the solver process: {exc!r}"))
+        else:
+            try:
+                reply = (True, fn(*args))
+            except Exception as exc:  # handed back to the caller, which re-raises it
+                reply = (False, exc)
         try:
             data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:  # an unpicklable result or exception
-            data = pickle.dumps((False, RuntimeError(f"the solver's reply could not be sent: {exc!r}")))
+            data = pickle.dumps((False, CallFailed(f"the solver's reply could not be sent: {exc!r}")))
         conn.send_bytes(data)
 
 
@@ -63,11 +74,15 @@ class _Process:
     def _read(self) -> None:
         while True:
             try:
-                reply = pickle.loads(self.conn.recv_bytes())
+                data = self.conn.recv_bytes()
             except (EOFError, OSError):  # the process ended (or was killed)
                 self.conn.close()
                 self._post(None)
                 return
+            try:
+                reply = pickle.loads(data)
+            except Exception as exc:  # the call still gets an answer: this thread must not end
+                reply = (False, CallFailed(f"the solver's reply could not be read: {exc!r}"))
             self._post(reply)
 
     def _post(self, reply) -> None:
@@ -117,29 +132,65 @@ class ProcessPool:
         for p in self._all:
             self._idle.put_nowait(p)
         self.workers = workers
+        self.busy = 0  # calls holding a process
+        self.waiting = 0  # calls waiting for one
+        self.replaced = 0  # processes replaced since the start
+        self._closed = False
 
     @property
     def pids(self) -> list[int]:
         return [p.process.pid for p in self._all]
 
+    def state(self) -> dict:
+        """Processes alive, busy with a call, calls waiting for one, processes replaced so far."""
+        return {
+            "workers": self.workers,
+            "alive": sum(p.process.is_alive() for p in self._all),
+            "busy": self.busy,
+            "queued": self.waiting,
+            "replaced": self.replaced,
+        }
+
     async def call(self, fn: Callable, *args, timeout: float | None = None):
         """``fn(*args)`` in a solver process (``fn`` and ``args`` must pickle); its exception is re-raised here.
 
+        Every path out of here gives the process back to the pool or replaces it.
+
         Raises:
-            SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the process ended first.
+            SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the process ended first;
+            CallFailed: the arguments or the reply could not be pickled.
         """
-        proc = await self._idle.get()
-        while not proc.process.is_alive():  # died while idle (killed from outside): replace it first
-            self._replace(proc)
-            proc = await self._idle.get()
-        reply = proc.pending = self._loop.create_future()
+        if self._closed:
+            raise WorkerDied("the solver pool is shutting down")
+        try:  # pickled here, before a process is taken: a failure costs nothing
+            data = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:
+            raise CallFailed(f"the request could not be passed to a solver process: {type(exc).__name__}: {exc}") from None
+        self.waiting += 1
         try:
-            proc.conn.send_bytes(pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL))
+            proc = await self._idle.get()
+        finally:
+            self.waiting -= 1
+        self.busy += 1
+        try:
+            return await self._call_on(proc, data, timeout)
+        finally:
+            self.busy -= 1
+
+    async def _call_on(self, proc: _Process, data: bytes, timeout: float | None):
+        try:
+            while not proc.process.is_alive():  # died while idle (killed from outside): replace it first
+                proc = self._replace(proc, hand_back=False)
+            reply = proc.pending = self._loop.create_future()
+            proc.conn.send_bytes(data)
         except OSError:
             self._replace(proc)
             raise WorkerDied("the solver process had ended; it has been replaced") from None
+        except BaseException:
+            self._idle.put_nowait(proc)
+            raise
         try:
-            ok, value = await asyncio.wait_for(reply, timeout)
+            ok, value = await asyncio.wait_for(reply, None if timeout is None else max(timeout, 0.0))
         except asyncio.TimeoutError:
             self._replace(proc)
             raise SolveTimeout(f"not finished within {timeout} s") from None
@@ -155,13 +206,19 @@ class ProcessPool:
         """``fn(*args)`` once in every process (e.g. a warm-up), all at once."""
         return await asyncio.gather(*(self.call(fn, *args, timeout=timeout) for _ in range(self.workers)))
 
-    def _replace(self, proc: _Process) -> None:
+    def _replace(self, proc: _Process, hand_back: bool = True) -> _Process:
+        """Kill ``proc`` and start a fresh process in its place: back in the idle queue, or (with
+        ``hand_back=False``) returned to the caller, who holds it."""
         proc.kill()
+        self.replaced += 1
         fresh = _Process(self._ctx, self._initializers, self._loop)
         self._all[self._all.index(proc)] = fresh
-        self._idle.put_nowait(fresh)
+        if hand_back:
+            self._idle.put_nowait(fresh)
+        return fresh
 
     def shutdown(self) -> None:
         """Stop every process (a running call is given 2 s, then killed)."""
+        self._closed = True
         for p in self._all:
             p.stop()

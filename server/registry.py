@@ -5,17 +5,37 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import re
 import shutil
+import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
+
+from armopt_server.limits import FILE_PATH_PATTERN, MAX_JOINTS, MAX_LINKS, MAX_ROBOT_BYTES, ROBOT_ID_PATTERN
 
 import armopt
 from armopt.assets import bundled_robots, robot_paths
 from armopt.errors import ArmoptError, InvalidInputError, UnknownNameError
 
-#: Total size of the files of one registered robot [bytes].
-MAX_ROBOT_BYTES = 100 * 1024 * 1024
+_ID = re.compile(ROBOT_ID_PATTERN)
+_FILE = re.compile(FILE_PATH_PATTERN)
+_LINK = re.compile(r"<link[\s/>]")
+_JOINT = re.compile(r"<joint[\s/>]")
+
+
+class RobotExists(InvalidInputError):
+    """A robot with this id is registered already (HTTP 409)."""
+
+
+def check_robot_id(robot_id: str) -> str:
+    """``robot_id`` if it matches :data:`ROBOT_ID_PATTERN` (so it is a safe folder name that can
+    never be a staging folder, which starts with "."), else InvalidInputError."""
+    if not isinstance(robot_id, str) or not _ID.fullmatch(robot_id):
+        raise InvalidInputError(
+            f"robot id must match {ROBOT_ID_PATTERN} (letters, digits, _ . -, not starting with . or -); got {robot_id!r}"
+        )
+    return robot_id
 
 
 @dataclass(frozen=True)
@@ -39,13 +59,15 @@ class RobotRegistry:
         self.root = data_dir / "robots"
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
+        self._id_locks: dict[str, threading.Lock] = {}  # one registration of an id at a time
         self._specs: dict[str, RobotSpec] = {}
         for name in bundled_robots():
             urdf, srdf = robot_paths(name)
             self._specs[name] = RobotSpec(name, str(urdf), str(srdf) if srdf.is_file() else None, (str(urdf.parent),), bundled=True)
         for meta in sorted(self.root.glob("*/robot.json")):
-            spec = RobotSpec(**json.loads(meta.read_text()))
-            self._specs.setdefault(spec.id, spec)
+            if _ID.fullmatch(meta.parent.name):  # (not a staging folder)
+                spec = RobotSpec(**json.loads(meta.read_text()))
+                self._specs.setdefault(spec.id, spec)
 
     def get(self, robot_id: str) -> RobotSpec:
         with self._lock:
@@ -57,8 +79,10 @@ class RobotRegistry:
             return spec
 
     def _from_disk(self, robot_id: str) -> RobotSpec | None:
+        if not isinstance(robot_id, str) or not _ID.fullmatch(robot_id):
+            return None
         meta = self.root / robot_id / "robot.json"
-        if "/" in robot_id or robot_id.startswith(".") or not meta.is_file():
+        if not meta.is_file():
             return None
         spec = RobotSpec(**json.loads(meta.read_text()))
         self._specs[spec.id] = spec
@@ -76,20 +100,36 @@ class RobotRegistry:
     def register(
         self, robot_id: str, urdf: str, srdf: str | None, files: dict[str, str], base_link=None, tip_link=None
     ) -> tuple[RobotSpec, armopt.Robot]:
-        """Write the robot's files under ``robots/<id>/`` and load it; nothing is kept if it fails."""
+        """Write the robot's files under ``robots/<id>/`` and load it; nothing is kept if it fails.
+
+        Atomic per id: the files go to a fresh staging folder (``.staging-*``, a name no id can
+        have) that is renamed into place once the robot loads, under a lock of its own for the id,
+        so concurrent registrations of one id give one robot and "exists already" for the others.
+        """
+        check_robot_id(robot_id)
+        n_links, n_joints = len(_LINK.findall(urdf)), len(_JOINT.findall(urdf))
+        if n_links > MAX_LINKS or n_joints > MAX_LINKS:
+            raise InvalidInputError(f"the URDF has {n_links} links and {n_joints} joints; at most {MAX_LINKS} of each are allowed")
         with self._lock:
-            if robot_id in self._specs:
-                raise InvalidInputError(f"a robot with id {robot_id!r} exists already; choose another id")
+            id_lock = self._id_locks.setdefault(robot_id, threading.Lock())
+        with id_lock:
+            spec = self._register(robot_id, urdf, srdf, files, base_link, tip_link)
+        return spec, spec.load()
+
+    def _register(self, robot_id, urdf, srdf, files, base_link, tip_link) -> RobotSpec:
         folder = self.root / robot_id
-        staging = self.root / f".{robot_id}.tmp"
-        shutil.rmtree(staging, ignore_errors=True)
-        staging.mkdir(parents=True)
+        with self._lock:
+            if robot_id in self._specs or folder.exists():
+                raise RobotExists(f"a robot with id {robot_id!r} exists already; choose another id")
+        staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=self.root))
         try:
             total = 0
             for rel, data in files.items():
                 path = PurePosixPath(rel)
-                if path.is_absolute() or ".." in path.parts or not path.parts:
-                    raise InvalidInputError(f"file path {rel!r} must be relative and stay inside the robot's folder")
+                if not _FILE.fullmatch(rel) or path.is_absolute() or ".." in path.parts or not path.parts:
+                    raise InvalidInputError(
+                        f"file path {rel!r} must be relative, stay inside the robot's folder and match {FILE_PATH_PATTERN}"
+                    )
                 try:
                     blob = base64.b64decode(data, validate=True)
                 except (binascii.Error, ValueError) as exc:
@@ -107,18 +147,20 @@ class RobotRegistry:
                 robot_id, str(folder / "robot.urdf"), str(folder / "robot.srdf") if srdf else None, (str(folder),), base_link, tip_link
             )
             # Load from the staging folder first: a broken robot never reaches the registry.
-            armopt.Robot.from_urdf(staging / "robot.urdf", staging / "robot.srdf" if srdf else None, [staging], base_link, tip_link)
+            robot = armopt.Robot.from_urdf(staging / "robot.urdf", staging / "robot.srdf" if srdf else None, [staging], base_link, tip_link)
+            if robot.n > MAX_JOINTS:
+                raise InvalidInputError(f"the robot has {robot.n} movable joints; at most {MAX_JOINTS} are allowed")
             (staging / "robot.json").write_text(json.dumps(spec.__dict__))
-            staging.rename(folder)
+            staging.rename(folder)  # atomic; fails if the folder exists (then nothing is replaced)
         except ArmoptError:
             shutil.rmtree(staging, ignore_errors=True)
             raise
-        except OSError as exc:
+        except (OSError, ValueError, UnicodeError) as exc:
             shutil.rmtree(staging, ignore_errors=True)
             raise InvalidInputError(f"cannot store the robot's files: {exc}") from exc
         with self._lock:
             self._specs[robot_id] = spec
-        return spec, spec.load()
+        return spec
 
 
 def robot_info(spec: RobotSpec, robot: armopt.Robot) -> dict:

@@ -3,10 +3,16 @@ the end-effector path, joint plots, and the optimizer's iterates live while a pl
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+import http
+import http.cookies
 import logging
+import secrets
 import threading
 import time
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 import trimesh
@@ -26,11 +32,75 @@ _COLORS = ["#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f
 _OBSTACLE_RGB = (120, 140, 170)
 
 
-class Viewer:
-    """A Viser server showing plans from ``store`` for robots from ``registry``."""
+#: The cookie that carries the viewer's proof of the token once a browser opened ``/?token=...``.
+TOKEN_COOKIE = "armopt_viewer"
 
-    def __init__(self, host: str, port: int, registry: RobotRegistry, store: PlanStore):
+
+def _cookie_value(token: str) -> str:
+    """What the cookie holds: an HMAC of the token (the token itself never sits in a cookie)."""
+    return hmac.new(token.encode(), b"armopt-viewer", hashlib.sha256).hexdigest()
+
+
+def authorized(path: str, headers, token: str) -> tuple[bool, bool]:
+    """Whether a viewer request (its ``path`` with query, its headers) carries the token: as
+    ``?token=``, as ``Authorization: Bearer``, or as the cookie set after a ``?token=`` visit.
+    Returns (authorized, by the query parameter)."""
+    offered = parse_qs(urlsplit(path).query).get("token", [None])[-1]
+    if offered is not None and secrets.compare_digest(offered.encode("utf-8", "surrogateescape"), token.encode()):
+        return True, True
+    bearer = headers.get("Authorization")
+    if bearer is not None and secrets.compare_digest(bearer.encode("utf-8", "surrogateescape"), f"Bearer {token}".encode()):
+        return True, False
+    cookies = http.cookies.SimpleCookie()
+    try:
+        cookies.load(headers.get("Cookie", ""))
+    except http.cookies.CookieError:
+        return False, False
+    morsel = cookies.get(TOKEN_COOKIE)
+    return morsel is not None and secrets.compare_digest(morsel.value.encode(), _cookie_value(token).encode()), False
+
+
+def gate_viser(token: str) -> None:
+    """Make every Viser server this process starts refuse, with a 401, each HTTP request and
+    websocket handshake that does not carry ``token`` (see :func:`authorized`).
+
+    Viser has no authentication hook; it serves its page and its websocket from one
+    ``websockets.asyncio.server.serve`` call, whose ``process_request`` sees every request before
+    anything is sent. This wraps that function (the viewer runs in a process of its own, so nothing
+    else is affected): the page opened as ``/?token=<ARMOPT_TOKEN>`` gets an HttpOnly cookie, which
+    the browser then sends with the page's files and its websocket handshake.
+    """
+    import websockets.asyncio.server as ws_server
+
+    original = getattr(ws_server.serve, "_armopt_original", ws_server.serve)
+    cookie = f"{TOKEN_COOKIE}={_cookie_value(token)}; HttpOnly; SameSite=Strict; Path=/"
+
+    def serve(handler, *args, process_request=None, **kwargs):
+        def gate(connection, request):
+            ok, by_query = authorized(request.path, request.headers, token)
+            if not ok:
+                return connection.respond(
+                    http.HTTPStatus.UNAUTHORIZED, "the armopt viewer needs the service's token: open it as /?token=<ARMOPT_TOKEN>\n"
+                )
+            response = process_request(connection, request) if process_request is not None else None
+            if by_query and response is not None:
+                response.headers["Set-Cookie"] = cookie
+            return response
+
+        return original(handler, *args, process_request=gate, **kwargs)
+
+    serve._armopt_original = original
+    ws_server.serve = serve
+
+
+class Viewer:
+    """A Viser server showing plans from ``store`` for robots from ``registry``; with ``token``,
+    only to clients that carry it (:func:`gate_viser`)."""
+
+    def __init__(self, host: str, port: int, registry: RobotRegistry, store: PlanStore, token: str | None = None):
         self.registry, self.store = registry, store
+        if token:
+            gate_viser(token)
         self.server = viser.ViserServer(host=host, port=port, label="armopt", verbose=False)
         self.port = self.server.get_port()  # Viser takes the next free port if this one is in use
         if self.port != port:
@@ -264,14 +334,14 @@ class ViewerProcess:
     solver processes when they start.
     """
 
-    def __init__(self, host: str, port: int, data_dir: Path, ctx, parent_pid: int):
+    def __init__(self, host: str, port: int, data_dir: Path, ctx, parent_pid: int, token: str | None = None):
         self.port = port
         self.queue = ctx.Queue()
         self._conn, child = ctx.Pipe(duplex=False)
         self._lock = threading.Lock()
         self._seq = 0
         self.process = ctx.Process(
-            target=_viewer_main, args=(host, port, str(data_dir), self.queue, child, parent_pid), daemon=True, name="armopt-viewer"
+            target=_viewer_main, args=(host, port, str(data_dir), self.queue, child, parent_pid, token), daemon=True, name="armopt-viewer"
         )
         self.process.start()
         child.close()
@@ -338,13 +408,13 @@ class ViewerProcess:
         self._conn.close()
 
 
-def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: int) -> None:
+def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: int, token: str | None) -> None:
     """The viewer process: serve the page, then handle the queue until told to stop."""
     from armopt_server.worker import exit_with_parent
 
     exit_with_parent(parent_pid)
     try:
-        viewer = Viewer(host, port, RobotRegistry(Path(data_dir)), PlanStore(Path(data_dir)))
+        viewer = Viewer(host, port, RobotRegistry(Path(data_dir)), PlanStore(Path(data_dir)), token=token)
     except Exception as exc:  # e.g. the host cannot be bound
         conn.send((0, "error", f"{type(exc).__name__}: {exc}"))
         return

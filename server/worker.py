@@ -9,7 +9,8 @@ import time
 
 import numpy as np
 import orjson
-from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, to_dataclass
+from armopt_server.limits import MAX_SAMPLES
+from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, obstacle_dicts, to_dataclass
 from armopt_server.registry import RobotSpec
 
 import armopt
@@ -64,7 +65,7 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
         req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
         robot = spec.load()
         goal_kind = req.goal_kind or ("joints" if req.goal.joints is not None else "pose")
-        data = {"start": req.start, "joint_names": req.joint_names, "obstacles": req.obstacles, "goal": {}}
+        data = {"start": req.start, "joint_names": req.joint_names, "obstacles": obstacle_dicts(req.obstacles), "goal": {}}
         if goal_kind == "joints":
             if req.goal.joints is None:
                 raise armopt.InvalidInputError("goal_kind is 'joints' but the goal has no 'joints'")
@@ -112,7 +113,7 @@ def ik(spec: RobotSpec, body: dict) -> dict:
     try:
         req = IKRequest.model_validate(body)
         robot = spec.load()
-        scene = armopt.Scene.from_obstacles(req.obstacles) if req.obstacles else None
+        scene = armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)) if req.obstacles else None
         opts = to_dataclass(IKOptions, req.options)
         t = req.target
         res = armopt.solve_ik(
@@ -157,9 +158,11 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
             "max_violation": traj.max_violation(vmax, amax),
         }
         if req.sample_period is not None:
-            if traj.duration / req.sample_period > 200_000:
+            if traj.duration / req.sample_period + 1 > MAX_SAMPLES:
                 raise armopt.InvalidInputError(
-                    f"sample_period {req.sample_period} s gives more than 200000 samples over {traj.duration:.1f} s"
+                    f"sample_period {req.sample_period} s gives {traj.duration / req.sample_period + 1:.0f} samples over the "
+                    f"{traj.duration:.3g} s trajectory; at most {MAX_SAMPLES} are allowed (choose sample_period >= "
+                    f"{traj.duration / (MAX_SAMPLES - 1):.3g} s)"
                 )
             t, q, qd, qdd = traj.resample(req.sample_period)
             out["samples"] = {"times": t.tolist(), "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist()}
@@ -172,7 +175,7 @@ def check(spec: RobotSpec, body: dict) -> dict:
     try:
         req = CheckRequest.model_validate(body)
         robot = spec.load()
-        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(req.obstacles))
+        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)))
         if req.q is not None:
             q = robot.check_configuration(req.q, "q")
             c = checker.distances(q, req.max_distance)

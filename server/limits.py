@@ -1,0 +1,74 @@
+"""Every bound the service puts on a request, in one place.
+
+A request past any of these gets a 4xx whose ``detail`` names the field and the limit (413 for the
+body size, 422 for everything else); nothing past them reaches a solver process. They are chosen so
+that every route answers within its time limit on a 2-core machine (a plan within
+``options.time_limit`` + 10 %) and no reply grows past a few tens of MB. The README's "Service
+limits" table lists them.
+"""
+
+from __future__ import annotations
+
+#: Largest request body [bytes], counted as it streams in (chunked bodies too). Robot registration
+#: carries its meshes base64-encoded.
+MAX_BODY = 200 * 1024 * 1024
+#: Deepest nesting of JSON arrays/objects anywhere in a request body (the deepest legitimate one,
+#: a mesh obstacle's vertex list inside a plan request, is 5).
+MAX_DEPTH = 16
+#: Joints of a robot, and entries of any joint vector [1].
+MAX_JOINTS = 64
+#: Links of a registered robot (URDF ``<link>`` elements) [1].
+MAX_LINKS = 256
+#: Waypoints of a path given to /v1/timing or /v1/check [1].
+MAX_PATH_WAYPOINTS = 10_000
+#: ``options.n_waypoints`` of a plan [1]: one SQP iteration over 256 waypoints and the largest scene
+#: takes well under a second here, so the time limit is checked often enough to hold.
+MAX_PLAN_WAYPOINTS = 256
+#: Obstacles of one request [1].
+MAX_OBSTACLES = 256
+#: Vertices of one mesh obstacle, and of all mesh obstacles of a request together [1].
+MAX_MESH_VERTICES = 10_000
+#: ``options.time_limit`` of a plan [s]; it must be > 0.
+MAX_TIME_LIMIT = 300.0
+#: Seconds a solve may overrun its own time limit before its solver process is replaced and the
+#: request answered 504 (never reached by a request within these limits).
+TIME_LIMIT_MARGIN = 10.0
+#: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s] (then 504).
+ROUTE_TIME_LIMIT = 60.0
+#: Samples of a /v1/timing reply (``duration / sample_period + 1``) [1]: 4 arrays of
+#: 20,000 x joints numbers, ~10 MB of JSON for 7 joints.
+MAX_SAMPLES = 20_000
+#: Absolute value of any joint value, position or coordinate [rad or m].
+MAX_COORDINATE = 1e4
+#: Range of velocity / acceleration limits given to /v1/timing [rad/s, rad/s^2].
+MIN_RATE, MAX_RATE = 1e-6, 1e6
+#: Absolute value of any other float of a request (costs, coefficients, tolerances) [1].
+MAX_FLOAT = 1e9
+#: Length of names (robot ids, frames, obstacle names, joint names) [characters].
+MAX_NAME = 64
+#: Length of a URDF or SRDF text [characters].
+MAX_ROBOT_TEXT = 5_000_000
+#: Files of one registered robot [1]; their total decoded size [bytes].
+MAX_ROBOT_FILES = 2_000
+MAX_ROBOT_BYTES = 100 * 1024 * 1024
+#: ``GET /v1/plans``: page size and offset [1].
+MAX_PAGE, MAX_OFFSET = 500, 1_000_000_000
+#: Robot ids: letters, digits, ``_``, ``-`` and ``.``, not starting with ``.`` or ``-``.
+ROBOT_ID_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$"
+#: A registered robot's file names: relative POSIX paths of such characters (no NUL, no ``\\``).
+FILE_PATH_PATTERN = r"^[A-Za-z0-9_.][A-Za-z0-9_./+-]{0,255}$"
+
+
+def json_depth_exceeds(value, limit: int = MAX_DEPTH) -> bool:
+    """Whether ``value`` (parsed JSON) nests arrays/objects deeper than ``limit`` (iterative: any depth)."""
+    stack = [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            v = v.values()
+        elif not isinstance(v, list):
+            continue
+        if d > limit:
+            return True
+        stack.extend((x, d + 1) for x in v if isinstance(x, (dict, list)))
+    return False
