@@ -135,7 +135,7 @@ class _Guard:
             except orjson.JSONDecodeError as exc:  # malformed JSON is the route's to report; too deep is ours
                 if "utf-8" in str(exc).lower():
                     return await _reply(scope, receive, send, 400, f"the body is not UTF-8 text, so not JSON: {exc}")
-                deep = "recursion" in str(exc)
+                deep = "depth" in str(exc) or "recursion" in str(exc)
             if deep:
                 return await _reply(scope, receive, send, 422, f"the JSON body nests arrays/objects deeper than {limits.MAX_DEPTH} levels")
         replayed = False

@@ -62,7 +62,9 @@ def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None
 class _Process:
     """One solver process, its pipe, and the thread that reads its replies."""
 
-    def __init__(self, ctx, initializers, loop: asyncio.AbstractEventLoop):
+    def __init__(self, ctx, initializers, loop: asyncio.AbstractEventLoop, on_exit: Callable[[_Process], None]):
+        self.on_exit = on_exit  # called on the loop when the process ends while no call waits on it
+        self.retired = False  # replaced: skipped if still in the idle queue
         self.conn, child = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=_serve, args=(child, initializers), daemon=True, name="armopt-solver")
         self.process.start()
@@ -93,6 +95,9 @@ class _Process:
 
     def _deliver(self, reply) -> None:
         fut, self.pending = self.pending, None
+        if reply is None and (fut is None or fut.done()):
+            self.on_exit(self)
+            return
         if fut is None or fut.done():
             return
         if reply is None:
@@ -127,7 +132,7 @@ class ProcessPool:
         self._ctx = multiprocessing.get_context("spawn")
         self._initializers = list(initializers or [])
         self._loop = asyncio.get_running_loop()
-        self._all: list[_Process] = [_Process(self._ctx, self._initializers, self._loop) for _ in range(workers)]
+        self._all: list[_Process] = [_Process(self._ctx, self._initializers, self._loop, self._on_exit) for _ in range(workers)]
         self._idle: asyncio.Queue[_Process] = asyncio.Queue()
         for p in self._all:
             self._idle.put_nowait(p)
@@ -169,6 +174,8 @@ class ProcessPool:
         self.waiting += 1
         try:
             proc = await self._idle.get()
+            while proc.retired:  # replaced while it sat in the queue
+                proc = await self._idle.get()
         finally:
             self.waiting -= 1
         self.busy += 1
@@ -209,13 +216,20 @@ class ProcessPool:
     def _replace(self, proc: _Process, hand_back: bool = True) -> _Process:
         """Kill ``proc`` and start a fresh process in its place: back in the idle queue, or (with
         ``hand_back=False``) returned to the caller, who holds it."""
+        proc.retired = True
         proc.kill()
         self.replaced += 1
-        fresh = _Process(self._ctx, self._initializers, self._loop)
+        fresh = _Process(self._ctx, self._initializers, self._loop, self._on_exit)
         self._all[self._all.index(proc)] = fresh
         if hand_back:
             self._idle.put_nowait(fresh)
         return fresh
+
+    def _on_exit(self, proc: _Process) -> None:
+        """A process ended with no call on it (killed from outside while idle): replace it now,
+        so the pool (and /v1/health) is whole again before the next call."""
+        if not self._closed and not proc.retired and proc in self._all:
+            self._replace(proc)
 
     def shutdown(self) -> None:
         """Stop every process (a running call is given 2 s, then killed)."""

@@ -7,7 +7,7 @@ import os
 import time
 
 import pytest
-from armopt_server.pool import ProcessPool, SolveTimeout, WorkerDied
+from armopt_server.pool import CallFailed, ProcessPool, SolveTimeout, WorkerDied
 
 
 def _run(coro_fn):
@@ -55,5 +55,42 @@ def test_a_process_that_dies_is_replaced():
         await asyncio.sleep(0.5)
         pids = await pool.broadcast(os.getpid)
         assert len(set(pids)) == 2 and set(pids) == set(pool.pids)
+
+    _run(body)
+
+
+def test_an_unpicklable_call_or_reply_costs_no_process():
+    """Nesting too deep to pickle (a 600-deep request once wedged the service): CallFailed, and
+    the same processes serve on."""
+
+    def deep(n):
+        v = []
+        for _ in range(n):
+            v = [v]
+        return v
+
+    async def body(pool):
+        before = sorted(pool.pids)
+        for _ in range(4):  # more than the pool's processes
+            with pytest.raises(CallFailed, match="could not be passed"):
+                await pool.call(len, deep(100_000))
+        with pytest.raises(CallFailed, match="reply could not be sent"):
+            await pool.call(eval, "[" * 50 + "lambda: 0" + "]" * 50)  # a lambda does not pickle
+        assert await pool.call(math.hypot, 3.0, 4.0) == 5.0
+        assert sorted(await pool.broadcast(os.getpid)) == before == sorted(pool.pids)
+        assert pool.state() == {"workers": 2, "alive": 2, "busy": 0, "queued": 0, "replaced": 0}
+
+    _run(body)
+
+
+def test_a_process_killed_while_idle_is_replaced_at_once():
+    async def body(pool):
+        os.kill(pool.pids[0], 9)
+        deadline = time.monotonic() + 30
+        while pool.state()["replaced"] < 1 and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        state = pool.state()
+        assert state["replaced"] == 1 and state["alive"] == 2
+        assert len(set(await pool.broadcast(os.getpid))) == 2
 
     _run(body)

@@ -131,7 +131,7 @@ def test_plan_a_bench_problem_through_the_client_and_fetch_it_after_a_restart(tm
             result = client.plan_problem(problem, "panda_mbm")
             assert result.success, result.message
             assert result.id and isinstance(result.trajectory, armopt.TimedTrajectory)
-            # Stored before the server reads another request (it is written just after the reply).
+            # Stored before the reply was sent.
             assert client.get_plan(result.id).created == pytest.approx(result.created)
             listed = client.plans()
             assert listed["total"] == 1 and listed["items"][0]["id"] == result.id
@@ -257,7 +257,7 @@ def test_every_kind_of_bad_input_gets_a_4xx_with_a_message(server):
             422,
             "unknown frame 'nowhere'",
         ),
-        ("bad obstacle", dict(body=variant(obstacles=[{"name": "x", "shape": "cone"}])), 422, "shape must be one of"),
+        ("bad obstacle", dict(body=variant(obstacles=[{"name": "x", "shape": "cone"}])), 422, "obstacles.0.shape"),
         ("bad option", dict(body=variant(options={"n_waypoints": 2})), 422, "n_waypoints"),
         ("unknown option", dict(body=variant(options={"warp_speed": True})), 422, "warp_speed"),
         ("unknown QP backend", dict(body=variant(options={"sqp": {"qp_solver": "nosuch"}})), 422, "qp_solver must be"),
@@ -290,7 +290,7 @@ def test_every_kind_of_bad_input_gets_a_4xx_with_a_message(server):
     r = _post(base, "/v1/robots", {"id": "../escape", "urdf": "<robot/>"})
     assert r.status_code == 422
     r = _post(base, "/v1/robots", {"id": "iiwa14", "urdf": "<robot/>"})
-    assert r.status_code == 422 and "exists already" in r.text
+    assert r.status_code == 409 and "exists already" in r.text
     # A declared body larger than the limit is refused before it is read.
     with socket.create_connection(("127.0.0.1", int(base.rsplit(":", 1)[1]))) as s:
         s.sendall(b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 999999999999\r\n\r\n{}")
