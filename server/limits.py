@@ -28,12 +28,14 @@ MAX_PLAN_WAYPOINTS = 256
 MAX_OBSTACLES = 256
 #: Vertices of one mesh obstacle, and of all mesh obstacles of a request together [1].
 MAX_MESH_VERTICES = 10_000
-#: ``options.time_limit`` of a plan [s]; it must be > 0.
-MAX_TIME_LIMIT = 300.0
-#: Seconds a solve may overrun its own time limit before its solver process is replaced and the
-#: request answered 504 (never reached by a request within these limits).
+#: Range of ``options.time_limit`` of a plan [s]. A plan still running at its time limit is
+#: interrupted and answered ``status: "time_limit"`` (server/worker.py ``deadline``); below 0.1 s the
+#: fixed costs (building the problem, the reply) would be more than 10 % of it.
+MIN_TIME_LIMIT, MAX_TIME_LIMIT = 0.1, 300.0
+#: Seconds a solve may overrun its own time limit before its solver process is killed and the
+#: request answered 504 (a backstop: the interrupt above comes first).
 TIME_LIMIT_MARGIN = 10.0
-#: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s] (then 504).
+#: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s]: interrupted then, 422.
 ROUTE_TIME_LIMIT = 60.0
 #: Samples of a /v1/timing reply (``duration / sample_period + 1``) [1]: 4 arrays of
 #: 20,000 x joints numbers, ~10 MB of JSON for 7 joints.

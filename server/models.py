@@ -46,7 +46,7 @@ _BOUNDS: dict[tuple[str, str], Any] = {
     ("PlanOptions", "ik_solutions"): Field(ge=1, le=32),
     ("PlanOptions", "velocity_scaling"): Field(gt=0, le=1),
     ("PlanOptions", "acceleration_scaling"): Field(gt=0, le=1),
-    ("PlanOptions", "time_limit"): Field(gt=0, le=L.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]"),
+    ("PlanOptions", "time_limit"): Field(ge=L.MIN_TIME_LIMIT, le=L.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]"),
     ("PlanOptions", "seed"): Field(ge=0, le=2**32 - 1),
     ("SQPParameters", "improve_ratio_threshold"): Field(ge=0, le=1),
     ("SQPParameters", "min_trust_box_size"): Field(gt=0, le=10),

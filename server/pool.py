@@ -34,11 +34,23 @@ class CallFailed(RuntimeError):
     deep to pickle); the process serves on."""
 
 
+#: Set (in a solver process) by :func:`retire_after_reply`.
+_RETIRE = False
+
+
+def retire_after_reply() -> None:
+    """Called in a solver process during a call: once the reply is sent, this process ends and the
+    pool starts a fresh one in its place (e.g. after a solve was interrupted half-way, whose state
+    is not to be trusted)."""
+    global _RETIRE
+    _RETIRE = True
+
+
 def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None:
     """A solver process: run the initializers, then answer calls until the pipe closes."""
     for fn, args in initializers:
         fn(*args)
-    while True:
+    while not _RETIRE:
         try:
             data = conn.recv_bytes()
         except (EOFError, OSError):
@@ -52,10 +64,11 @@ def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None
                 reply = (True, fn(*args))
             except Exception as exc:  # handed back to the caller, which re-raises it
                 reply = (False, exc)
+        reply += (_RETIRE,)
         try:
             data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:  # an unpicklable result or exception
-            data = pickle.dumps((False, CallFailed(f"the solver's reply could not be sent: {exc!r}")))
+            data = pickle.dumps((False, CallFailed(f"the solver's reply could not be sent: {exc!r}"), _RETIRE))
         conn.send_bytes(data)
 
 
@@ -84,7 +97,7 @@ class _Process:
             try:
                 reply = pickle.loads(data)
             except Exception as exc:  # the call still gets an answer: this thread must not end
-                reply = (False, CallFailed(f"the solver's reply could not be read: {exc!r}"))
+                reply = (False, CallFailed(f"the solver's reply could not be read: {exc!r}"), False)
             self._post(reply)
 
     def _post(self, reply) -> None:
@@ -197,14 +210,17 @@ class ProcessPool:
             self._idle.put_nowait(proc)
             raise
         try:
-            ok, value = await asyncio.wait_for(reply, None if timeout is None else max(timeout, 0.0))
+            ok, value, retire = await asyncio.wait_for(reply, None if timeout is None else max(timeout, 0.0))
         except asyncio.TimeoutError:
             self._replace(proc)
             raise SolveTimeout(f"not finished within {timeout} s") from None
         except BaseException:  # died, or cancelled while the process may still compute: start afresh
             self._replace(proc)
             raise
-        self._idle.put_nowait(proc)
+        if retire:  # the process ends after this reply (retire_after_reply)
+            self._replace(proc)
+        else:
+            self._idle.put_nowait(proc)
         if not ok:
             raise value
         return value

@@ -3,14 +3,17 @@ comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) a
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import threading
 import time
 
 import numpy as np
 import orjson
-from armopt_server.limits import MAX_SAMPLES
+from armopt_server.limits import MAX_SAMPLES, ROUTE_TIME_LIMIT
 from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, obstacle_dicts, to_dataclass
+from armopt_server.pool import retire_after_reply
 from armopt_server.registry import RobotSpec
 
 import armopt
@@ -18,6 +21,45 @@ from armopt.errors import ArmoptError, UnknownNameError
 from armopt.ik import IKOptions
 from armopt.problem import problem_from_dict
 from armopt.timing import cubic_spline, point_to_point
+
+
+class Deadline(BaseException):
+    """Raised into a solve by :func:`deadline` (a BaseException: no ``except Exception`` inside the
+    library swallows it)."""
+
+
+#: A plan's hard stop [fraction of its time limit]: the planner checks its time limit between QP
+#: solves and validations, and one of those can take seconds on the largest problems the limits
+#: allow (measured: the first QP of 256 waypoints among 256 obstacles, ~3 s here); a plan still
+#: running at its time limit is interrupted, and answered ~10-90 ms later (the C call running then
+#: returns first), within the 10 % the service promises.
+HARD_STOP = 1.0
+
+
+@contextlib.contextmanager
+def deadline(seconds: float):
+    """Raise :class:`Deadline` in this (the solver process's main) thread after ``seconds`` [s].
+
+    The interrupted solve may leave caches half-built, so the process retires after its reply
+    (:func:`retire_after_reply`): the pool replaces it with a fresh one.
+    """
+
+    def stop(signum, frame):
+        retire_after_reply()
+        raise Deadline
+
+    previous = signal.signal(signal.SIGALRM, stop)
+    signal.setitimer(signal.ITIMER_REAL, max(seconds, 1e-3))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _over_time(route: str) -> dict:
+    message = f"{route} did not finish within {ROUTE_TIME_LIMIT:.0f} s; ask for less (fewer waypoints, obstacles, attempts or solutions)"
+    return {"error": {"type": "InvalidInputError", "kind": "invalid", "message": message}}
 
 
 def _error(exc: ArmoptError) -> dict:
@@ -92,7 +134,15 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
                     message = {"plan_id": plan_id, "robot": spec.id, "iteration": record.iteration, "merit": record.new_merit}
                     progress.put(("progress", {**message, "waypoints": Q.tolist()}))
 
-        result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
+        t_plan = time.perf_counter()
+        try:
+            with deadline(options.time_limit * HARD_STOP - (t_plan - t0)):
+                result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
+        except Deadline:
+            elapsed = time.perf_counter() - t_plan
+            diagnostics = armopt.planner.PlanDiagnostics(times={"total": elapsed})
+            message = f"stopped at the time limit of {options.time_limit} s, in the middle of a solve: no motion found by then"
+            result = armopt.PlanResult(False, armopt.PlanStatus.TIME_LIMIT, message, None, None, list(robot.joint_names), diagnostics)
         if progress is not None:
             progress.put(("progress", {"plan_id": plan_id, "robot": spec.id, "done": True}))
         out = result.to_dict()
@@ -110,6 +160,14 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
 
 
 def ik(spec: RobotSpec, body: dict) -> dict:
+    try:
+        with deadline(ROUTE_TIME_LIMIT):
+            return _ik(spec, body)
+    except Deadline:
+        return _over_time("the IK request")
+
+
+def _ik(spec: RobotSpec, body: dict) -> dict:
     try:
         req = IKRequest.model_validate(body)
         robot = spec.load()
@@ -133,6 +191,14 @@ def ik(spec: RobotSpec, body: dict) -> dict:
 
 
 def timing(spec: RobotSpec | None, body: dict) -> dict:
+    try:
+        with deadline(ROUTE_TIME_LIMIT):
+            return _timing(spec, body)
+    except Deadline:
+        return _over_time("the timing request")
+
+
+def _timing(spec: RobotSpec | None, body: dict) -> dict:
     try:
         req = TimingRequest.model_validate(body)
         W = np.asarray(req.waypoints, dtype=float)
@@ -172,6 +238,14 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
 
 
 def check(spec: RobotSpec, body: dict) -> dict:
+    try:
+        with deadline(ROUTE_TIME_LIMIT):
+            return _check(spec, body)
+    except Deadline:
+        return _over_time("the check request")
+
+
+def _check(spec: RobotSpec, body: dict) -> dict:
     try:
         req = CheckRequest.model_validate(body)
         robot = spec.load()

@@ -96,7 +96,7 @@ BAD_INPUTS = [
     ("nested 300 deep", "POST", "/v1/plan", {**_plan_body(), "source": _nested(300)}, 422, "deeper than 16"),
     ("nested 600 deep", "POST", "/v1/plan", {**_plan_body(), "source": _nested(600)}, 422, "deeper than 16"),
     ("nested 100,000 deep", "POST", "/v1/plan", b"[" * 100_000 + b"]" * 100_000, 422, "deeper than 16"),
-    ("time_limit -31", "POST", "/v1/plan", _plan_body(time_limit=-31), 422, "time_limit"),
+    ("time_limit -31", "POST", "/v1/plan", _plan_body(time_limit=-31), 422, "options.time_limit: Input should be greater than or equal to 0.1"),
     ("sample period 1e-5", "POST", "/v1/timing", {"waypoints": [IIWA_START, IIWA_GOAL], "robot": "iiwa14", "sample_period": 1e-5}, 422, "at most 20000"),
     ("unknown robot id with a leading dot", "POST", "/v1/plan", {**_plan_body(), "robot": ".x.tmp"}, 422, "robot"),
     ("a body that is not UTF-8", "POST", "/v1/check", b"\xff\xfe{", 400, "UTF-8"),
@@ -288,17 +288,20 @@ def test_kill_9_of_solvers_and_of_the_service_mid_burst_loses_no_answered_plan(t
     try:
         # 1. Solver processes killed mid-burst: those plans get 503 and the pool is whole again.
         threads = burst(base, 12, answered, errors)
-        time.sleep(1.0)
-        for pid in _children(proc.pid):
-            if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():  # the solvers (not the resource tracker)
-                os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while httpx.get(base + "/v1/health").json()["busy"] < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        solvers = [pid for pid in _children(proc.pid) if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text()]
+        assert len(solvers) == 2, solvers  # (not the resource tracker)
+        for pid in solvers:
+            os.kill(pid, signal.SIGKILL)
         for t in threads:
             t.join()
         assert set(errors) <= {503}, errors
         deadline = time.monotonic() + 60
         while (h := httpx.get(base + "/v1/health").json())["alive"] < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert h["alive"] == 2 and h["replaced"] >= 1
+        assert h["alive"] == 2 and h["replaced"] >= 2, h
         assert httpx.post(base + "/v1/plan", json=_plan_body(), timeout=120).status_code == 200
         # 2. The whole service killed mid-burst, then started again on the same data.
         errors.clear()

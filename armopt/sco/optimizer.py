@@ -183,6 +183,9 @@ def optimize(
             merit = problem.merit(Q, mu)
             accepted = False
             while trust >= p.min_trust_box_size and iterations < p.max_iterations:
+                if p.max_time is not None and time.perf_counter() - t0 > p.max_time:
+                    status = OptStatus.TIME_LIMIT  # (checked before each retry too: one QP can take long)
+                    break
                 sol = qp.solve(trust)
                 iterations += 1
                 model_new = qp.model(sol.x)
@@ -204,6 +207,8 @@ def optimize(
                     trust *= p.trust_expand_ratio
                     break
                 trust *= p.trust_shrink_ratio
+            if status is OptStatus.TIME_LIMIT:
+                break
             if converged or trust < p.min_trust_box_size:
                 converged = True
                 break
