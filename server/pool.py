@@ -29,28 +29,21 @@ class SolveTimeout(TimeoutError):
     """The call did not finish within its time limit; its process was replaced."""
 
 
+#: What a solver process sends once its initializers ran.
+_READY = b"ready"
+
+
 class CallFailed(RuntimeError):
     """The call's arguments or its reply could not be passed between the processes (e.g. nested too
     deep to pickle); the process serves on."""
-
-
-#: Set (in a solver process) by :func:`retire_after_reply`.
-_RETIRE = False
-
-
-def retire_after_reply() -> None:
-    """Called in a solver process during a call: once the reply is sent, this process ends and the
-    pool starts a fresh one in its place (e.g. after a solve was interrupted half-way, whose state
-    is not to be trusted)."""
-    global _RETIRE
-    _RETIRE = True
 
 
 def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None:
     """A solver process: run the initializers, then answer calls until the pipe closes."""
     for fn, args in initializers:
         fn(*args)
-    while not _RETIRE:
+    conn.send_bytes(_READY)  # only now is the process handed calls
+    while True:
         try:
             data = conn.recv_bytes()
         except (EOFError, OSError):
@@ -64,20 +57,21 @@ def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None
                 reply = (True, fn(*args))
             except Exception as exc:  # handed back to the caller, which re-raises it
                 reply = (False, exc)
-        reply += (_RETIRE,)
         try:
             data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:  # an unpicklable result or exception
-            data = pickle.dumps((False, CallFailed(f"the solver's reply could not be sent: {exc!r}"), _RETIRE))
+            data = pickle.dumps((False, CallFailed(f"the solver's reply could not be sent: {exc!r}")))
         conn.send_bytes(data)
 
 
 class _Process:
     """One solver process, its pipe, and the thread that reads its replies."""
 
-    def __init__(self, ctx, initializers, loop: asyncio.AbstractEventLoop, on_exit: Callable[[_Process], None]):
+    def __init__(self, ctx, initializers, loop: asyncio.AbstractEventLoop, on_ready: Callable, on_exit: Callable):
+        self.on_ready = on_ready  # called on the loop once the process ran its initializers
         self.on_exit = on_exit  # called on the loop when the process ends while no call waits on it
         self.retired = False  # replaced: skipped if still in the idle queue
+        self.ready = asyncio.Event()  # set once it ran its initializers
         self.conn, child = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=_serve, args=(child, initializers), daemon=True, name="armopt-solver")
         self.process.start()
@@ -87,6 +81,15 @@ class _Process:
         threading.Thread(target=self._read, name="armopt-solver-reader", daemon=True).start()
 
     def _read(self) -> None:
+        try:
+            ready = self.conn.recv_bytes() == _READY
+        except (EOFError, OSError):
+            ready = False
+        if not ready:  # died while starting
+            self.conn.close()
+            self._post(None)
+            return
+        self.loop.call_soon_threadsafe(self.on_ready, self)
         while True:
             try:
                 data = self.conn.recv_bytes()
@@ -97,7 +100,7 @@ class _Process:
             try:
                 reply = pickle.loads(data)
             except Exception as exc:  # the call still gets an answer: this thread must not end
-                reply = (False, CallFailed(f"the solver's reply could not be read: {exc!r}"), False)
+                reply = (False, CallFailed(f"the solver's reply could not be read: {exc!r}"))
             self._post(reply)
 
     def _post(self, reply) -> None:
@@ -145,10 +148,10 @@ class ProcessPool:
         self._ctx = multiprocessing.get_context("spawn")
         self._initializers = list(initializers or [])
         self._loop = asyncio.get_running_loop()
-        self._all: list[_Process] = [_Process(self._ctx, self._initializers, self._loop, self._on_exit) for _ in range(workers)]
-        self._idle: asyncio.Queue[_Process] = asyncio.Queue()
-        for p in self._all:
-            self._idle.put_nowait(p)
+        self._all: list[_Process] = [
+            _Process(self._ctx, self._initializers, self._loop, self._on_ready, self._on_exit) for _ in range(workers)
+        ]
+        self._idle: asyncio.Queue[_Process] = asyncio.Queue()  # each process joins once it is ready
         self.workers = workers
         self.busy = 0  # calls holding a process
         self.waiting = 0  # calls waiting for one
@@ -187,7 +190,9 @@ class ProcessPool:
         self.waiting += 1
         try:
             proc = await self._idle.get()
-            while proc.retired:  # replaced while it sat in the queue
+            while proc.retired or not proc.process.is_alive():  # replaced while it sat in the queue, or died there
+                if not proc.retired:
+                    self._replace(proc)
                 proc = await self._idle.get()
         finally:
             self.waiting -= 1
@@ -199,47 +204,42 @@ class ProcessPool:
 
     async def _call_on(self, proc: _Process, data: bytes, timeout: float | None):
         try:
-            while not proc.process.is_alive():  # died while idle (killed from outside): replace it first
-                proc = self._replace(proc, hand_back=False)
             reply = proc.pending = self._loop.create_future()
             proc.conn.send_bytes(data)
-        except OSError:
+        except OSError:  # died while idle, before the pool noticed
             self._replace(proc)
-            raise WorkerDied("the solver process had ended; it has been replaced") from None
-        except BaseException:
-            self._idle.put_nowait(proc)
-            raise
+            raise WorkerDied("the solver process had ended; it has been replaced, so the request can be retried") from None
         try:
-            ok, value, retire = await asyncio.wait_for(reply, None if timeout is None else max(timeout, 0.0))
+            ok, value = await asyncio.wait_for(reply, None if timeout is None else max(timeout, 0.0))
         except asyncio.TimeoutError:
             self._replace(proc)
             raise SolveTimeout(f"not finished within {timeout} s") from None
         except BaseException:  # died, or cancelled while the process may still compute: start afresh
             self._replace(proc)
             raise
-        if retire:  # the process ends after this reply (retire_after_reply)
-            self._replace(proc)
-        else:
-            self._idle.put_nowait(proc)
+        self._idle.put_nowait(proc)
         if not ok:
             raise value
         return value
 
     async def broadcast(self, fn: Callable, *args, timeout: float | None = None) -> list:
-        """``fn(*args)`` once in every process (e.g. a warm-up), all at once."""
+        """``fn(*args)`` once in every process (e.g. a warm-up), all at once, once all are ready."""
+        await asyncio.gather(*(p.ready.wait() for p in self._all))
         return await asyncio.gather(*(self.call(fn, *args, timeout=timeout) for _ in range(self.workers)))
 
-    def _replace(self, proc: _Process, hand_back: bool = True) -> _Process:
-        """Kill ``proc`` and start a fresh process in its place: back in the idle queue, or (with
-        ``hand_back=False``) returned to the caller, who holds it."""
+    def _replace(self, proc: _Process) -> None:
+        """Kill ``proc`` and start a fresh process in its place; it joins the idle queue once it
+        has run its initializers (a call never waits on a process still warming up)."""
         proc.retired = True
         proc.kill()
         self.replaced += 1
-        fresh = _Process(self._ctx, self._initializers, self._loop, self._on_exit)
+        fresh = _Process(self._ctx, self._initializers, self._loop, self._on_ready, self._on_exit)
         self._all[self._all.index(proc)] = fresh
-        if hand_back:
-            self._idle.put_nowait(fresh)
-        return fresh
+
+    def _on_ready(self, proc: _Process) -> None:
+        proc.ready.set()
+        if not proc.retired and not self._closed:
+            self._idle.put_nowait(proc)
 
     def _on_exit(self, proc: _Process) -> None:
         """A process ended with no call on it (killed from outside while idle): replace it now,

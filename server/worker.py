@@ -13,7 +13,6 @@ import numpy as np
 import orjson
 from armopt_server.limits import MAX_SAMPLES, ROUTE_TIME_LIMIT
 from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, obstacle_dicts, to_dataclass
-from armopt_server.pool import retire_after_reply
 from armopt_server.registry import RobotSpec
 
 import armopt
@@ -40,12 +39,13 @@ HARD_STOP = 1.0
 def deadline(seconds: float):
     """Raise :class:`Deadline` in this (the solver process's main) thread after ``seconds`` [s].
 
-    The interrupted solve may leave caches half-built, so the process retires after its reply
-    (:func:`retire_after_reply`): the pool replaces it with a fresh one.
+    Python runs the signal handler between bytecodes, never inside a C call (OSQP, coal, pinocchio)
+    or compiled kernel, and the library's caches (the robot cache, the checker's per-robot data)
+    are assigned only once complete, so an interrupted solve leaves nothing half-built behind and
+    the process serves on.
     """
 
     def stop(signum, frame):
-        retire_after_reply()
         raise Deadline
 
     previous = signal.signal(signal.SIGALRM, stop)
