@@ -115,7 +115,9 @@ class _Guard:
             )
         size = headers.get(b"content-length", b"")
         if size.isdigit() and int(size) > MAX_BODY:
-            return await _reply(scope, receive, send, 413, f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes")
+            return await _reply(
+                scope, receive, send, 413, f"request body of {int(size)} bytes exceeds the limit of {MAX_BODY} bytes", close=True
+            )
         chunks, total, more = [], 0, True
         while more:
             message = await receive()
@@ -276,12 +278,12 @@ class Service:
         The plan is in the store (committed: it survives the service being killed) before the
         reply is sent, so every plan whose reply arrived can be fetched, also after a restart.
         """
-        t0 = time.perf_counter()
+        t0, arrived = time.perf_counter(), time.monotonic()
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + limits.TIME_LIMIT_MARGIN
         live = self.viewer is not None and self.viewer.alive  # the solver sends its iterates to the viewer
-        out = await self.run(worker.plan, spec, req, plan_id, live, timeout=timeout)
+        out = await self.run(worker.plan, spec, req, plan_id, live, arrived, timeout=timeout)
         created = time.time()
         self.store.put(
             plan_id, req.robot, req.model_dump_json(), out["json"].decode(), success=out["success"], status=out["status"], created=created

@@ -27,12 +27,9 @@ class Deadline(BaseException):
     library swallows it)."""
 
 
-#: A plan's hard stop [fraction of its time limit]: the planner checks its time limit between QP
-#: solves and validations, and one of those can take seconds on the largest problems the limits
-#: allow (measured: the first QP of 256 waypoints among 256 obstacles, ~3 s here); a plan still
-#: running at its time limit is interrupted, and answered ~10-90 ms later (the C call running then
-#: returns first), within the 10 % the service promises.
-HARD_STOP = 1.0
+#: What a plan's hard stop leaves for its reply to reach the client (building and encoding the
+#: result, storing it, sending it) [fraction of the time limit, s].
+REPLY_RESERVE = (0.03, 0.01)
 
 
 @contextlib.contextmanager
@@ -99,9 +96,17 @@ def warm_up() -> bool:
     return True
 
 
-def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = False) -> dict:
-    """Plan; with ``live``, the iterates also go to the viewer (at most 20 a second)."""
+def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = False, arrived: float | None = None) -> dict:
+    """Plan; with ``live``, the iterates also go to the viewer (at most 20 a second).
+
+    The planner checks its time limit between QP solves and validations, and one of those can take
+    seconds on the largest problems the limits allow (measured: the first QP of 256 waypoints among
+    256 obstacles, ~3 s here). So a plan still running when the request (which reached the service
+    at ``arrived``, ``time.monotonic()``) has used its time limit less :data:`REPLY_RESERVE` is
+    interrupted and answered ``status: "time_limit"``.
+    """
     t0 = time.perf_counter()
+    arrived = time.monotonic() if arrived is None else arrived
     progress = _PROGRESS if live else None
     try:
         req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
@@ -136,7 +141,8 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
 
         t_plan = time.perf_counter()
         try:
-            with deadline(options.time_limit * HARD_STOP - (t_plan - t0)):
+            frac, fixed = REPLY_RESERVE
+            with deadline(arrived + options.time_limit * (1.0 - frac) - fixed - time.monotonic()):
                 result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
         except Deadline:
             elapsed = time.perf_counter() - t_plan
