@@ -152,6 +152,20 @@ class _Guard:
         await self.app(scope, replay, send)
 
 
+def _messages(errors: list[dict]) -> list[tuple[str, str]]:
+    """(field, message) for each validation error, for ``detail``: pydantic's union-branch tags
+    (``list[constrained-float]``) are left out of the field, and where a field of a union has a
+    real complaint (a value out of range), the other branches' "should be a valid list" are too."""
+    rows = []
+    for e in errors:
+        loc = [str(x) for x in e.get("loc", ()) if x != "body"]
+        tagged = any(not (x.isidentifier() or x.isdigit()) for x in loc)
+        field = ".".join(x for x in loc if x.isidentifier() or x.isdigit())
+        rows.append((field, str(e.get("msg")), tagged and str(e.get("type", "")).endswith("_type")))
+    real = {f for f, _, noise in rows if not noise}
+    return [(f, m) for f, m, noise in rows if not (noise and any(r == f or r.startswith(f + ".") for r in real))]
+
+
 async def _reply(scope, receive, send, status: int, detail: str, headers: dict | None = None, close: bool = False) -> None:
     headers = dict(headers or {})
     if close:  # the rest of the body is not read: the connection cannot carry another request
@@ -341,10 +355,7 @@ def create_app(
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError):
-        msgs = []
-        for e in exc.errors():
-            where = ".".join(str(x) for x in e.get("loc", ()) if x != "body")
-            msgs.append(f"{where}: {e.get('msg')}" if where else str(e.get("msg")))
+        msgs = [f"{where}: {msg}" if where else msg for where, msg in _messages(exc.errors())]
         # Only location, message and type: the offending input itself may not be JSON (NaN, bytes).
         errors = [
             {"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg")), "type": str(e.get("type"))} for e in exc.errors()[:20]

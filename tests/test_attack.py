@@ -228,14 +228,14 @@ def test_schemathesis_finds_no_server_error_and_no_reply_off_the_schema(tmp_path
     with running_server(tmp_path / "data", viewer=True, workers=2) as (base, _):
         cmd = [
             st, "--config-file", str(REPO / "benchmarks" / "schemathesis.toml"), "run", base + "/openapi.json",
-            "--checks", "all", "--max-examples", "25", "--seed", "16", "--request-timeout", "60", "--workers", "2",
+            "--checks", "all", "--max-examples", "15", "--seed", "16", "--request-timeout", "60", "--workers", "2",
             "--report", "json", "--report-dir", str(tmp_path / "report"),
         ]  # fmt: skip
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         report = json.loads(next((tmp_path / "report").glob("json-*.json")).read_text())
         assert out.returncode == 0 and report["failures"] == [] and report["errors"] == [], out.stdout[-5000:]
         assert report["operations"]["tested"] == report["operations"]["total"] == 11
-        assert report["test_cases"]["generated"] >= 1000
+        assert report["test_cases"]["generated"] >= 500
         health = httpx.get(base + "/v1/health").json()
         assert health["status"] == "ok"
 

@@ -280,7 +280,7 @@ def test_every_kind_of_bad_input_gets_a_4xx_with_a_message(server):
     r = _post(base, "/v1/ik", {"robot": "iiwa14", "target": {"position": [0.5, 0, 0.5], "frame": "nope"}})
     assert r.status_code == 422 and "unknown frame" in r.text
     r = _post(base, "/v1/timing", {"waypoints": [[0, 0], [1, 1]], "vmax": [1, 0], "amax": [1, 1]})
-    assert r.status_code == 422 and "vmax must be > 0" in r.text
+    assert r.status_code == 422 and r.json()["detail"] == "vmax.1: Input should be greater than or equal to 0.000001"
     r = _post(base, "/v1/timing", {"waypoints": [[0, 0], [1, 1]]})
     assert r.status_code == 422 and "give 'robot'" in r.text
     r = _post(base, "/v1/check", {"robot": "iiwa14", "q": [0.0] * 7, "path": [[0.0] * 7]})
