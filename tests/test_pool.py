@@ -73,7 +73,7 @@ def test_an_unpicklable_call_or_reply_costs_no_process():
         before = sorted(pool.pids)
         for _ in range(4):  # more than the pool's processes
             with pytest.raises(CallFailed, match="could not be passed"):
-                await pool.call(len, deep(100_000))
+                await pool.call(len, deep(5_000))  # past pickle's recursion limit
         with pytest.raises(CallFailed, match="reply could not be sent"):
             await pool.call(eval, "[" * 50 + "lambda: 0" + "]" * 50)  # a lambda does not pickle
         assert await pool.call(math.hypot, 3.0, 4.0) == 5.0
