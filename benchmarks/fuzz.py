@@ -91,7 +91,18 @@ def fuzz(tmp: Path, max_examples: int) -> None:
     proc = start(tmp / "fuzz", port, viewer_port=vport, log=log)
     st = shutil.which("schemathesis", path=str(Path(sys.executable).parent)) or "schemathesis"
     cmd = [st, "--config-file", str(REPO / "benchmarks" / "schemathesis.toml"), "run", f"http://127.0.0.1:{port}/openapi.json"]
-    cmd += ["--checks", "all", "--max-examples", str(max_examples), "--request-timeout", "120", "--workers", "2"]
+    cmd += [
+        "--checks",
+        "all",
+        "--max-response-time",
+        "33",
+        "--max-examples",
+        str(max_examples),
+        "--request-timeout",
+        "120",
+        "--workers",
+        "2",
+    ]
     cmd += ["--report", "json,har", "--report-dir", str(tmp / "report")]
     print("  $", " ".join(cmd))
     t0 = time.monotonic()
@@ -278,7 +289,7 @@ def time_limits(tmp: Path) -> None:
         t0 = time.perf_counter()
         r = httpx.post(base + "/v1/ik", json=body, timeout=120)
         print(
-            f"  IK, unreachable target, 32 solutions x 1000 attempts x 10000 iterations: {r.status_code} in {time.perf_counter() - t0:.1f} s (route limit 60 s)"
+            f"  IK, unreachable target, 32 solutions x 1000 attempts x 10000 iterations: {r.status_code} in {time.perf_counter() - t0:.1f} s (route limit 30 s)"
         )
     finally:
         stop(proc)

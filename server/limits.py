@@ -35,8 +35,9 @@ MIN_TIME_LIMIT, MAX_TIME_LIMIT = 0.1, 300.0
 #: Seconds a solve may overrun its own time limit before its solver process is killed and the
 #: request answered 504 (a backstop: the interrupt above comes first).
 TIME_LIMIT_MARGIN = 10.0
-#: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s]: interrupted then, 422.
-ROUTE_TIME_LIMIT = 60.0
+#: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s]: interrupted then, 422
+#: (the heaviest IK the bounds allow, 32 solutions x 1000 attempts x 10,000 iterations, ~10-15 s here).
+ROUTE_TIME_LIMIT = 30.0
 #: Samples of a /v1/timing reply (``duration / sample_period + 1``) [1]: 4 arrays of
 #: 20,000 x joints numbers, ~10 MB of JSON for 7 joints.
 MAX_SAMPLES = 20_000

@@ -228,7 +228,7 @@ def test_schemathesis_finds_no_server_error_and_no_reply_off_the_schema(tmp_path
     with running_server(tmp_path / "data", viewer=True, workers=2) as (base, _):
         cmd = [
             st, "--config-file", str(REPO / "benchmarks" / "schemathesis.toml"), "run", base + "/openapi.json",
-            "--checks", "all", "--max-examples", "15", "--seed", "16", "--request-timeout", "60", "--workers", "2",
+            "--checks", "all", "--max-response-time", "33", "--max-examples", "15", "--seed", "16", "--request-timeout", "60", "--workers", "2",
             "--report", "json", "--report-dir", str(tmp_path / "report"),
         ]  # fmt: skip
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
