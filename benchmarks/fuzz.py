@@ -106,7 +106,7 @@ def fuzz(tmp: Path, max_examples: int) -> None:
     cmd += ["--report", "json,har", "--report-dir", str(tmp / "report")]
     print("  $", " ".join(cmd))
     t0 = time.monotonic()
-    out = subprocess.run(cmd, capture_output=True, text=True)
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)  # (its cache goes there)
     elapsed = time.monotonic() - t0
     health = httpx.get(f"http://127.0.0.1:{port}/v1/health").json()
     stop(proc)

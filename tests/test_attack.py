@@ -231,7 +231,7 @@ def test_schemathesis_finds_no_server_error_and_no_reply_off_the_schema(tmp_path
             "--checks", "all", "--max-response-time", "33", "--max-examples", "15", "--seed", "16", "--request-timeout", "60", "--workers", "2",
             "--report", "json", "--report-dir", str(tmp_path / "report"),
         ]  # fmt: skip
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)  # (its cache goes there)
         report = json.loads(next((tmp_path / "report").glob("json-*.json")).read_text())
         assert out.returncode == 0 and report["failures"] == [] and report["errors"] == [], out.stdout[-5000:]
         assert report["operations"]["tested"] == report["operations"]["total"] == 11
