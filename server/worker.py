@@ -3,13 +3,16 @@ comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) a
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import threading
 import time
 
 import numpy as np
 import orjson
-from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, to_dataclass
+from armopt_server.limits import MAX_SAMPLES, ROUTE_TIME_LIMIT
+from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, obstacle_dicts, to_dataclass
 from armopt_server.registry import RobotSpec
 
 import armopt
@@ -17,6 +20,43 @@ from armopt.errors import ArmoptError, UnknownNameError
 from armopt.ik import IKOptions
 from armopt.problem import problem_from_dict
 from armopt.timing import cubic_spline, default_jerk_limits, inverse_dynamics, jerk_limited, point_to_point, torque_limited
+
+
+class Deadline(BaseException):
+    """Raised into a solve by :func:`deadline` (a BaseException: no ``except Exception`` inside the
+    library swallows it)."""
+
+
+#: What a plan's hard stop leaves for its reply to reach the client (building and encoding the
+#: result, storing it, sending it) [fraction of the time limit, s].
+REPLY_RESERVE = (0.03, 0.01)
+
+
+@contextlib.contextmanager
+def deadline(seconds: float):
+    """Raise :class:`Deadline` in this (the solver process's main) thread after ``seconds`` [s].
+
+    Python runs the signal handler between bytecodes, never inside a C call (OSQP, coal, pinocchio)
+    or compiled kernel, and the library's caches (the robot cache, the checker's per-robot data)
+    are assigned only once complete, so an interrupted solve leaves nothing half-built behind and
+    the process serves on.
+    """
+
+    def stop(signum, frame):
+        raise Deadline
+
+    previous = signal.signal(signal.SIGALRM, stop)
+    signal.setitimer(signal.ITIMER_REAL, max(seconds, 1e-3))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _over_time(route: str) -> dict:
+    message = f"{route} did not finish within {ROUTE_TIME_LIMIT:.0f} s; ask for less (fewer waypoints, obstacles, attempts or solutions)"
+    return {"error": {"type": "InvalidInputError", "kind": "invalid", "message": message}}
 
 
 def _error(exc: ArmoptError) -> dict:
@@ -56,15 +96,23 @@ def warm_up() -> bool:
     return True
 
 
-def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = False) -> dict:
-    """Plan; with ``live``, the iterates also go to the viewer (at most 20 a second)."""
+def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = False, arrived: float | None = None) -> dict:
+    """Plan; with ``live``, the iterates also go to the viewer (at most 20 a second).
+
+    The planner checks its time limit between QP solves and validations, and one of those can take
+    seconds on the largest problems the limits allow (measured: the first QP of 256 waypoints among
+    256 obstacles, ~3 s here). So a plan still running when the request (which reached the service
+    at ``arrived``, ``time.monotonic()``) has used its time limit less :data:`REPLY_RESERVE` is
+    interrupted and answered ``status: "time_limit"``.
+    """
     t0 = time.perf_counter()
+    arrived = time.monotonic() if arrived is None else arrived
     progress = _PROGRESS if live else None
     try:
         req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
         robot = spec.load()
         goal_kind = req.goal_kind or ("joints" if req.goal.joints is not None else "pose")
-        data = {"start": req.start, "joint_names": req.joint_names, "obstacles": req.obstacles, "goal": {}}
+        data = {"start": req.start, "joint_names": req.joint_names, "obstacles": obstacle_dicts(req.obstacles), "goal": {}}
         if goal_kind == "joints":
             if req.goal.joints is None:
                 raise armopt.InvalidInputError("goal_kind is 'joints' but the goal has no 'joints'")
@@ -91,7 +139,16 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
                     message = {"plan_id": plan_id, "robot": spec.id, "iteration": record.iteration, "merit": record.new_merit}
                     progress.put(("progress", {**message, "waypoints": Q.tolist()}))
 
-        result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
+        t_plan = time.perf_counter()
+        try:
+            frac, fixed = REPLY_RESERVE
+            with deadline(arrived + options.time_limit * (1.0 - frac) - fixed - time.monotonic()):
+                result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
+        except Deadline:
+            elapsed = time.perf_counter() - t_plan
+            diagnostics = armopt.planner.PlanDiagnostics(times={"total": elapsed})
+            message = f"stopped at the time limit of {options.time_limit} s, in the middle of a solve: no motion found by then"
+            result = armopt.PlanResult(False, armopt.PlanStatus.TIME_LIMIT, message, None, None, list(robot.joint_names), diagnostics)
         if progress is not None:
             progress.put(("progress", {"plan_id": plan_id, "robot": spec.id, "done": True}))
         out = result.to_dict()
@@ -110,9 +167,17 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
 
 def ik(spec: RobotSpec, body: dict) -> dict:
     try:
+        with deadline(ROUTE_TIME_LIMIT):
+            return _ik(spec, body)
+    except Deadline:
+        return _over_time("the IK request")
+
+
+def _ik(spec: RobotSpec, body: dict) -> dict:
+    try:
         req = IKRequest.model_validate(body)
         robot = spec.load()
-        scene = armopt.Scene.from_obstacles(req.obstacles) if req.obstacles else None
+        scene = armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)) if req.obstacles else None
         opts = to_dataclass(IKOptions, req.options)
         t = req.target
         res = armopt.solve_ik(
@@ -132,6 +197,14 @@ def ik(spec: RobotSpec, body: dict) -> dict:
 
 
 def timing(spec: RobotSpec | None, body: dict) -> dict:
+    try:
+        with deadline(ROUTE_TIME_LIMIT):
+            return _timing(spec, body)
+    except Deadline:
+        return _over_time("the timing request")
+
+
+def _timing(spec: RobotSpec | None, body: dict) -> dict:
     try:
         req = TimingRequest.model_validate(body)
         W = np.asarray(req.waypoints, dtype=float)
@@ -171,9 +244,11 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
         if jmax is not None:
             out["jmax"] = jmax.tolist()
         if req.sample_period is not None:
-            if traj.duration / req.sample_period > 200_000:
+            if traj.duration / req.sample_period + 1 > MAX_SAMPLES:
                 raise armopt.InvalidInputError(
-                    f"sample_period {req.sample_period} s gives more than 200000 samples over {traj.duration:.1f} s"
+                    f"sample_period {req.sample_period} s gives {traj.duration / req.sample_period + 1:.0f} samples over the "
+                    f"{traj.duration:.3g} s trajectory; at most {MAX_SAMPLES} are allowed (choose sample_period >= "
+                    f"{traj.duration / (MAX_SAMPLES - 1):.3g} s)"
                 )
             t, q, qd, qdd = traj.resample(req.sample_period)
             out["samples"] = {"times": t.tolist(), "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist()}
@@ -187,9 +262,17 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
 
 def check(spec: RobotSpec, body: dict) -> dict:
     try:
+        with deadline(ROUTE_TIME_LIMIT):
+            return _check(spec, body)
+    except Deadline:
+        return _over_time("the check request")
+
+
+def _check(spec: RobotSpec, body: dict) -> dict:
+    try:
         req = CheckRequest.model_validate(body)
         robot = spec.load()
-        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(req.obstacles))
+        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)))
         if req.q is not None:
             q = robot.check_configuration(req.q, "q")
             c = checker.distances(q, req.max_distance)

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
-from osqp.interface import OSQPException
 import scipy.sparse as sp
+from osqp.interface import OSQPException
 
 from armopt.errors import InvalidInputError
 from armopt.sco.terms import Penalty, Quadratic, Rows, penalty_value
