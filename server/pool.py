@@ -7,7 +7,8 @@ measured ~1.4 ms a call on this 2-core machine, against ~0.9 ms here, on a plan'
 
 A call that overruns its time limit gets :class:`SolveTimeout` and its process is replaced (the
 solve is abandoned, not left occupying a worker); a process that dies mid-call is replaced too and
-the call gets :class:`WorkerDied`. Either way the pool keeps its size.
+the call gets :class:`WorkerDied`; a call whose arguments or reply cannot be pickled gets
+:class:`CallFailed` and its process serves on. Whatever a call does, the pool keeps its size.
 """
 
 from __future__ import annotations
@@ -28,30 +29,49 @@ class SolveTimeout(TimeoutError):
     """The call did not finish within its time limit; its process was replaced."""
 
 
+#: What a solver process sends once its initializers ran.
+_READY = b"ready"
+
+
+class CallFailed(RuntimeError):
+    """The call's arguments or its reply could not be passed between the processes (e.g. nested too
+    deep to pickle); the process serves on."""
+
+
 def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None:
     """A solver process: run the initializers, then answer calls until the pipe closes."""
     for fn, args in initializers:
         fn(*args)
+    conn.send_bytes(_READY)  # only now is the process handed calls
     while True:
         try:
-            fn, args = pickle.loads(conn.recv_bytes())
+            data = conn.recv_bytes()
         except (EOFError, OSError):
             return
         try:
-            reply = (True, fn(*args))
-        except Exception as exc:  # handed back to the caller, which re-raises it
-            reply = (False, exc)
+            fn, args = pickle.loads(data)
+        except Exception as exc:
+            reply = (False, CallFailed(f"the request could not be unpickled in the solver process: {exc!r}"))
+        else:
+            try:
+                reply = (True, fn(*args))
+            except Exception as exc:  # handed back to the caller, which re-raises it
+                reply = (False, exc)
         try:
             data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:  # an unpicklable result or exception
-            data = pickle.dumps((False, RuntimeError(f"the solver's reply could not be sent: {exc!r}")))
+            data = pickle.dumps((False, CallFailed(f"the solver's reply could not be sent: {exc!r}")))
         conn.send_bytes(data)
 
 
 class _Process:
     """One solver process, its pipe, and the thread that reads its replies."""
 
-    def __init__(self, ctx, initializers, loop: asyncio.AbstractEventLoop):
+    def __init__(self, ctx, initializers, loop: asyncio.AbstractEventLoop, on_ready: Callable, on_exit: Callable):
+        self.on_ready = on_ready  # called on the loop once the process ran its initializers
+        self.on_exit = on_exit  # called on the loop when the process ends while no call waits on it
+        self.retired = False  # replaced: skipped if still in the idle queue
+        self.ready = asyncio.Event()  # set once it ran its initializers
         self.conn, child = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=_serve, args=(child, initializers), daemon=True, name="armopt-solver")
         self.process.start()
@@ -61,13 +81,26 @@ class _Process:
         threading.Thread(target=self._read, name="armopt-solver-reader", daemon=True).start()
 
     def _read(self) -> None:
+        try:
+            ready = self.conn.recv_bytes() == _READY
+        except (EOFError, OSError):
+            ready = False
+        if not ready:  # died while starting
+            self.conn.close()
+            self._post(None)
+            return
+        self.loop.call_soon_threadsafe(self.on_ready, self)
         while True:
             try:
-                reply = pickle.loads(self.conn.recv_bytes())
+                data = self.conn.recv_bytes()
             except (EOFError, OSError):  # the process ended (or was killed)
                 self.conn.close()
                 self._post(None)
                 return
+            try:
+                reply = pickle.loads(data)
+            except Exception as exc:  # the call still gets an answer: this thread must not end
+                reply = (False, CallFailed(f"the solver's reply could not be read: {exc!r}"))
             self._post(reply)
 
     def _post(self, reply) -> None:
@@ -78,6 +111,9 @@ class _Process:
 
     def _deliver(self, reply) -> None:
         fut, self.pending = self.pending, None
+        if reply is None and (fut is None or fut.done()):
+            self.on_exit(self)
+            return
         if fut is None or fut.done():
             return
         if reply is None:
@@ -112,34 +148,69 @@ class ProcessPool:
         self._ctx = multiprocessing.get_context("spawn")
         self._initializers = list(initializers or [])
         self._loop = asyncio.get_running_loop()
-        self._all: list[_Process] = [_Process(self._ctx, self._initializers, self._loop) for _ in range(workers)]
-        self._idle: asyncio.Queue[_Process] = asyncio.Queue()
-        for p in self._all:
-            self._idle.put_nowait(p)
+        self._all: list[_Process] = [
+            _Process(self._ctx, self._initializers, self._loop, self._on_ready, self._on_exit) for _ in range(workers)
+        ]
+        self._idle: asyncio.Queue[_Process] = asyncio.Queue()  # each process joins once it is ready
         self.workers = workers
+        self.busy = 0  # calls holding a process
+        self.waiting = 0  # calls waiting for one
+        self.replaced = 0  # processes replaced since the start
+        self._closed = False
 
     @property
     def pids(self) -> list[int]:
         return [p.process.pid for p in self._all]
 
+    def state(self) -> dict:
+        """Processes alive, busy with a call, calls waiting for one, processes replaced so far."""
+        return {
+            "workers": self.workers,
+            "alive": sum(p.process.is_alive() for p in self._all),
+            "busy": self.busy,
+            "queued": self.waiting,
+            "replaced": self.replaced,
+        }
+
     async def call(self, fn: Callable, *args, timeout: float | None = None):
         """``fn(*args)`` in a solver process (``fn`` and ``args`` must pickle); its exception is re-raised here.
 
+        Every path out of here gives the process back to the pool or replaces it.
+
         Raises:
-            SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the process ended first.
+            SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the process ended first;
+            CallFailed: the arguments or the reply could not be pickled.
         """
-        proc = await self._idle.get()
-        while not proc.process.is_alive():  # died while idle (killed from outside): replace it first
-            self._replace(proc)
+        if self._closed:
+            raise WorkerDied("the solver pool is shutting down")
+        try:  # pickled here, before a process is taken: a failure costs nothing
+            data = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:
+            raise CallFailed(f"the request could not be passed to a solver process: {type(exc).__name__}: {exc}") from None
+        self.waiting += 1
+        try:
             proc = await self._idle.get()
-        reply = proc.pending = self._loop.create_future()
+            while proc.retired or not proc.process.is_alive():  # replaced while it sat in the queue, or died there
+                if not proc.retired:
+                    self._replace(proc)
+                proc = await self._idle.get()
+        finally:
+            self.waiting -= 1
+        self.busy += 1
         try:
-            proc.conn.send_bytes(pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL))
-        except OSError:
+            return await self._call_on(proc, data, timeout)
+        finally:
+            self.busy -= 1
+
+    async def _call_on(self, proc: _Process, data: bytes, timeout: float | None):
+        try:
+            reply = proc.pending = self._loop.create_future()
+            proc.conn.send_bytes(data)
+        except OSError:  # died while idle, before the pool noticed
             self._replace(proc)
-            raise WorkerDied("the solver process had ended; it has been replaced") from None
+            raise WorkerDied("the solver process had ended; it has been replaced, so the request can be retried") from None
         try:
-            ok, value = await asyncio.wait_for(reply, timeout)
+            ok, value = await asyncio.wait_for(reply, None if timeout is None else max(timeout, 0.0))
         except asyncio.TimeoutError:
             self._replace(proc)
             raise SolveTimeout(f"not finished within {timeout} s") from None
@@ -152,16 +223,32 @@ class ProcessPool:
         return value
 
     async def broadcast(self, fn: Callable, *args, timeout: float | None = None) -> list:
-        """``fn(*args)`` once in every process (e.g. a warm-up), all at once."""
+        """``fn(*args)`` once in every process (e.g. a warm-up), all at once, once all are ready."""
+        await asyncio.gather(*(p.ready.wait() for p in self._all))
         return await asyncio.gather(*(self.call(fn, *args, timeout=timeout) for _ in range(self.workers)))
 
     def _replace(self, proc: _Process) -> None:
+        """Kill ``proc`` and start a fresh process in its place; it joins the idle queue once it
+        has run its initializers (a call never waits on a process still warming up)."""
+        proc.retired = True
         proc.kill()
-        fresh = _Process(self._ctx, self._initializers, self._loop)
+        self.replaced += 1
+        fresh = _Process(self._ctx, self._initializers, self._loop, self._on_ready, self._on_exit)
         self._all[self._all.index(proc)] = fresh
-        self._idle.put_nowait(fresh)
+
+    def _on_ready(self, proc: _Process) -> None:
+        proc.ready.set()
+        if not proc.retired and not self._closed:
+            self._idle.put_nowait(proc)
+
+    def _on_exit(self, proc: _Process) -> None:
+        """A process ended with no call on it (killed from outside while idle): replace it now,
+        so the pool (and /v1/health) is whole again before the next call."""
+        if not self._closed and not proc.retired and proc in self._all:
+            self._replace(proc)
 
     def shutdown(self) -> None:
         """Stop every process (a running call is given 2 s, then killed)."""
+        self._closed = True
         for p in self._all:
             p.stop()
