@@ -177,7 +177,7 @@ def run_carry(files, args):
             continue  # MotionBenchMaker moves the scene per problem: one problem's grasp may collide in another's
         c = armopt.PoseConstraint(FRAME, quaternion_wxyz=quaternion_of(T_ref), orientation_tolerance=(TILT, TILT, np.inf))
         t0 = time.perf_counter()
-        free = armopt.plan(robot, scene, start, armopt.JointGoal(goal), checker=checker)
+        armopt.plan(robot, scene, start, armopt.JointGoal(goal), checker=checker)
         t1 = time.perf_counter()
         r = armopt.plan(robot, scene, start, armopt.JointGoal(goal), checker=checker, constraints=[c])
         t2 = time.perf_counter()
