@@ -182,16 +182,23 @@ class Client:
         self,
         robot: str,
         start,
-        goal: JointGoal | PoseGoal | dict,
+        goal: JointGoal | PoseGoal | list[PoseGoal] | dict,
         *,
         obstacles: list[dict] | None = None,
         joint_names: list[str] | None = None,
+        fixed_joints: dict[str, float] | None = None,
         options: PlanOptions | dict | None = None,
     ) -> RemotePlan:
-        """Plan on the server; the result carries the server's ``id``."""
+        """Plan on the server; the result carries the server's ``id``.
+
+        ``joint_names`` is the planning group (any subset of the robot's movable joints, in the
+        order of ``start`` and the goal); ``fixed_joints`` holds the others; a list of PoseGoals
+        places several frames at once."""
         body = {"robot": robot, "start": np.asarray(start, dtype=float).tolist(), "goal": _goal(goal), "obstacles": obstacles or []}
         if joint_names is not None:
             body["joint_names"] = list(joint_names)
+        if fixed_joints is not None:
+            body["fixed_joints"] = {str(k): float(v) for k, v in fixed_joints.items()}
         if options is not None:
             body["options"] = _jsonable(options)
         return _remote(self._request("POST", "/v1/plan", json=body))
@@ -262,16 +269,20 @@ def _goal(goal) -> dict:
     if isinstance(goal, JointGoal):
         return {"joints": np.asarray(goal.q, float).tolist(), "tolerance": goal.tolerance}
     if isinstance(goal, PoseGoal):
-        return {
-            "pose": {
-                "frame": goal.frame,
-                "position": np.asarray(goal.position, float).tolist(),
-                "quaternion_wxyz": np.asarray(goal.quaternion_wxyz, float).tolist(),
-                "position_tolerance": goal.position_tolerance,
-                "orientation_tolerance": goal.orientation_tolerance,
-            }
-        }
-    raise ArmoptError(f"goal must be a JointGoal, PoseGoal or dict; got {type(goal).__name__}")
+        return {"pose": _pose(goal)}
+    if isinstance(goal, (list, tuple)) and goal and all(isinstance(g, PoseGoal) for g in goal):
+        return {"poses": [_pose(g) for g in goal]}
+    raise InvalidInputError(f"goal must be a JointGoal, a PoseGoal, a list of PoseGoals or a dict; got {type(goal).__name__}")
+
+
+def _pose(goal: PoseGoal) -> dict:
+    return {
+        "frame": goal.frame,
+        "position": np.asarray(goal.position, float).tolist(),
+        "quaternion_wxyz": np.asarray(goal.quaternion_wxyz, float).tolist(),
+        "position_tolerance": goal.position_tolerance,
+        "orientation_tolerance": goal.orientation_tolerance,
+    }
 
 
 def _jsonable(v):

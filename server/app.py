@@ -401,7 +401,9 @@ def create_app(
     @app.post("/v1/robots", status_code=201, response_model=RobotInfo, responses=_responses(*_ALL, 409))
     async def register(reg: RobotRegistration):
         """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
-        spec, robot = await off_loop(lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link))
+        spec, robot = await off_loop(
+            lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link, reg.derive_srdf)
+        )
         svc.remember(spec.id, robot)
         return robot_info(spec, robot)
 

@@ -17,6 +17,8 @@ MAX_BODY = 200 * 1024 * 1024
 MAX_DEPTH = 16
 #: Joints of a robot, and entries of any joint vector [1].
 MAX_JOINTS = 64
+#: End effectors a pose goal may place at once (each arm of a multi-armed group its own pose).
+MAX_GOAL_FRAMES = 8
 #: Links of a registered robot (URDF ``<link>`` elements) [1].
 MAX_LINKS = 256
 #: Waypoints of a path given to /v1/timing or /v1/check [1].

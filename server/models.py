@@ -70,6 +70,11 @@ _BOUNDS: dict[tuple[str, str], Any] = {
     ("IKOptions", "lm_damping"): Field(gt=0, le=1e6),
     ("IKOptions", "max_step"): Field(gt=0, le=10),
     ("IKOptions", "distinct"): Field(ge=0, le=10),
+    ("PlanOptions", "jerk_limits"): Field(ge=L.MIN_RATE, le=L.MAX_RATE, description="[rad/s³], one or one per joint"),
+    ("PlanOptions", "payload"): Field(description="a load the arm carries, for torque_limited timing"),
+    ("Payload", "mass"): Field(ge=0, le=1e4, description="[kg]"),
+    ("Payload", "com"): Field(ge=-10, le=10, description="centre of mass in the frame [m]"),
+    ("Payload", "inertia"): Field(ge=-1e4, le=1e4, description="about the centre of mass [kg m²]"),
 }
 
 
@@ -119,8 +124,23 @@ def _bounded(tp, bound):
             out.append(a)
             continue
         base = typing.get_args(a)[0] if typing.get_origin(a) is Annotated else a
+        if typing.get_origin(base) is tuple:  # the bound is each element's (a tuple of tuples: each one's)
+            inner = typing.get_args(base)
+            if len(inner) == 2 and inner[1] is Ellipsis:
+                out.append(Annotated[tuple[_bounded(inner[0], bound), ...], Field(max_length=L.MAX_JOINTS)])
+            else:
+                out.append(tuple[tuple(_bounded(t, bound) for t in inner)])
+            continue
+        if dataclasses.is_dataclass(base) or (isinstance(base, type) and issubclass(base, BaseModel)) or not _numeric(bound):
+            out.append(base if not _numeric(bound) else Annotated[base, bound])
+            continue
         out.append(Annotated[base, bound] if base is not float else Annotated[float, Field(allow_inf_nan=False), bound])
     return out[0] if len(out) == 1 else typing.Union[tuple(out)]  # noqa: UP007
+
+
+def _numeric(bound) -> bool:
+    """Whether ``bound`` constrains a value (ge/le/gt/lt/length), or only describes it."""
+    return any(type(m).__name__ in ("Ge", "Le", "Gt", "Lt", "MinLen", "MaxLen") for m in bound.metadata)
 
 
 def _model_kwargs(d) -> dict:
@@ -188,12 +208,15 @@ class GoalModel(BaseModel):
     model_config = _STRICT
     joints: Vector | None = None
     pose: PoseModel | None = None
+    poses: Annotated[list[PoseModel], Field(min_length=1, max_length=L.MAX_GOAL_FRAMES)] | None = Field(
+        None, description="one pose per end effector (two-armed groups); the first is also 'pose'"
+    )
     tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-3
 
     @model_validator(mode="after")
     def _one(self):
-        if self.joints is None and self.pose is None:
-            raise ValueError("goal needs 'joints' (a joint vector) or 'pose' ({frame, position, quaternion_wxyz})")
+        if self.joints is None and self.pose is None and not self.poses:
+            raise ValueError("goal needs 'joints' (a joint vector), 'pose' ({frame, position, quaternion_wxyz}) or 'poses'")
         return self
 
 
@@ -266,7 +289,12 @@ class PlanRequest(BaseModel):
     id: Annotated[str, Field(max_length=256)] | None = None
     source: Annotated[str, Field(max_length=4096)] | None = None
     description: Annotated[str, Field(max_length=4096)] | None = None
-    joint_names: Annotated[list[Name], Field(max_length=L.MAX_JOINTS)] | None = None
+    joint_names: Annotated[list[Name], Field(max_length=L.MAX_JOINTS)] | None = Field(
+        None, description="the planning group (any subset of the robot's movable joints) and the order of every vector"
+    )
+    fixed_joints: (
+        Annotated[dict[Name, Annotated[float, Field(ge=-L.MAX_COORDINATE, le=L.MAX_COORDINATE)]], Field(max_length=L.MAX_JOINTS)] | None
+    ) = Field(None, description="values of movable joints outside the group (default: 0 clamped into their limits)")
     start: Vector
     goal: GoalModel
     goal_kind: typing.Literal["joints", "pose"] | None = None
@@ -352,8 +380,9 @@ class CheckRequest(BaseModel):
 
 
 class RobotRegistration(BaseModel):
-    """A robot to register: URDF (and SRDF) text plus the mesh files it names, base64-encoded,
-    under the relative paths the URDF uses (``package://<pkg>/meshes/a.stl`` → ``meshes/a.stl``)."""
+    """A robot to register: URDF (and SRDF) text plus every mesh file it names (collision and
+    visual), base64-encoded, keyed as the URDF names them (``package://<pkg>/meshes/a.stl`` →
+    ``<pkg>/meshes/a.stl``); ``armopt.client.Client.register_robot`` collects exactly those."""
 
     model_config = _STRICT
     id: RobotId
@@ -362,6 +391,10 @@ class RobotRegistration(BaseModel):
     files: dict[Annotated[str, Field(pattern=L.FILE_PATH_PATTERN)], str] = Field(default_factory=dict, max_length=L.MAX_ROBOT_FILES)
     base_link: Name | None = None
     tip_link: Name | None = None
+    derive_srdf: bool = Field(
+        False,
+        description="without an SRDF: derive the disabled collision pairs by sampling (armopt.srdf) and keep them as the robot's SRDF",
+    )
 
 
 # ------------------------------------------------------------------------------ replies

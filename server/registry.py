@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
 import json
 import re
 import shutil
@@ -17,6 +18,9 @@ from armopt_server.limits import FILE_PATH_PATTERN, MAX_JOINTS, MAX_LINKS, MAX_R
 import armopt
 from armopt.assets import bundled_robots, robot_paths
 from armopt.errors import ArmoptError, InvalidInputError, UnknownNameError
+from armopt.groups import JointOrderError
+from armopt.robot_files import referenced_files
+from armopt.srdf import derive_disabled_pairs, write_srdf
 
 _ID = re.compile(ROBOT_ID_PATTERN)
 _FILE = re.compile(FILE_PATH_PATTERN)
@@ -50,8 +54,17 @@ class RobotSpec:
     tip_link: str | None = None
     bundled: bool = False
 
-    def load(self) -> armopt.Robot:
-        return armopt.load_robot(self.urdf, self.srdf, self.package_dirs, self.base_link, self.tip_link)
+    def load(self, joints: list[str] | None = None, fixed_joints: dict[str, float] | None = None) -> armopt.Robot:
+        """The robot, with its registered group or with ``joints`` as the group (``fixed_joints`` held)."""
+        if joints is None and not fixed_joints:
+            return armopt.load_robot(self.urdf, self.srdf, self.package_dirs, self.base_link, self.tip_link)
+        if joints is None:
+            joints = self.load().joint_names
+        load = functools.partial(armopt.load_robot, self.urdf, self.srdf, self.package_dirs, fixed_joints=fixed_joints)
+        try:
+            return load(joints=list(joints))
+        except JointOrderError as exc:  # the request's order is only the order of its vectors
+            return load(joints=exc.tree_order)
 
 
 class RobotRegistry:
@@ -98,7 +111,7 @@ class RobotRegistry:
             return list(self._specs)
 
     def register(
-        self, robot_id: str, urdf: str, srdf: str | None, files: dict[str, str], base_link=None, tip_link=None
+        self, robot_id: str, urdf: str, srdf: str | None, files: dict[str, str], base_link=None, tip_link=None, derive_srdf: bool = False
     ) -> tuple[RobotSpec, armopt.Robot]:
         """Write the robot's files under ``robots/<id>/`` and load it; nothing is kept if it fails.
 
@@ -113,10 +126,10 @@ class RobotRegistry:
         with self._lock:
             id_lock = self._id_locks.setdefault(robot_id, threading.Lock())
         with id_lock:
-            spec = self._register(robot_id, urdf, srdf, files, base_link, tip_link)
+            spec = self._register(robot_id, urdf, srdf, files, base_link, tip_link, derive_srdf)
         return spec, spec.load()
 
-    def _register(self, robot_id, urdf, srdf, files, base_link, tip_link) -> RobotSpec:
+    def _register(self, robot_id, urdf, srdf, files, base_link, tip_link, derive_srdf=False) -> RobotSpec:
         folder = self.root / robot_id
         with self._lock:
             if robot_id in self._specs or folder.exists():
@@ -143,18 +156,33 @@ class RobotRegistry:
             (staging / "robot.urdf").write_text(urdf)
             if srdf is not None:
                 (staging / "robot.srdf").write_text(srdf)
-            spec = RobotSpec(
-                robot_id, str(folder / "robot.urdf"), str(folder / "robot.srdf") if srdf else None, (str(folder),), base_link, tip_link
-            )
             # Load from the staging folder first: a broken robot never reaches the registry.
             robot = armopt.Robot.from_urdf(staging / "robot.urdf", staging / "robot.srdf" if srdf else None, [staging], base_link, tip_link)
             if robot.n > MAX_JOINTS:
                 raise InvalidInputError(f"the robot has {robot.n} movable joints; at most {MAX_JOINTS} are allowed")
+            missing = referenced_files(staging / "robot.urdf", [staging]).missing  # visual meshes too: the viewer draws them
+            if missing:
+                raise InvalidInputError(
+                    f"{len(missing)} mesh file(s) the URDF names were not uploaded: {missing[:5]}; send each under the "
+                    "key the URDF names it by (armopt.client.Client.register_robot collects them)"
+                )
+            if srdf is None and derive_srdf:
+                write_srdf(robot, derive_disabled_pairs(robot), staging / "robot.srdf")
+                srdf = (staging / "robot.srdf").read_text()
+            spec = RobotSpec(
+                robot_id, str(folder / "robot.urdf"), str(folder / "robot.srdf") if srdf else None, (str(folder),), base_link, tip_link
+            )
             (staging / "robot.json").write_text(json.dumps(spec.__dict__))
             staging.rename(folder)  # atomic; fails if the folder exists (then nothing is replaced)
-        except ArmoptError:
+        except UnknownNameError:
             shutil.rmtree(staging, ignore_errors=True)
             raise
+        except ArmoptError as exc:
+            shutil.rmtree(staging, ignore_errors=True)
+            message = str(exc).replace(str(staging), "<robot files>").replace(str(self.root), "<robots>")
+            if message == str(exc):
+                raise
+            raise type(exc)(message) from None  # no server-internal path reaches the client
         except (OSError, ValueError, UnicodeError) as exc:
             shutil.rmtree(staging, ignore_errors=True)
             raise InvalidInputError(f"cannot store the robot's files: {exc}") from exc

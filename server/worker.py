@@ -96,6 +96,15 @@ def warm_up() -> bool:
     return True
 
 
+def _group_robot(spec: RobotSpec, joint_names: list[str] | None, fixed_joints: dict[str, float] | None) -> armopt.Robot:
+    """The registered robot, or the same robot planning ``joint_names`` (another group) with
+    ``fixed_joints`` held; names that only reorder the registered group keep the robot."""
+    robot = spec.load()
+    if fixed_joints or (joint_names is not None and sorted(joint_names) != sorted(robot.joint_names)):
+        return spec.load(joints=joint_names, fixed_joints=fixed_joints)
+    return robot
+
+
 def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = False, arrived: float | None = None) -> dict:
     """Plan; with ``live``, the iterates also go to the viewer (at most 20 a second).
 
@@ -110,23 +119,24 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
     progress = _PROGRESS if live else None
     try:
         req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
-        robot = spec.load()
+        robot = _group_robot(spec, req.joint_names, req.fixed_joints)
         goal_kind = req.goal_kind or ("joints" if req.goal.joints is not None else "pose")
         data = {"start": req.start, "joint_names": req.joint_names, "obstacles": obstacle_dicts(req.obstacles), "goal": {}}
+        poses = req.goal.poses or ([req.goal.pose] if req.goal.pose is not None else [])
         if goal_kind == "joints":
             if req.goal.joints is None:
                 raise armopt.InvalidInputError("goal_kind is 'joints' but the goal has no 'joints'")
             data["goal"]["joints"] = req.goal.joints
-        elif req.goal.pose is not None:
-            data["goal"]["pose"] = req.goal.pose.model_dump()
+        elif poses:
+            data["goal"]["poses"] = [p.model_dump() for p in poses]
         else:
-            raise armopt.InvalidInputError("goal_kind is 'pose' but the goal has no 'pose'")
+            raise armopt.InvalidInputError("goal_kind is 'pose' but the goal has no 'pose' or 'poses'")
         problem = problem_from_dict(data, robot=robot)
         if goal_kind == "joints":
             goal = armopt.JointGoal(problem.goal_joints, req.goal.tolerance)
         else:
-            p = req.goal.pose
-            goal = armopt.PoseGoal(p.frame, p.position, p.quaternion_wxyz, p.position_tolerance, p.orientation_tolerance)
+            goals = [armopt.PoseGoal(p.frame, p.position, p.quaternion_wxyz, p.position_tolerance, p.orientation_tolerance) for p in poses]
+            goal = goals[0] if len(goals) == 1 else goals
         options = to_dataclass(armopt.PlanOptions, req.options)
         callback = None
         if progress is not None:

@@ -23,7 +23,7 @@ import pytest
 import armopt
 from armopt.assets import scene_path
 from armopt.client import AuthenticationError, BadRequestError, Client, ConnectionFailed, NotFoundError
-from tests.conftest import DEV_PROBLEMS, PANDA_DIR, need_bench
+from tests.conftest import BENCH, DEV_PROBLEMS, PANDA_DIR, need_bench
 
 
 def _free_ports(k: int) -> list[int]:
@@ -476,3 +476,41 @@ def test_a_dead_viewer_gets_a_503_and_plans_go_on(tmp_path):
             assert r.status_code == 503 and "viewer process has ended" in r.json()["detail"]
             result = client.plan_problem(json.loads(scene_path("table").read_text()), "iiwa14")
             assert result.success and client.get_plan(result.id).id == result.id
+
+
+def test_two_armed_group_over_http_and_registration_that_names_what_is_missing(server, tmp_path):
+    """Baxter uploaded as the URDF names its files; a bench problem's joint_names (both arms) is
+    the group, its goal.poses one pose per gripper. A robot with a visual mesh left out is a 422
+    that names the mesh, and no error carries a path of the server's."""
+    need_bench()
+    base, data = server
+    baxter = BENCH / "robots" / "baxter_mbm"
+    problem = json.loads(next((BENCH / "mbm" / "baxter_dev").glob("*/0003.json")).read_text())
+    with Client(base) as client:
+        info = client.register_robot("baxter_mbm", baxter / "baxter.urdf", baxter / "baxter.srdf", baxter)
+        assert info["joint_names"] == [f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]  # the SRDF's default group
+        both = client.plan_problem(problem, "baxter_mbm")
+        assert both.success, both.message
+        assert both.joint_names == problem["joint_names"] and both.waypoints.shape[1] == 14
+        poses = client.plan_problem(problem, "baxter_mbm", goal_kind="pose")
+        assert poses.success, poses.message
+    p = armopt.load_problem(next((BENCH / "mbm" / "baxter_dev").glob("*/0003.json")))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    for plan in (both, poses):
+        assert checker.check_path(plan.waypoints).collision_free and checker.check_trajectory(plan.trajectory).collision_free
+    for g in p.goal_poses:
+        T = p.robot.fk(poses.waypoints[-1], g["frame"])
+        assert np.linalg.norm(T[:3, 3] - g["position"]) <= 5e-3
+    # A visual mesh left out of the upload.
+    urdf = (BENCH / "robots" / "panda_mbm" / "panda.urdf").read_text()
+    from armopt.robot_files import referenced_files
+
+    found = referenced_files(BENCH / "robots" / "panda_mbm" / "panda.urdf", [BENCH / "robots" / "panda_mbm"])
+    files = {k: base64.b64encode(v.read_bytes()).decode() for k, v in found.files.items() if "visual" not in k}
+    body = {"id": "panda_no_visuals", "urdf": urdf, "files": files}
+    r = httpx.post(f"{base}/v1/robots", json=body, timeout=60)
+    assert r.status_code == 422 and "were not uploaded" in r.json()["detail"] and "visual" in r.json()["detail"]
+    assert str(data) not in r.text and "/tmp" not in r.text
+    body["files"] = {k: v for k, v in files.items() if "link0" not in k}  # a collision mesh too
+    r = httpx.post(f"{base}/v1/robots", json=body, timeout=60)
+    assert r.status_code == 422 and str(data) not in r.text and ".staging" not in r.text, r.text

@@ -156,7 +156,13 @@ def _ruckig(q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.
     margin = 1.0 - 1e-12  # Ruckig's profiles meet the limits exactly; rounding must not cross them
     inp.max_velocity, inp.max_acceleration, inp.max_jerk = (v * margin).tolist(), (a * margin).tolist(), (j * margin).tolist()
     traj = Trajectory(n)
-    result = Ruckig(n).calculate(inp, traj)
+    try:
+        result = Ruckig(n).calculate(inp, traj)
+    except ValueError as exc:  # a result code the bindings have no name for, e.g. -101 (duration out of range)
+        raise TimingError(
+            f"Ruckig found no jerk-limited trajectory from {q0.tolist()} to {q1.tolist()} ({exc}): the limits are too small "
+            "for the distance (the duration leaves Ruckig's numerical range)"
+        ) from None
     if result not in (Result.Working, Result.Finished):
         raise TimingError(f"Ruckig found no jerk-limited trajectory from {q0.tolist()} to {q1.tolist()}: {result}")
     T = traj.duration
