@@ -188,12 +188,14 @@ class Client:
         joint_names: list[str] | None = None,
         fixed_joints: dict[str, float] | None = None,
         options: PlanOptions | dict | None = None,
+        constraints: list | None = None,
     ) -> RemotePlan:
         """Plan on the server; the result carries the server's ``id``.
 
         ``joint_names`` is the planning group (any subset of the robot's movable joints, in the
         order of ``start`` and the goal); ``fixed_joints`` holds the others; a list of PoseGoals
-        places several frames at once."""
+        places several frames at once; ``constraints`` are :class:`armopt.PoseConstraint` /
+        :class:`armopt.LinearMotion` path constraints."""
         body = {"robot": robot, "start": np.asarray(start, dtype=float).tolist(), "goal": _goal(goal), "obstacles": obstacles or []}
         if joint_names is not None:
             body["joint_names"] = list(joint_names)
@@ -201,6 +203,8 @@ class Client:
             body["fixed_joints"] = {str(k): float(v) for k, v in fixed_joints.items()}
         if options is not None:
             body["options"] = _jsonable(options)
+        if constraints:
+            body["constraints"] = [_constraint(c) for c in constraints]
         return _remote(self._request("POST", "/v1/plan", json=body))
 
     def plan_problem(self, problem: dict, robot: str, goal_kind: str = "joints", options: PlanOptions | dict | None = None) -> RemotePlan:
@@ -280,9 +284,38 @@ def _pose(goal: PoseGoal) -> dict:
         "frame": goal.frame,
         "position": np.asarray(goal.position, float).tolist(),
         "quaternion_wxyz": np.asarray(goal.quaternion_wxyz, float).tolist(),
-        "position_tolerance": goal.position_tolerance,
-        "orientation_tolerance": goal.orientation_tolerance,
+        "position_tolerance": _tolerance(goal.position_tolerance),
+        "orientation_tolerance": _tolerance(goal.orientation_tolerance),
     }
+
+
+def _tolerance(v):
+    """A scalar tolerance, or per-axis ones with inf (free) as null (JSON has no inf)."""
+    if np.ndim(v) == 0:
+        return float(v)
+    return [float(x) if math.isfinite(x) else None for x in np.asarray(v, dtype=float)]
+
+
+def _constraint(c) -> dict:
+    from armopt.constraints import LinearMotion, PoseConstraint
+
+    if isinstance(c, PoseConstraint):
+        out = {"kind": "pose", "frame": c.frame}
+        for k in ("position", "quaternion_wxyz"):
+            if getattr(c, k) is not None:
+                out[k] = np.asarray(getattr(c, k), dtype=float).tolist()
+        return {**out, "position_tolerance": _tolerance(c.position_tolerance), "orientation_tolerance": _tolerance(c.orientation_tolerance)}
+    if isinstance(c, LinearMotion):
+        return {
+            "kind": "linear",
+            "frame": c.frame,
+            "tolerance": c.tolerance,
+            "orientation_tolerance": c.orientation_tolerance,
+            "spacing": c.spacing,
+        }
+    if isinstance(c, dict):
+        return c
+    raise InvalidInputError(f"constraints must be armopt.PoseConstraint / armopt.LinearMotion (or dicts); got {type(c).__name__}")
 
 
 def _jsonable(v):

@@ -462,7 +462,11 @@ def plan(
             break
         res, status, check, traj, method = attempt(Q0, q_goal)
         for _ in range(REPAIRS):
-            if status is PlanStatus.CONSTRAINT_VIOLATED and time.perf_counter() - t_start < opts.time_limit:
+            if (
+                status is PlanStatus.CONSTRAINT_VIOLATED
+                and 2 * len(res.Q) - 1 <= tasks.MAX_WAYPOINTS
+                and time.perf_counter() - t_start < opts.time_limit
+            ):
                 res, status, check, traj, method = attempt(tasks.densify(res.Q), res.Q[-1])  # twice the waypoints
                 init_name += "+densified"
                 continue

@@ -21,6 +21,8 @@ from armopt.sco.path import PathPoseTerm
 WAYPOINT_TOLERANCE = 0.5
 #: Largest slerp angle between line waypoints [rad].
 LINE_ANGLE_STEP = 0.05
+#: Waypoints a LinearMotion (or a densified plan) may have at most [1] (the service's n_waypoints bound).
+MAX_WAYPOINTS = 256
 
 
 def goal_tolerances(goal) -> tuple[np.ndarray | float, np.ndarray | float]:
@@ -103,6 +105,11 @@ def prepare(robot, path, q_start, q_goal, goals: list, opts, checker):
     if line is None:
         return opts, None
     segs = max(opts.n_waypoints - 1, int(np.ceil(line.length / line.spacing)), int(np.ceil(line.angle / LINE_ANGLE_STEP)))
+    if segs + 1 > MAX_WAYPOINTS:
+        raise InvalidInputError(
+            f"the LinearMotion needs {segs + 1} waypoints at spacing {line.spacing} m ({line.length:.3f} m, {line.angle:.2f} rad); "
+            f"at most {MAX_WAYPOINTS}: raise its spacing"
+        )
     opts = replace(opts, n_waypoints=segs + 1)
     targets = interpolate_poses(line.T0, line.T1, np.linspace(0.0, 1.0, segs + 1))
     Q = [np.asarray(q_start, dtype=float)]

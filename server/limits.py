@@ -26,6 +26,8 @@ MAX_PATH_WAYPOINTS = 10_000
 #: ``options.n_waypoints`` of a plan [1]: one SQP iteration over 256 waypoints and the largest scene
 #: takes well under a second here, so the time limit is checked often enough to hold.
 MAX_PLAN_WAYPOINTS = 256
+#: Path constraints of one plan request [1].
+MAX_CONSTRAINTS = 16
 #: Obstacles of one request [1].
 MAX_OBSTACLES = 256
 #: Vertices of one mesh obstacle, and of all mesh obstacles of a request together [1].

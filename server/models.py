@@ -192,13 +192,75 @@ PayloadModel = model_of(armopt.Payload)
 IKOptionsModel = model_of(IKOptions)
 
 
+#: Per-axis tolerances: three numbers, ``null`` freeing an axis (JSON has no inf).
+AxisTolerances = Annotated[list[Annotated[float, Field(gt=0, le=1e3)] | None], Field(min_length=3, max_length=3)]
+_FREE = [None, None, None]
+
+
+def axis_tolerances(v):
+    """A scalar tolerance as is; per-axis ones with ``None`` (free) as inf, as the library takes them."""
+    return v if not isinstance(v, list) else tuple(math.inf if x is None else float(x) for x in v)
+
+
 class PoseModel(BaseModel):
+    """A pose goal; a tolerance is a bound on the error's norm, or per axis of the goal frame (``null`` frees one)."""
+
     model_config = _STRICT
     frame: Name | None = None
     position: Vec3
     quaternion_wxyz: Vec4 = [1.0, 0.0, 0.0, 0.0]
-    position_tolerance: Annotated[float, Field(gt=0, le=1)] = 0.005
-    orientation_tolerance: Annotated[float, Field(gt=0, le=math.pi)] = 0.05
+    position_tolerance: Annotated[float, Field(gt=0, le=1)] | AxisTolerances = 0.005
+    orientation_tolerance: Annotated[float, Field(gt=0, le=math.pi)] | AxisTolerances = 0.05
+
+    def to_goal(self) -> armopt.PoseGoal:
+        return armopt.PoseGoal(
+            self.frame,
+            self.position,
+            self.quaternion_wxyz,
+            axis_tolerances(self.position_tolerance),
+            axis_tolerances(self.orientation_tolerance),
+        )
+
+
+class PoseConstraintModel(BaseModel):
+    """``armopt.PoseConstraint``: the frame within per-axis tolerances of a target all along the motion."""
+
+    model_config = _STRICT
+    kind: typing.Literal["pose"] = "pose"
+    frame: Name | None = None
+    position: Vec3 | None = None
+    quaternion_wxyz: Vec4 | None = None
+    position_tolerance: AxisTolerances = _FREE
+    orientation_tolerance: AxisTolerances = _FREE
+
+    def to_library(self):
+        return armopt.PoseConstraint(
+            self.frame,
+            self.position,
+            self.quaternion_wxyz,
+            axis_tolerances(self.position_tolerance),
+            axis_tolerances(self.orientation_tolerance),
+        )
+
+
+class LinearMotionModel(BaseModel):
+    """``armopt.LinearMotion``: the frame on the straight line from its start pose to the goal pose."""
+
+    model_config = _STRICT
+    kind: typing.Literal["linear"]
+    frame: Name | None = None
+    tolerance: Annotated[float, Field(gt=0, le=1)] = 0.001
+    orientation_tolerance: Annotated[float, Field(gt=0, le=math.pi)] = 0.01
+    spacing: Annotated[float, Field(ge=1e-3, le=10)] = 0.01
+
+    def to_library(self):
+        return armopt.LinearMotion(self.frame, self.tolerance, self.orientation_tolerance, self.spacing)
+
+
+Constraints = Annotated[
+    list[Annotated[PoseConstraintModel | LinearMotionModel, Field(discriminator="kind")]],
+    Field(max_length=L.MAX_CONSTRAINTS, description=f"path constraints (kind 'pose' or 'linear'), at most {L.MAX_CONSTRAINTS}"),
+]
 
 
 class GoalModel(BaseModel):
@@ -299,6 +361,7 @@ class PlanRequest(BaseModel):
     goal: GoalModel
     goal_kind: typing.Literal["joints", "pose"] | None = None
     obstacles: Obstacles = []
+    constraints: Constraints = []
     options: PlanOptionsModel = Field(default_factory=PlanOptionsModel)  # type: ignore[valid-type]
 
     @model_validator(mode="after")

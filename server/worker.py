@@ -135,7 +135,7 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
         if goal_kind == "joints":
             goal = armopt.JointGoal(problem.goal_joints, req.goal.tolerance)
         else:
-            goals = [armopt.PoseGoal(p.frame, p.position, p.quaternion_wxyz, p.position_tolerance, p.orientation_tolerance) for p in poses]
+            goals = [p.to_goal() for p in poses]
             goal = goals[0] if len(goals) == 1 else goals
         options = to_dataclass(armopt.PlanOptions, req.options)
         callback = None
@@ -153,7 +153,8 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
         try:
             frac, fixed = REPLY_RESERVE
             with deadline(arrived + options.time_limit * (1.0 - frac) - fixed - time.monotonic()):
-                result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback)
+                constraints = [c.to_library() for c in req.constraints] or None
+                result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback, constraints=constraints)
         except Deadline:
             elapsed = time.perf_counter() - t_plan
             diagnostics = armopt.planner.PlanDiagnostics(times={"total": elapsed})
@@ -198,7 +199,7 @@ def _ik(spec: RobotSpec, body: dict) -> dict:
             req.q0,
             scene,
             n_solutions=req.n_solutions,
-            weights=req.weights,
+            weights=req.weights if req.weights is not None else armopt.tasks.ik_weights([t.to_goal()]),
             options=opts,
         )
         return {**res.to_dict(), "joint_names": robot.joint_names, "frame": t.frame or robot.tip_link}

@@ -514,3 +514,33 @@ def test_two_armed_group_over_http_and_registration_that_names_what_is_missing(s
     body["files"] = {k: v for k, v in files.items() if "link0" not in k}  # a collision mesh too
     r = httpx.post(f"{base}/v1/robots", json=body, timeout=60)
     assert r.status_code == 422 and str(data) not in r.text and ".staging" not in r.text, r.text
+
+
+def test_path_constraints_and_per_axis_goals_round_trip(server):
+    base, _ = server
+    iiwa = armopt.load_robot(*armopt.assets.robot_paths("iiwa14"))
+    start = np.array(iiwa.named_states["ready"], dtype=float)
+    goal = start.copy()
+    goal[[0, 6]] += [0.6, 1.5]
+    T0 = iiwa.fk(start)
+    level = armopt.PoseConstraint(quaternion_wxyz=armopt.matrix_to_pose(T0)[1], orientation_tolerance=(0.3, 0.3, np.inf))
+    with Client(base) as client:
+        free = client.plan("iiwa14", start, armopt.JointGoal(goal))
+        res = client.plan("iiwa14", start, armopt.JointGoal(goal), constraints=[level])
+        assert free.success and res.success, res.message
+        t = np.linspace(0, res.trajectory.duration, 2000)
+        er = armopt.ik.pose_errors(iiwa.fk(res.trajectory.sample(t)[0]), T0)[1]
+        assert np.abs(er[:, :2]).max() <= 0.3
+        tight = armopt.PoseConstraint(quaternion_wxyz=(0.0, 1.0, 0.0, 0.0), orientation_tolerance=(0.01, 0.01, np.inf))
+        bad = client.plan("iiwa14", start, armopt.JointGoal(goal), constraints=[tight])
+        assert bad.status is armopt.PlanStatus.CONSTRAINT_VIOLATED and "start violates" in bad.message
+        T_goal = iiwa.fk(goal)
+        pos, quat = armopt.matrix_to_pose(T_goal)
+        partial = client.plan("iiwa14", start, armopt.PoseGoal(None, pos, quat, (0.003, 0.003, 0.003), (0.02, 0.02, np.inf)))
+        assert partial.success, partial.message
+        ep, er = armopt.ik.pose_errors(iiwa.fk(partial.waypoints[-1]), T_goal)
+        assert np.all(np.abs(ep) <= 0.003) and np.all(np.abs(er[:2]) <= 0.02)
+        with pytest.raises(BadRequestError, match="kind"):
+            client.plan("iiwa14", start, armopt.JointGoal(goal), constraints=[{"kind": "circle"}])
+        with pytest.raises(BadRequestError, match="needs a quaternion_wxyz"):
+            client.plan("iiwa14", start, armopt.JointGoal(goal), constraints=[{"kind": "pose", "orientation_tolerance": [0.1, 0.1, None]}])
