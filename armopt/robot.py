@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import io
 import logging
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +13,8 @@ import pinocchio as pin
 import yourdfpy
 
 from armopt._validate import as_float_array, as_positive_vector
-from armopt.collision.geometry import ConvexGeometry, MeshResolver, load_mesh, primitive_points
+from armopt.collision.geometry import MeshResolver
+from armopt.collision.robot_geometry import LinkCollision, LinkGeometry, collision_bodies, robot_link_geometry
 from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
 from armopt.kinematics import KinematicChain
 
@@ -28,16 +29,6 @@ DEFAULT_VELOCITY_LIMIT = 1.0  # [rad/s] or [m/s]
 CONTINUOUS_RANGE = 2 * np.pi  # [rad], the joint spans [-2π, 2π]
 
 _MOVABLE = ("revolute", "continuous", "prismatic")
-
-
-@dataclass(frozen=True)
-class LinkCollision:
-    """A link's collision body: its convex hull in the link frame and where the link is attached."""
-
-    link: str
-    geometry: ConvexGeometry
-    frame_id: int  # pinocchio frame of the link in the reduced model
-    joint: int  # index of the group joint the link moves with (-1: fixed to the world)
 
 
 class Robot:
@@ -55,7 +46,9 @@ class Robot:
         base_link, tip_link: ends of the planning chain; ``tip_link`` is the default frame.
         named_states: the SRDF's ``group_state`` entries that cover the group, name → joint vector.
         disabled_collision_pairs: link pairs never checked (SRDF ``disable_collisions``), as sorted tuples.
-        collision_links: each link with collision geometry, as a :class:`LinkCollision`.
+        collision_links: the convex collision bodies, one :class:`LinkCollision` per piece of every
+            link with collision geometry (built on first use, from the disk cache when it has them).
+        link_geometry: each such link's pieces, excess and exact mesh (:class:`LinkGeometry`).
     """
 
     def __init__(
@@ -164,7 +157,6 @@ class Robot:
         self.disabled_collision_pairs: set[tuple[str, str]] = set()
         if srdf_xml is not None:
             self._read_srdf(srdf_xml)
-        self.collision_links = self._load_collision_links()
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -243,28 +235,15 @@ class Robot:
                     raise RobotModelError(f"SRDF group_state {el.get('name')!r} has a non-numeric value") from exc
                 self.named_states[el.get("name")] = q
 
-    def _load_collision_links(self) -> list[LinkCollision]:
-        out = []
-        for link in self._urdf.links:
-            pts = []
-            for col in link.collisions:
-                local = _geometry_points(col.geometry, self.mesh_resolver, link.name)
-                if local is None:
-                    continue
-                T = col.origin if col.origin is not None else np.eye(4)
-                pts.append(local @ T[:3, :3].T + T[:3, 3])
-            if not pts:
-                continue
-            fid = self._frame_ids[link.name]
-            out.append(
-                LinkCollision(
-                    link=link.name,
-                    geometry=ConvexGeometry.from_points(np.vstack(pts)),
-                    frame_id=fid,
-                    joint=int(self.chain.frame_joint[fid]),
-                )
-            )
-        return out
+    @functools.cached_property
+    def link_geometry(self) -> list[LinkGeometry]:
+        """Each link's processed collision geometry (armopt.collision.robot_geometry), built on first use."""
+        return robot_link_geometry(self)
+
+    @functools.cached_property
+    def collision_links(self) -> list[LinkCollision]:
+        """The convex collision bodies: every piece of every link with collision geometry."""
+        return collision_bodies(self, self.link_geometry)
 
     # ------------------------------------------------------------------ limits and checks
     @property
@@ -380,19 +359,3 @@ def _default_tip(links: list[str], parent_joint: dict) -> str:
 
     best = max(range(len(links)), key=lambda i: (*depth(links[i]), i))
     return links[best]
-
-
-def _geometry_points(geometry, resolver: MeshResolver, link: str) -> np.ndarray | None:
-    if geometry.box is not None:
-        return primitive_points("box", size=geometry.box.size)
-    if geometry.cylinder is not None:
-        return primitive_points("cylinder", radius=geometry.cylinder.radius, length=geometry.cylinder.length)
-    if geometry.sphere is not None:
-        return primitive_points("sphere", radius=geometry.sphere.radius)
-    if geometry.mesh is not None:
-        path = resolver.resolve(geometry.mesh.filename)
-        mesh = load_mesh(path)
-        scale = geometry.mesh.scale if geometry.mesh.scale is not None else 1.0
-        return np.asarray(mesh.convex_hull.vertices) * np.asarray(scale, dtype=float)
-    logger.warning("link %s has a collision element with no geometry armopt reads; ignored", link)
-    return None

@@ -15,6 +15,13 @@ Three levels, each batched over a whole trajectory:
 :meth:`CollisionChecker.check_path` is the independent, exact continuous check: conservative
 advancement along each joint-space segment, with a bound on how far any point of a link can move
 per unit of joint motion, so no collision between waypoints can be missed (up to ``tolerance``).
+
+A link is one or more convex *bodies* (pieces of it, :mod:`armopt.collision.robot_geometry`), each
+with its link's frame and joint; pieces of one link are never checked against each other, and contacts
+name the link. The pieces contain the link's mesh, so they never miss a contact; where they find one,
+the yes/no verdicts (:meth:`CollisionChecker.in_collision`, :meth:`CollisionChecker.check_path`,
+:meth:`CollisionChecker.check_trajectory`) ask the exact geometry (triangle meshes as coal BVH models)
+before calling it a collision.
 """
 
 from __future__ import annotations
@@ -49,7 +56,7 @@ class Contacts:
 
     Attributes:
         waypoint: (m,) index of the configuration.
-        link: (m,) index into ``checker.link_names``.
+        link: (m,) index into ``checker.link_names`` (one entry per convex body: a link's pieces share its name).
         other: (m,) index into ``checker.obstacle_names``, or into ``link_names`` where ``other_is_link``.
         other_is_link: (m,) True for self-collision pairs.
         distance: (m,) signed distance [m], negative in penetration.
@@ -202,6 +209,7 @@ class CollisionChecker:
         self._res = coal.DistanceResult()
         self._identity = coal.Transform3s()
         self._self_fn = [coal.ComputeDistance(self._link_shapes[a], self._link_shapes[b]) for a, b in self._self_pairs.tolist()]
+        self._self_index = {(a, b): k for k, (a, b) in enumerate(self._self_pairs.tolist())}
         self._scene_version = -1
         self._sync_scene()
 
@@ -301,6 +309,12 @@ class CollisionChecker:
         res.clear()  # coal keeps the smaller of the stored and the new distance otherwise
         d = coal.distance(shape1, tf1, shape2, tf2, self._req, res)
         return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
+
+    def _self_fn_for(self, a: int, b: int):
+        k = self._self_index.get((a, b))
+        if k is not None:
+            return self._self_fn[k]
+        return coal.ComputeDistance(self._link_shapes[a], self._link_shapes[b])
 
     def _call(self, fn, tf1, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         res = self._res
@@ -424,10 +438,59 @@ class CollisionChecker:
         return float(best)
 
     def in_collision(self, q: object) -> bool:
-        """True if any checked pair touches or penetrates at ``q``."""
+        """True if any checked pair touches or penetrates at ``q``: a contact of the convex pieces
+        confirmed on the exact geometry (:meth:`exact_clearance`)."""
         Q = self._configs(q, single=True)
-        contacts = self._discrete(self.robot.link_poses(Q), 0.0)[0]
-        return bool(np.any(contacts.distance <= 0.0))
+        T = self.robot.link_poses(Q)
+        contacts = self._discrete(T, 0.0)[0]
+        seen = set()
+        for l, o, s, d in zip(contacts.link.tolist(), contacts.other.tolist(), contacts.other_is_link.tolist(), contacts.distance):
+            key = (self.link_names[l], self.link_names[o] if s else o, s)
+            if d > 0.0 or key in seen:
+                continue
+            seen.add(key)
+            if self._exact(T[0], l, o, s, 0.0) <= 0.0:
+                return True
+        return False
+
+    def exact_clearance(self, q: object, link: str, other: str, margin: float = 0.0) -> float:
+        """Clearance [m] between ``link`` and ``other`` (an obstacle, or a link) on the exact
+        geometry at ``q``: 0.0 when they are closer than ``margin`` [m] (surfaces within the margin,
+        or one wholly inside the other), else their exact surface distance (> margin)."""
+        Q = self._configs(q, single=True)
+        T = self.robot.link_poses(Q)[0]
+        try:
+            l = self.link_names.index(link)
+        except ValueError:
+            raise InvalidInputError(f"no collision link {link!r}; the links are {sorted(set(self.link_names))}") from None
+        names = self.obstacle_names
+        if other in names:
+            return self._exact(T, l, names.index(other), False, margin)
+        if other in self.link_names:
+            return self._exact(T, l, self.link_names.index(other), True, margin)
+        raise InvalidInputError(f"{other!r} is neither an obstacle ({names}) nor a collision link")
+
+    def _exact(self, T: np.ndarray, l: int, o: int, other_is_link: bool, margin: float) -> float:
+        """Exact clearance (see :meth:`exact_clearance`) of body l's link and obstacle o, or body o's
+        link, with link poses T (L, 4, 4). A body without exact geometry answers with its piece."""
+        ex = self._body_exact[l]
+        ex_o = self._body_exact[o] if other_is_link else None
+        if ex is None or (other_is_link and ex_o is None):
+            if other_is_link:
+                return self._call(self._self_fn_for(l, o), _tf(T[l]), _tf(T[o]))[0]
+            return self._call(self._ob_fn[l][o], _tf(T[l]), self._ob_tf[o])[0]
+        if other_is_link:
+            others = [(shape, T[o] @ T_le) for shape, T_le in ex_o.shapes()]
+            if ex.contains_point(_inv_apply(T[l], _apply(T[o], ex_o.reference_point()))) or ex_o.contains_point(
+                _inv_apply(T[o], _apply(T[l], ex.reference_point()))
+            ):
+                return 0.0
+        else:
+            ob = self._obstacles[o]
+            others = [(self._ob_shapes[o], ob.T_world_obstacle)]
+            if ex.contains_point(_inv_apply(T[l], _reference_point(ob))):
+                return 0.0
+        return exact_clearance(ex.shapes(), T[l], others, margin)
 
     def trajectory_distances(
         self, Q: object, max_distance: float | None = None, *, swept: bool = True, substeps: int = 1
@@ -536,6 +599,7 @@ class CollisionChecker:
                 tfa = coal.Transform3s(T[a, i, :3, :3], T[a, i, :3, 3])
                 tfb = coal.Transform3s(T[a, j, :3, :3], T[a, j, :3, 3])
                 d_self[a, p] = self._call(self._self_fn[p], tfa, tfb)[0]
+            self._confirm(T, d_obs, d_self, tol)
             link_clear = d_obs.min(axis=2) if O else np.full((len(idx), self._L), np.inf)
             clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
             if clear.size:
@@ -571,6 +635,24 @@ class CollisionChecker:
                 return PathCheck(True, min_distance=min_seen, iterations=it)
         s = int(np.flatnonzero(active)[0])
         return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
+
+    def _confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
+        """Where a piece is within ``tol`` of an obstacle or another link, replace its clearance by
+        the exact one of its link (in place): the pieces contain the mesh, so a mesh point in a piece
+        is at least the link's exact clearance away, and the motion bounds of the piece still hold."""
+        memo: dict[tuple, float] = {}
+        names = self.link_names
+        for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= tol))):
+            key = (a, names[l], o, False)
+            if key not in memo:
+                memo[key] = self._exact(T[a], l, o, False, tol)
+            d_obs[a, l, o] = max(d_obs[a, l, o], memo[key]) if memo[key] > tol else min(d_obs[a, l, o], memo[key])
+        for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= tol))):
+            i, j = self._self_pairs[p].tolist()
+            key = (a, *sorted((names[i], names[j])), True)
+            if key not in memo:
+                memo[key] = self._exact(T[a], i, j, True, tol)
+            d_self[a, p] = max(d_self[a, p], memo[key]) if memo[key] > tol else min(d_self[a, p], memo[key])
 
     def _probe(self, Q: np.ndarray, joint_speed: np.ndarray):
         """Link poses T (A, L, 4, 4), sphere lower bounds of the obstacle (A, L, O) and self-pair
@@ -628,6 +710,47 @@ class CollisionChecker:
         if arr.ndim != 2 or len(arr) < 1:
             raise InvalidInputError(f"Q must be a trajectory of shape (T, {self.robot.n}); got shape {arr.shape}")
         return arr
+
+
+def _tf(T: np.ndarray) -> coal.Transform3s:
+    return coal.Transform3s(T[:3, :3], T[:3, 3])
+
+
+def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """p (in the frame) in the world, with T = T_world_frame."""
+    return T[:3, :3] @ p + T[:3, 3]
+
+
+def _inv_apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """p (world) in the frame T_world_frame."""
+    return T[:3, :3].T @ (p - T[:3, 3])
+
+
+def _reference_point(ob: Obstacle) -> np.ndarray:
+    """A point of the obstacle (world frame) [m]: its centre, or a mesh obstacle's first vertex."""
+    T = ob.T_world_obstacle
+    if ob.shape is Shape.MESH:
+        return T[:3, :3] @ ob.vertices[0] + T[:3, 3]
+    return T[:3, 3].copy()
+
+
+def exact_clearance(shapes_a: list, T_world_a: np.ndarray, others: list, margin: float) -> float:
+    """Clearance [m] between two sets of coal shapes: 0.0 if any pair is closer than ``margin``
+    (coal's boolean collide with a security margin, exact for BVH models), else the smallest surface
+    distance (coal's distance, exact for separated shapes). ``shapes_a``: (shape, T_a_shape) pairs
+    placed by ``T_world_a``; ``others``: (shape, T_world_shape) pairs."""
+    req = coal.CollisionRequest()
+    req.security_margin = float(margin)
+    dreq = coal.DistanceRequest()
+    best = float("inf")
+    for shape, T_ls in shapes_a:
+        tf_a = _tf(T_world_a @ T_ls)
+        for other, T_o in others:
+            tf_o = _tf(T_o)
+            if coal.collide(shape, tf_a, other, tf_o, req, coal.CollisionResult()):
+                return 0.0
+            best = min(best, coal.distance(shape, tf_a, other, tf_o, dreq, coal.DistanceResult()))
+    return max(best, float(np.nextafter(margin, np.inf)))
 
 
 _ONE_TRIANGLE = coal.StdVec_Triangle()
@@ -691,6 +814,7 @@ def _compute_robot_static(robot: Robot, self_collision: bool) -> dict:
     links = robot.collision_links
     chain = robot.chain
     d: dict = {"link_names": [c.link for c in links], "_L": len(links)}
+    d["_body_exact"] = [getattr(c, "exact", None) for c in links]
     d["_link_shapes"] = [c.geometry.coal_convex() for c in links]
     d["_link_vertices"] = [c.geometry.vertices for c in links]
     d["_link_margin"] = np.array([c.geometry.reduced_margin for c in links])
@@ -761,8 +885,8 @@ def _self_collision_pairs(robot: Robot, d: dict) -> tuple[np.ndarray, np.ndarray
     pairs, levers = [], []
     for a in range(d["_L"]):
         for b in range(a + 1, d["_L"]):
-            if tuple(sorted((names[a], names[b]))) in disabled:
-                continue
+            if names[a] == names[b] or tuple(sorted((names[a], names[b]))) in disabled:
+                continue  # pieces of one link, or a pair the SRDF disables
             ja, jb = joint[a], joint[b]
             anc_a = chain.ancestors[ja] if ja >= 0 else np.zeros(chain.n, bool)
             anc_b = chain.ancestors[jb] if jb >= 0 else np.zeros(chain.n, bool)
