@@ -4,7 +4,7 @@ The public API is what this module exports; see ``__all__``.
 """
 
 from armopt import ik, sco, timing  # noqa: E402  (subpackages)
-from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
+from armopt.collision import CollisionChecker, Contacts, LinkGeometry, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.errors import (
     ArmoptError,
     InvalidInputError,
@@ -39,6 +39,7 @@ __all__ = [
     "IKResult",
     "IKStatus",
     "InvalidInputError",
+    "LinkGeometry",
     "Obstacle",
     "PathCheck",
     "Problem",

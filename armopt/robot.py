@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import io
 import logging
 import xml.etree.ElementTree as ET
@@ -14,7 +13,7 @@ import yourdfpy
 
 from armopt._validate import as_float_array, as_positive_vector
 from armopt.collision.geometry import MeshResolver
-from armopt.collision.robot_geometry import LinkCollision, LinkGeometry, collision_bodies, robot_link_geometry
+from armopt.collision.robot_geometry import collision_bodies, robot_link_geometry
 from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
 from armopt.kinematics import KinematicChain
 
@@ -47,7 +46,7 @@ class Robot:
         named_states: the SRDF's ``group_state`` entries that cover the group, name → joint vector.
         disabled_collision_pairs: link pairs never checked (SRDF ``disable_collisions``), as sorted tuples.
         collision_links: the convex collision bodies, one :class:`LinkCollision` per piece of every
-            link with collision geometry (built on first use, from the disk cache when it has them).
+            link with collision geometry (read from the disk cache once built).
         link_geometry: each such link's pieces, excess and exact mesh (:class:`LinkGeometry`).
     """
 
@@ -157,6 +156,8 @@ class Robot:
         self.disabled_collision_pairs: set[tuple[str, str]] = set()
         if srdf_xml is not None:
             self._read_srdf(srdf_xml)
+        self.link_geometry = robot_link_geometry(self)  # from the disk cache once built (armopt.collision.robot_geometry)
+        self.collision_links = collision_bodies(self, self.link_geometry)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -234,16 +235,6 @@ class Robot:
                 except (TypeError, ValueError) as exc:
                     raise RobotModelError(f"SRDF group_state {el.get('name')!r} has a non-numeric value") from exc
                 self.named_states[el.get("name")] = q
-
-    @functools.cached_property
-    def link_geometry(self) -> list[LinkGeometry]:
-        """Each link's processed collision geometry (armopt.collision.robot_geometry), built on first use."""
-        return robot_link_geometry(self)
-
-    @functools.cached_property
-    def collision_links(self) -> list[LinkCollision]:
-        """The convex collision bodies: every piece of every link with collision geometry."""
-        return collision_bodies(self, self.link_geometry)
 
     # ------------------------------------------------------------------ limits and checks
     @property

@@ -44,11 +44,13 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 #: A link keeps one convex hull when the hull is within this distance of its mesh [m]; farther,
-#: it is decomposed. At 10 mm the Panda keeps a single hull on every link but ``panda_link6`` (18 mm)
-#: and the UR5's arm links and gripper are decomposed; measured on the dev problems
-#: (``benchmarks/geometry.py``): 0 false collision verdicts on panda/ur5 dev, Panda dev plan time
-#: within the 10 % budget.
-DECOMPOSE_EXCESS = 0.015  # [m]
+#: it is decomposed. Measured on the dev problems (panda/ur5/fetch ``*_dev``, ``benchmarks/geometry.py``):
+#: at 20 mm the UR5's upper arm and forearm (37, 38 mm) are decomposed, which leaves 2 of its 140
+#: dev starts/goals with a piece contact (≤ 0.5 mm, forearm–wrist_2; the exact meshes clear them),
+#: and the Panda keeps one hull per link. At 15 mm ``panda_link6`` (18.5 mm) is decomposed too,
+#: and the optimizer then needs a median 62 QPs instead of 18 on ``table_under_pick`` (+33 % plan
+#: time over the Panda dev set, against a budget of 10 %).
+DECOMPOSE_EXCESS = 0.020  # [m]
 #: CoACD parameters (DESIGN.md quirks: its defaults took 149 s on a 43 k-face mesh). CoACD's
 #: concavity threshold is relative to the mesh's bounding-box diagonal; it is set per mesh to
 #: ``DECOMPOSE_EXCESS`` / diagonal, clipped to [``COACD_THRESHOLD_MIN``, ``COACD_PARAMS["threshold"]``].
