@@ -90,7 +90,7 @@ def test_geometry_cache_hit_does_not_decompose_again_and_follows_the_mesh_conten
     before = dict(rg.stats)
     first = armopt.Robot.from_urdf(urdf).link_geometry[0]
     assert rg.stats["decompositions"] == before["decompositions"] + 1
-    assert len(list(cache.rglob("*.npz"))) == 1
+    assert len(list(cache.rglob("*.bin"))) == 1
     second = armopt.Robot.from_urdf(urdf).link_geometry[0]
     assert rg.stats["decompositions"] == before["decompositions"] + 1  # read from disk
     assert rg.stats["links_cached"] == before["links_cached"] + 1
@@ -113,7 +113,7 @@ def test_geometry_cache_hit_does_not_decompose_again_and_follows_the_mesh_conten
 def test_an_unreadable_cache_file_is_rebuilt(tmp_path, cache):
     urdf = write_u_robot(tmp_path / "u")
     assert armopt.Robot.from_urdf(urdf).link_geometry
-    (path,) = cache.rglob("*.npz")
+    (path,) = cache.rglob("*.bin")
     path.write_bytes(b"not a zip file")
     n = rg.stats["decompositions"]
     g = armopt.Robot.from_urdf(urdf).link_geometry[0]

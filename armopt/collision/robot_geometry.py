@@ -22,6 +22,7 @@ meshes as coal BVH models, primitives as coal primitives) for the yes/no verdict
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import tempfile
@@ -71,7 +72,7 @@ _SUBDIVIDE_FRACTION = 0.05
 #: one piece counts as inside (or on) another, i.e. not on the boundary of the union.
 _EXCESS_SAMPLES = 4000
 _INSIDE_TOL = 5e-4  # [m]
-_CACHE_VERSION = "geometry-v2"
+_CACHE_VERSION = "geometry-v3"
 
 
 def cache_dir() -> Path:
@@ -197,7 +198,7 @@ class LinkGeometry:
         hull_excess: the same for the single convex hull of the link [m].
         decomposed: True when the link has more than its hull.
         exact: the exact geometry.
-        build_time: seconds spent building it (0 when read from the cache) [s].
+        build_time: seconds it took to build (also when read from the cache) [s].
     """
 
     link: str
@@ -385,7 +386,7 @@ def build_link_geometry(robot: Robot, link) -> LinkGeometry | None:
     if not elements:
         return None
     key = _link_key(elements)
-    path = cache_dir() / _CACHE_VERSION / f"{key}.npz"
+    path = cache_dir() / _CACHE_VERSION / f"{key}.bin"
     cached = _read_cache(path, link.name)
     if cached is not None:
         stats["links_cached"] += 1
@@ -431,59 +432,95 @@ def build_link_geometry(robot: Robot, link) -> LinkGeometry | None:
 
 
 def _write_cache(path: Path, g: LinkGeometry) -> None:
+    """One file per link, a dozen arrays whatever its number of pieces (each array costs a zip member
+    read at load): the pieces' vertices, faces and reduced hulls concatenated, with their counts."""
+    pieces = g.pieces
     arrays = {
-        "meta": np.array([g.excess, g.hull_excess, len(g.pieces)]),
+        "meta": np.array([g.excess, g.hull_excess, len(pieces), g.build_time]),
         "mesh_vertices": g.exact.mesh_vertices,
         "mesh_faces": g.exact.mesh_faces,
-        "prim_kind": np.array([["box", "cylinder", "sphere"].index(k) for k, _, _ in g.exact.primitives], dtype=np.int64),
+        "prim_kind": np.array([_PRIMITIVES.index(k) for k, _, _ in g.exact.primitives], dtype=np.int64),
         "prim_params": np.array([p for _, p, _ in g.exact.primitives]).reshape(-1, 3),
         "prim_T": np.array([T for _, _, T in g.exact.primitives]).reshape(-1, 4, 4),
+        "counts": np.array([[len(p.vertices), len(p.faces), len(p.reduced_vertices)] for p in pieces], dtype=np.int64),
+        "vertices": np.vstack([p.vertices for p in pieces]),
+        "faces": np.vstack([p.faces for p in pieces]),
+        "reduced": np.vstack([p.reduced_vertices for p in pieces]),
+        "spheres": np.array([[*p.center, p.radius, p.reduced_margin] for p in pieces]),
+        "sphere_centers": np.array([p.sphere_centers for p in pieces]),
+        "sphere_radii": np.array([p.sphere_radii for p in pieces]),
     }
-    for i, p in enumerate(g.pieces):
-        arrays[f"p{i}_vertices"] = p.vertices
-        arrays[f"p{i}_faces"] = p.faces
-        arrays[f"p{i}_reduced_vertices"] = p.reduced_vertices
-        arrays[f"p{i}_center"] = np.array([*p.center, p.radius, p.reduced_margin])
-        arrays[f"p{i}_sphere_centers"] = p.sphere_centers
-        arrays[f"p{i}_sphere_radii"] = p.sphere_radii
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+            f.write(_pack(arrays))
         os.replace(tmp, path)  # atomic: another process reads the old file or the whole new one
     except OSError as exc:
         logger.warning("cannot write the geometry cache %s (%s); the link will be rebuilt next time", path, exc)
 
 
+_PRIMITIVES = ("box", "cylinder", "sphere")
+_MAGIC = b"ARMOPTG1"
+
+
+def _pack(arrays: dict[str, np.ndarray]) -> bytes:
+    """Arrays as one blob: a magic, a JSON header (name, dtype, shape, offset) and the raw data. Read
+    back with one file read and zero-copy views (``np.load`` of an ``.npz`` spends ~1 ms per array in
+    zipfile; this is safe to read from a shared directory, unlike a pickle)."""
+    header, chunks, offset = [], [], 0
+    for name, a in arrays.items():
+        a = np.ascontiguousarray(a)
+        header.append([name, a.dtype.str, list(a.shape), offset])
+        chunks.append(a.tobytes())
+        offset += a.nbytes
+    head = json.dumps(header).encode()
+    return _MAGIC + len(head).to_bytes(8, "little") + head + b"".join(chunks)
+
+
+def _unpack(blob: bytes) -> dict[str, np.ndarray]:
+    if blob[:8] != _MAGIC:
+        raise ValueError("not an armopt geometry cache file")
+    n = int.from_bytes(blob[8:16], "little")
+    base = 16 + n
+    out = {}
+    for name, dtype, shape, offset in json.loads(blob[16:base]):
+        dt = np.dtype(dtype)
+        count = int(np.prod(shape))
+        out[name] = np.frombuffer(blob, dtype=dt, count=count, offset=base + offset).reshape(shape)
+    return out
+
+
 def _read_cache(path: Path, link: str) -> LinkGeometry | None:
     try:
-        with np.load(path) as z:
-            excess_, hull_excess, n = z["meta"]
-            pieces = []
-            for i in range(int(n)):
-                c = z[f"p{i}_center"]
-                pieces.append(
-                    ConvexGeometry(
-                        z[f"p{i}_vertices"],
-                        z[f"p{i}_faces"],
-                        z[f"p{i}_reduced_vertices"],
-                        float(c[4]),
-                        c[:3].copy(),
-                        float(c[3]),
-                        z[f"p{i}_sphere_centers"],
-                        z[f"p{i}_sphere_radii"],
-                    )
+        data = _unpack(path.read_bytes())
+        excess_, hull_excess, n, build_time = data["meta"]
+        counts = data["counts"]
+        ends = np.cumsum(counts, axis=0)
+        pieces = []
+        for i in range(int(n)):
+            (v0, f0, r0), (v1, f1, r1) = (ends[i] - counts[i]), ends[i]
+            c = data["spheres"][i]
+            pieces.append(
+                ConvexGeometry(
+                    data["vertices"][v0:v1],
+                    data["faces"][f0:f1],
+                    data["reduced"][r0:r1],
+                    float(c[4]),
+                    c[:3].copy(),
+                    float(c[3]),
+                    data["sphere_centers"][i],
+                    data["sphere_radii"][i],
                 )
-            kinds = ["box", "cylinder", "sphere"]
-            prims = [(kinds[int(k)], p, T) for k, p, T in zip(z["prim_kind"], z["prim_params"], z["prim_T"])]
-            exact = ExactGeometry(z["mesh_vertices"], z["mesh_faces"], prims)
+            )
+        prims = [(_PRIMITIVES[int(k)], p, T) for k, p, T in zip(data["prim_kind"], data["prim_params"], data["prim_T"])]
+        exact = ExactGeometry(data["mesh_vertices"], data["mesh_faces"], prims)
     except FileNotFoundError:
         return None
     except Exception as exc:  # a truncated or foreign file: rebuild it
         logger.warning("ignoring unreadable geometry cache %s: %s", path, exc)
         return None
-    return LinkGeometry(link, pieces, float(excess_), float(hull_excess), len(pieces) > 1, exact)
+    return LinkGeometry(link, pieces, float(excess_), float(hull_excess), len(pieces) > 1, exact, float(build_time))
 
 
 def robot_link_geometry(robot: Robot) -> list[LinkGeometry]:
