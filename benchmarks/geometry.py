@@ -158,9 +158,10 @@ def load_times(specs: dict, cold: bool) -> None:
             cache = tmp if cold else str(rg.cache_dir())
             first, what = _load_seconds(spec, cache)
             cached = float(np.median([_load_seconds(spec, cache)[0] for _ in range(3)]))
-        label = f"cold {first:6.2f} s" if cold else "cold      -  "
-        print(f"   {name:7} {label}  cached {cached:5.3f} s  ({what} cold)")
         robot = load(spec, "armopt")
+        built = sum(g.build_time for g in robot.link_geometry)
+        label = f"cold {first:6.2f} s" if cold else f"built in {built:6.1f} s (when cached)"
+        print(f"   {name:7} {label}  cached {cached:5.3f} s  ({what})")
         for g in robot.link_geometry:
             if g.hull_excess > rg.DECOMPOSE_EXCESS:
                 print(
