@@ -21,7 +21,9 @@ def _demo(args: argparse.Namespace) -> int:
     checker = CollisionChecker(robot, scene)
     print(f"robot   {robot.name}: {robot.n} joints {robot.joint_names}")
     print(f"scene   {args.scene}: {len(scene)} obstacles {scene.names}")
-    print(f"bodies  {len(checker.link_names)} links, {len(checker.self_pairs)} self-collision pairs")
+    print(
+        f"bodies  {len(set(checker.link_names))} links in {len(checker.link_names)} convex pieces, {len(checker.self_pairs)} self-collision pairs"
+    )
     for label, q in (("start", problem.start), ("goal", problem.goal_joints)):
         print(f"{label:7} min distance {checker.min_distance(q) * 1000:7.1f} mm, in collision: {checker.in_collision(q)}")
     line = np.linspace(problem.start, problem.goal_joints, args.waypoints)
