@@ -61,20 +61,20 @@ def robots() -> dict[str, dict]:
     out = {}
     for name, urdf in (("panda", "panda"), ("ur5", "ur5"), ("fetch", "fetch"), ("baxter", "baxter")):
         d = BENCH / "robots" / f"{name}_mbm"
-        out[name] = {"urdf": d / f"{urdf}.urdf", "srdf": d / f"{urdf}.srdf", "package_dirs": [d]}
+        out[name] = {"urdf_path": d / f"{urdf}.urdf", "srdf": d / f"{urdf}.srdf", "package_dirs": [d]}
     share = _erd_share()
     if share is not None:
         r = share / "example-robot-data" / "robots"
         out["pr2"] = {
-            "urdf": r / "pr2_description/urdf/pr2.urdf",
+            "urdf_path": r / "pr2_description/urdf/pr2.urdf",
             "srdf": r / "pr2_description/srdf/pr2.srdf",
             "package_dirs": [share],
             "base_link": "torso_lift_link",
             "tip_link": "r_wrist_roll_link",
         }
-        out["tiago"] = {"urdf": r / "tiago_description/robots/tiago.urdf", "package_dirs": [share]}
+        out["tiago"] = {"urdf_path": r / "tiago_description/robots/tiago.urdf", "package_dirs": [share]}
         out["talos"] = {
-            "urdf": r / "talos_data/robots/talos_reduced.urdf",
+            "urdf_path": r / "talos_data/robots/talos_reduced.urdf",
             "srdf": r / "talos_data/srdf/talos.srdf",
             "package_dirs": [share],
         }
@@ -113,7 +113,7 @@ def verdicts(specs: dict) -> None:
                             path_bad += not checker.check_path(np.vstack([q, q])).collision_free
                 row[mode] = bad
             row["path"] = path_bad
-        except armopt.ArmoptError as exc:
+        except Exception as exc:  # noqa: BLE001  (a robot armopt cannot load yet is reported, not fatal)
             print(f"   {name + '_dev':12} skipped: {type(exc).__name__}: {str(exc)[:110]}")
             continue
         n = 2 * len(files)
@@ -154,11 +154,15 @@ def _load_seconds(spec: dict, cache: str) -> tuple[float, str]:
 def load_times(specs: dict, cold: bool) -> None:
     print(f"3. Load time (Robot.from_urdf in a new process) and the links whose hull exceeds {1e3 * rg.DECOMPOSE_EXCESS:.0f} mm")
     for name, spec in specs.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            cache = tmp if cold else str(rg.cache_dir())
-            first, what = _load_seconds(spec, cache)
-            cached = float(np.median([_load_seconds(spec, cache)[0] for _ in range(3)]))
-        robot = load(spec, "armopt")
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                cache = tmp if cold else str(rg.cache_dir())
+                first, what = _load_seconds(spec, cache)
+                cached = float(np.median([_load_seconds(spec, cache)[0] for _ in range(3)]))
+            robot = load(spec, "armopt")
+        except Exception as exc:  # noqa: BLE001  (as above)
+            print(f"   {name:7} skipped: {type(exc).__name__}: {str(exc).strip().splitlines()[-1][:110]}")
+            continue
         built = sum(g.build_time for g in robot.link_geometry)
         label = f"cold {first:6.2f} s" if cold else f"built in {built:6.1f} s (when cached)"
         print(f"   {name:7} {label}  cached {cached:5.3f} s  ({what})")

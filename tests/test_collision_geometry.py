@@ -186,6 +186,9 @@ def test_pieces_never_miss_a_mesh_collision(ur5):
     scene = armopt.Scene()
     box = scene.add_box("box", [0.3, 0.3, 0.3], position=[0.4, 0.0, 0.3])
     checker = armopt.CollisionChecker(ur5, scene)
+    assert len(checker.link_names) > len(set(checker.link_names))  # some links are several pieces
+    assert all(a != b for a, b in checker.self_pairs)  # never a link's pieces against each other
+    assert not {tuple(sorted(p)) for p in checker.self_pairs} & ur5.disabled_collision_pairs  # SRDF pairs by link name
     pairs = sorted(set(checker.self_pairs) | {(a, b) for b, a in checker.self_pairs})
     pairs = sorted({tuple(sorted(p)) for p in pairs})
     names = checker.link_names
