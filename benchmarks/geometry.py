@@ -124,18 +124,26 @@ def named_poses(specs: dict) -> None:
     if "pr2" not in specs:
         print("2. PR2 / Tiago: example-robot-data not installed (pip install example-robot-data)")
         return
-    print("2. Known poses (empty scene): contacts found [pairs] and the verdict")
+    print("2. Known poses (empty scene): link pairs in contact with one hull per link, and which of them")
+    print("   the exact meshes confirm (Tiago ships no SRDF, so pairs MoveIt would disable are checked too)")
     for name, pose in (("pr2", "tuck_right_arm"), ("tiago", None)):
-        line = []
-        for mode in ("hull", "armopt"):
-            robot = load(specs[name], mode)
-            q = robot.named_states[pose] if pose else np.clip(np.zeros(robot.n), robot.lower, robot.upper)
-            checker = armopt.CollisionChecker(robot, armopt.Scene())
-            c = checker.distances(q, 0.0)
-            pairs = {tuple(sorted((checker.link_names[a], checker.link_names[b]))) for a, b in zip(c.link, c.other)}
-            worst = f", deepest {1e3 * c.distance.min():.0f} mm" if len(c) else ""
-            line.append(f"{mode}: {len(pairs)} pairs{worst}, in collision {checker.in_collision(q)}")
-        print(f"   {name} {pose or 'zero'}: " + "; ".join(line))
+        hull, robot = load(specs[name], "hull"), load(specs[name], "armopt")
+        q = robot.named_states[pose] if pose else np.clip(np.zeros(robot.n), robot.lower, robot.upper)
+        hull_checker = armopt.CollisionChecker(hull, armopt.Scene())
+        checker = armopt.CollisionChecker(robot, armopt.Scene())
+        c = hull_checker.distances(q, 0.0)
+        depth: dict[tuple, float] = {}
+        for a, b, d in zip(c.link, c.other, c.distance):
+            key = tuple(sorted((hull_checker.link_names[a], hull_checker.link_names[b])))
+            depth[key] = min(depth.get(key, 0.0), float(d))
+        confirmed = [k for k in depth if checker.exact_clearance(q, *k) <= 0.0]
+        cleared = [f"{a}–{b} ({1e3 * depth[(a, b)]:.0f} mm)" for a, b in depth if (a, b) not in confirmed]
+        print(
+            f"   {name} {pose or 'zero'}: hull {len(depth)} pairs, exact {len(confirmed)}, in_collision {checker.in_collision(q)}; "
+            f"cleared: {', '.join(cleared) or '-'}"
+        )
+        if confirmed:
+            print(f"      confirmed: {', '.join(f'{a}–{b}' for a, b in confirmed)}")
 
 
 def _load_seconds(spec: dict, cache: str) -> tuple[float, str]:
