@@ -171,7 +171,7 @@ class CollisionChecker:
     """Signed distances between ``robot`` and ``scene`` (and the robot with itself).
 
     Args:
-        robot: the robot; its links' convex hulls are the collision bodies.
+        robot: the robot; its links' convex pieces are the collision bodies (robot.collision_links).
         scene: the obstacles; changes to it are picked up at the next call.
         max_distance: default query distance [m] for :meth:`distances` and :meth:`trajectory_distances`.
         self_collision: check link–link pairs (the SRDF's disabled pairs and links whose relative pose
@@ -402,13 +402,16 @@ class CollisionChecker:
 
     # ------------------------------------------------------------------ public queries
     def distances(self, q: object, max_distance: float | None = None) -> Contacts:
-        """Every robot–obstacle and robot–robot pair closer than ``max_distance`` [m] at ``q`` (n,)."""
+        """Every robot–obstacle and robot–robot pair closer than ``max_distance`` [m] at ``q`` (n,),
+        between convex bodies (a link's pieces contain its mesh: their distance is a lower bound on
+        the mesh's, see :meth:`exact_clearance`)."""
         Q = self._configs(q, single=True)
         md = self.max_distance if max_distance is None else positive_float(max_distance, "max_distance", allow_zero=True)
         return self._discrete(self.robot.link_poses(Q), md)[0]
 
     def min_distance(self, q: object) -> float:
-        """Smallest signed distance [m] at ``q`` over all checked pairs (``inf`` with nothing to check)."""
+        """Smallest signed distance [m] at ``q`` over all checked pairs of convex bodies (``inf`` with
+        nothing to check); a lower bound on the exact meshes' distance."""
         Q = self._configs(q, single=True)
         self._sync_scene()
         T = self.robot.link_poses(Q)
