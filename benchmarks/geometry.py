@@ -20,8 +20,8 @@ Printed:
 3. Load time of each robot: cold (an empty cache directory, so every link is built) and cached (a new
    process reading the cache; median of three), and every link whose hull exceeds the threshold
    with its pieces' excess (one-sided Hausdorff distance from the pieces to the mesh).
-4. Panda dev plan time (70 problems, joint goals, one core): median per round with ``hull`` and with
-   ``armopt``, alternating rounds in fresh processes.
+4. Panda dev plan time (70 problems, joint goals, one core, CPU time per plan): median per round with
+   ``hull`` and with ``armopt``, alternating rounds in fresh processes.
 """
 
 from __future__ import annotations
@@ -189,14 +189,14 @@ def plan_worker(mode: str) -> None:
     for f in problem_files(BENCH / "mbm" / "panda_dev"):
         p = problem_from_dict(json.loads(f.read_text()), root=BENCH, source=f, robot=robot)
         checker = armopt.CollisionChecker(robot, p.scene)
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: on a shared machine, far steadier than wall time
         r = armopt.plan(robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), checker=checker)
-        times.append((time.perf_counter() - t0, bool(r.success), r.diagnostics.iterations))
+        times.append((time.process_time() - t0, bool(r.success), r.diagnostics.iterations))
     print(json.dumps(times))
 
 
 def plan_times(rounds: int) -> None:
-    print("4. Panda dev plan time (70 problems, joint goals, one core), alternating fresh processes")
+    print("4. Panda dev plan CPU time (70 problems, joint goals, one core), alternating fresh processes")
     res: dict[str, list] = {"hull": [], "armopt": []}
     for _ in range(rounds):
         for mode in res:
