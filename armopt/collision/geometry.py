@@ -1,8 +1,8 @@
-"""Convex link geometry: hulls of URDF collision elements, their reduced hulls and bounding spheres.
+"""Convex link geometry: convex bodies, their reduced hulls and bounding spheres; mesh loading.
 
-Each robot link is one convex body in its own frame: the convex hull of all its collision elements
-(meshes and primitives), as TrajOpt does. For the swept-volume distance the optimizer evaluates
-every iteration, a link also carries a *reduced hull*: at most 16 of its hull's vertices, rounded by
+Each convex collision body of a robot (a link's hull, or one of its convex pieces: see
+:mod:`armopt.collision.robot_geometry`) is a :class:`ConvexGeometry` in its link's frame. For the
+swept-volume distance the optimizer evaluates every iteration, a body also carries a *reduced hull*: at most 16 of its hull's vertices, rounded by
 a radius ``reduced_margin`` [m] so that it still contains the full hull. Two poses of a reduced hull
 (32 points) are small enough for coal's brute-force support function, so the swept hull needs no
 convex-hull construction at run time.
