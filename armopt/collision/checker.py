@@ -452,7 +452,7 @@ class CollisionChecker:
             if d > 0.0 or key in seen:
                 continue
             seen.add(key)
-            if self._exact(T[0], l, o, s, 0.0) <= 0.0:
+            if self._exact(T[0], l, o, s, 0.0, distance=False) <= 0.0:
                 return True
         return False
 
@@ -473,9 +473,10 @@ class CollisionChecker:
             return self._exact(T, l, self.link_names.index(other), True, margin)
         raise InvalidInputError(f"{other!r} is neither an obstacle ({names}) nor a collision link")
 
-    def _exact(self, T: np.ndarray, l: int, o: int, other_is_link: bool, margin: float) -> float:
+    def _exact(self, T: np.ndarray, l: int, o: int, other_is_link: bool, margin: float, distance: bool = True) -> float:
         """Exact clearance (see :meth:`exact_clearance`) of body l's link and obstacle o, or body o's
-        link, with link poses T (L, 4, 4). A body without exact geometry answers with its piece."""
+        link, with link poses T (L, 4, 4). A body without exact geometry answers with its piece.
+        With ``distance=False`` a free pair answers just above ``margin`` (a yes/no query)."""
         ex = self._body_exact[l]
         ex_o = self._body_exact[o] if other_is_link else None
         if ex is None or (other_is_link and ex_o is None):
@@ -484,16 +485,23 @@ class CollisionChecker:
             return self._call(self._ob_fn[l][o], _tf(T[l]), self._ob_tf[o])[0]
         if other_is_link:
             others = [(shape, T[o] @ T_le) for shape, T_le in ex_o.shapes()]
-            if ex.contains_point(_inv_apply(T[l], _apply(T[o], ex_o.reference_point()))) or ex_o.contains_point(
-                _inv_apply(T[o], _apply(T[l], ex.reference_point()))
-            ):
-                return 0.0
         else:
             ob = self._obstacles[o]
             others = [(self._ob_shapes[o], ob.T_world_obstacle)]
-            if ex.contains_point(_inv_apply(T[l], _reference_point(ob))):
-                return 0.0
-        return exact_clearance(ex.shapes(), T[l], others, margin)
+        shapes = [(shape, T[l] @ T_le) for shape, T_le in ex.shapes()]
+        if surfaces_within(shapes, others, margin):
+            return 0.0
+        # No surface contact: still a collision if one body lies wholly inside the other.
+        if other_is_link:
+            inside = ex.contains_point(_inv_apply(T[l], _apply(T[o], ex_o.reference_point()))) or ex_o.contains_point(
+                _inv_apply(T[o], _apply(T[l], ex.reference_point()))
+            )
+        else:
+            inside = ex.contains_point(_inv_apply(T[l], _reference_point(ob)))
+        if inside:
+            return 0.0
+        free = float(np.nextafter(margin, np.inf))
+        return max(surface_distance(shapes, others), free) if distance else free
 
     def trajectory_distances(
         self, Q: object, max_distance: float | None = None, *, swept: bool = True, substeps: int = 1
@@ -737,23 +745,29 @@ def _reference_point(ob: Obstacle) -> np.ndarray:
     return T[:3, 3].copy()
 
 
-def exact_clearance(shapes_a: list, T_world_a: np.ndarray, others: list, margin: float) -> float:
-    """Clearance [m] between two sets of coal shapes: 0.0 if any pair is closer than ``margin``
-    (coal's boolean collide with a security margin, exact for BVH models), else the smallest surface
-    distance (coal's distance, exact for separated shapes). ``shapes_a``: (shape, T_a_shape) pairs
-    placed by ``T_world_a``; ``others``: (shape, T_world_shape) pairs."""
+def surfaces_within(shapes: list, others: list, margin: float) -> bool:
+    """True if any pair of (coal shape, T_world_shape) from the two lists is closer than ``margin``
+    [m]: coal's boolean collide with a security margin, exact for BVH models and primitives."""
     req = coal.CollisionRequest()
     req.security_margin = float(margin)
-    dreq = coal.DistanceRequest()
-    best = float("inf")
-    for shape, T_ls in shapes_a:
-        tf_a = _tf(T_world_a @ T_ls)
+    for shape, T in shapes:
+        tf = _tf(T)
         for other, T_o in others:
-            tf_o = _tf(T_o)
-            if coal.collide(shape, tf_a, other, tf_o, req, coal.CollisionResult()):
-                return 0.0
-            best = min(best, coal.distance(shape, tf_a, other, tf_o, dreq, coal.DistanceResult()))
-    return max(best, float(np.nextafter(margin, np.inf)))
+            if coal.collide(shape, tf, other, _tf(T_o), req, coal.CollisionResult()):
+                return True
+    return False
+
+
+def surface_distance(shapes: list, others: list) -> float:
+    """Smallest distance [m] between two lists of separated (coal shape, T_world_shape): coal's
+    distance, exact for separated BVH models and primitives (not a depth: call it on free pairs)."""
+    req = coal.DistanceRequest()
+    best = float("inf")
+    for shape, T in shapes:
+        tf = _tf(T)
+        for other, T_o in others:
+            best = min(best, coal.distance(shape, tf, other, _tf(T_o), req, coal.DistanceResult()))
+    return best
 
 
 _ONE_TRIANGLE = coal.StdVec_Triangle()
