@@ -159,6 +159,25 @@ def _load_seconds(spec: dict, cache: str) -> tuple[float, str]:
     return float(out[0]), f"{out[1]} links, {out[2]} bodies, {out[3]} decompositions"
 
 
+def _geometry_only_seconds(spec: dict, cache: str) -> float:
+    """Seconds to parse the URDF and read every link's geometry, in a new process (for a robot whose
+    kinematic model does not load yet)."""
+    code = (
+        "import io, sys, time; from pathlib import Path; from types import SimpleNamespace; import yourdfpy;"
+        "from armopt.collision import robot_geometry as rg; from armopt.collision.geometry import MeshResolver;"
+        "u = Path(sys.argv[1]); t = time.perf_counter();"
+        "urdf = yourdfpy.URDF.load(io.StringIO(u.read_text()), build_scene_graph=False, build_collision_scene_graph=False,"
+        " load_meshes=False, load_collision_meshes=False);"
+        "rg.robot_link_geometry(SimpleNamespace(_urdf=urdf.robot, mesh_resolver=MeshResolver(u.parent, tuple(map(Path, sys.argv[2:])))));"
+        "print(time.perf_counter() - t)"
+    )
+    env = {**os.environ, "ARMOPT_CACHE_DIR": cache}
+    args = [str(spec["urdf_path"]), *map(str, spec.get("package_dirs", []))]
+    return float(
+        subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=env, check=True).stdout.split()[-1]
+    )
+
+
 def load_times(specs: dict, cold: bool) -> None:
     print(f"3. Load time (Robot.from_urdf in a new process) and the links whose hull exceeds {1e3 * rg.DECOMPOSE_EXCESS:.0f} mm")
     for name, spec in specs.items():
@@ -168,8 +187,9 @@ def load_times(specs: dict, cold: bool) -> None:
                 first, what = _load_seconds(spec, cache)
                 cached = float(np.median([_load_seconds(spec, cache)[0] for _ in range(3)]))
             robot = load(spec, "armopt")
-        except Exception as exc:  # noqa: BLE001  (as above)
-            print(f"   {name:7} skipped: {type(exc).__name__}: {str(exc).strip().splitlines()[-1][:110]}")
+        except Exception:  # noqa: BLE001  (as above): time its collision geometry alone
+            seconds = [_geometry_only_seconds(spec, str(rg.cache_dir())) for _ in range(3)]
+            print(f"   {name:7} Robot does not load yet; its link geometry alone, cached: {np.median(seconds):5.3f} s")
             continue
         built = sum(g.build_time for g in robot.link_geometry)
         label = f"cold {first:6.2f} s" if cold else f"built in {built:6.1f} s (when cached)"
