@@ -11,6 +11,7 @@ import trimesh
 
 import armopt
 from armopt.collision import robot_geometry as rg
+from armopt.collision.geometry import ConvexGeometry
 
 BENCH = Path(__file__).resolve().parent.parent.parent / "shared" / "bench"
 UR5_DIR = BENCH / "robots" / "ur5_mbm"
@@ -74,6 +75,14 @@ def test_u_link_decomposition_agrees_with_its_mesh_where_its_hull_does_not(tmp_p
     assert not checker.in_collision(q)  # nor the exact mesh
     assert checker.exact_clearance(q, "u_link", "ball") == pytest.approx(0.01, abs=1e-6)
     assert checker.check_path(np.vstack([q, q])).collision_free
+    # The same checker over one hull for the link (the old geometry), bodies replaced on the robot.
+    pieces = robot.collision_links
+    c = pieces[0]
+    robot.collision_links = [rg.LinkCollision(c.link, ConvexGeometry.from_points(u_mesh().vertices), c.frame_id, c.joint)]
+    hull_checker = armopt.CollisionChecker(robot, sphere_scene(inside_slot))
+    assert hull_checker.in_collision(q) and hull_checker.min_distance(q) < -0.01
+    robot.collision_links = pieces
+    assert not armopt.CollisionChecker(robot, sphere_scene(inside_slot)).in_collision(q)
     # A ball in an arm of the U collides on the pieces and on the mesh.
     in_arm = np.array([2.5, 2.0, 0.5]) * UNIT
     checker = armopt.CollisionChecker(robot, sphere_scene(in_arm, 0.005))

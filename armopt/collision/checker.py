@@ -819,8 +819,15 @@ _STATIC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Robot -> (ke
 
 def _robot_static(robot: Robot, self_collision: bool) -> dict:
     """A checker's robot-only data (attribute name -> value), cached per robot; recomputed if the
-    limits or the disabled pairs it depends on have changed."""
-    key = (self_collision, robot.lower.tobytes(), robot.upper.tobytes(), frozenset(robot.disabled_collision_pairs))
+    limits, the disabled pairs or the collision bodies (``robot.collision_links``, replaced as a
+    list; the cache holds it, so its id is not reused) it depends on have changed."""
+    key = (
+        self_collision,
+        robot.lower.tobytes(),
+        robot.upper.tobytes(),
+        frozenset(robot.disabled_collision_pairs),
+        id(robot.collision_links),
+    )
     cached = _STATIC.get(robot)
     if cached is None or cached[0] != key:
         cached = _STATIC[robot] = (key, _compute_robot_static(robot, self_collision))
@@ -832,6 +839,7 @@ def _compute_robot_static(robot: Robot, self_collision: bool) -> dict:
     chain = robot.chain
     d: dict = {"link_names": [c.link for c in links], "_L": len(links)}
     d["_body_exact"] = [getattr(c, "exact", None) for c in links]
+    d["_collision_links"] = links  # keeps the list alive: its id is part of the cache key
     d["_link_shapes"] = [c.geometry.coal_convex() for c in links]
     d["_link_vertices"] = [c.geometry.vertices for c in links]
     d["_link_margin"] = np.array([c.geometry.reduced_margin for c in links])
