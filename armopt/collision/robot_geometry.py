@@ -351,8 +351,10 @@ def decompose(mesh: trimesh.Trimesh) -> list[np.ndarray]:
     points and its triangles' vertices. A triangle inside a convex piece has its three vertices in it,
     so every triangle of the mesh lies in some piece.
     """
-    import coacd
-
+    try:
+        import coacd
+    except ImportError as exc:  # a declared dependency, but a trimmed install may lack it
+        raise RobotModelError(f"link mesh is concave and needs a convex decomposition: pip install coacd ({exc})") from exc
     coacd.set_log_level("error")
     stats["decompositions"] += 1
     diagonal = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
