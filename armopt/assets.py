@@ -1,14 +1,17 @@
-"""The robots and scenes armopt ships (``assets/`` at the repository root)."""
+"""The robots and scenes armopt ships: ``assets/`` at the repository root, installed with the
+wheel as the package ``armopt_assets`` (so ``pip install armopt`` has them too)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+import armopt_assets
+
 from armopt.errors import UnknownNameError
 
 #: Override with the ARMOPT_ASSETS environment variable.
-ASSETS_DIR = Path(os.environ.get("ARMOPT_ASSETS", Path(__file__).resolve().parent.parent / "assets"))
+ASSETS_DIR = Path(os.environ.get("ARMOPT_ASSETS", Path(armopt_assets.__file__).resolve().parent))
 DEFAULT_ROBOT = "iiwa14"
 DEFAULT_SCENE = "table"
 
