@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import logging
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,8 @@ import pinocchio as pin
 import yourdfpy
 
 from armopt._validate import as_float_array, as_positive_vector
-from armopt.collision.geometry import ConvexGeometry, MeshResolver, load_mesh, primitive_points
+from armopt.collision.geometry import MeshResolver
+from armopt.collision.robot_geometry import collision_bodies, robot_link_geometry
 from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
 from armopt.groups import MOVABLE, Srdf, Tree, group_model, resolve_group
 from armopt.kinematics import KinematicChain
@@ -27,16 +27,6 @@ DEFAULT_ACCELERATION_SCALE = 2.0  # [1/s]
 DEFAULT_VELOCITY_LIMIT = 1.0  # [rad/s] or [m/s]
 #: Limits of a continuous joint (URDF gives none).
 CONTINUOUS_RANGE = 2 * np.pi  # [rad], the joint spans [-2π, 2π]
-
-
-@dataclass(frozen=True)
-class LinkCollision:
-    """A link's collision body: its convex hull in the link frame and where the link is attached."""
-
-    link: str
-    geometry: ConvexGeometry
-    frame_id: int  # pinocchio frame of the link in the reduced model
-    joint: int  # index of the group joint the link moves with (-1: fixed to the world)
 
 
 class Robot:
@@ -58,7 +48,9 @@ class Robot:
             first of them, is the default frame.
         named_states: the SRDF's ``group_state`` entries that cover the group, name → joint vector.
         disabled_collision_pairs: link pairs never checked (SRDF ``disable_collisions``), as sorted tuples.
-        collision_links: each link with collision geometry, as a :class:`LinkCollision`.
+        collision_links: the convex collision bodies, one :class:`LinkCollision` per piece of every
+            link with collision geometry (read from the disk cache once built).
+        link_geometry: each such link's pieces, excess and exact mesh (:class:`LinkGeometry`).
     """
 
     def __init__(
@@ -129,7 +121,8 @@ class Robot:
         self.disabled_collision_pairs: set[tuple[str, str]] = set()
         if srdf is not None:
             self._read_srdf(srdf)
-        self.collision_links = self._load_collision_links()
+        self.link_geometry = robot_link_geometry(self)  # from the disk cache once built (armopt.collision.robot_geometry)
+        self.collision_links = collision_bodies(self, self.link_geometry)
         if warn_self_collision:
             self._warn_self_collisions(srdf is not None)
 
@@ -253,29 +246,6 @@ class Robot:
                 except (TypeError, ValueError) as exc:
                     raise RobotModelError(f"SRDF group_state {name!r} has a non-numeric value") from exc
                 self.named_states[name] = q
-
-    def _load_collision_links(self) -> list[LinkCollision]:
-        out = []
-        for link in self._urdf.links:
-            pts = []
-            for col in link.collisions:
-                local = _geometry_points(col.geometry, self.mesh_resolver, link.name)
-                if local is None:
-                    continue
-                T = col.origin if col.origin is not None else np.eye(4)
-                pts.append(local @ T[:3, :3].T + T[:3, 3])
-            if not pts:
-                continue
-            fid = self._frame_ids[link.name]
-            out.append(
-                LinkCollision(
-                    link=link.name,
-                    geometry=ConvexGeometry.from_points(np.vstack(pts)),
-                    frame_id=fid,
-                    joint=int(self.chain.frame_joint[fid]),
-                )
-            )
-        return out
 
     # ------------------------------------------------------------------ limits and checks
     @property
@@ -464,19 +434,3 @@ def _held_values(tree: Tree, planned: list[str], given: object) -> dict[str, flo
         hi = float(lim.upper) if lim is not None and lim.upper is not None and j.type != "continuous" else np.inf
         held[name] = min(max(0.0, lo), hi) if lo <= hi else 0.0
     return held
-
-
-def _geometry_points(geometry, resolver: MeshResolver, link: str) -> np.ndarray | None:
-    if geometry.box is not None:
-        return primitive_points("box", size=geometry.box.size)
-    if geometry.cylinder is not None:
-        return primitive_points("cylinder", radius=geometry.cylinder.radius, length=geometry.cylinder.length)
-    if geometry.sphere is not None:
-        return primitive_points("sphere", radius=geometry.sphere.radius)
-    if geometry.mesh is not None:
-        path = resolver.resolve(geometry.mesh.filename)
-        mesh = load_mesh(path)
-        scale = geometry.mesh.scale if geometry.mesh.scale is not None else 1.0
-        return np.asarray(mesh.convex_hull.vertices) * np.asarray(scale, dtype=float)
-    logger.warning("link %s has a collision element with no geometry armopt reads; ignored", link)
-    return None
