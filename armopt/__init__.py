@@ -4,6 +4,7 @@ The public API is what this module exports; see ``__all__``.
 """
 
 from armopt import control, ik, sco, timing  # noqa: E402  (subpackages)
+from armopt.attached import AttachedObject
 from armopt.collision import CollisionChecker, Contacts, LinkGeometry, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.constraints import ConstraintCheck, LinearMotion, PoseConstraint
 from armopt.errors import (
@@ -27,6 +28,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "sco",
+    "AttachedObject",
     "ConstraintCheck",
     "LinearMotion",
     "PoseConstraint",

@@ -18,6 +18,7 @@ import numpy as np
 
 from armopt import tasks
 from armopt._validate import as_positive_vector, positive_float
+from armopt.attached import robot_with
 from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
@@ -131,6 +132,8 @@ class PlanOptions:
         jerk_limits: (n,) or scalar jerk limits for ``"jerk_limited"`` [rad/s³] (``None``:
             :func:`armopt.timing.default_jerk_limits` of the scaled acceleration limits).
         payload: an :class:`armopt.Payload` the arm carries, for ``"torque_limited"``.
+        link_padding: ``{link: padding [m]}``: extra clearance those links keep from everything
+            (their convex pieces grown by it, :func:`armopt.attached.robot_with`).
         time_limit: wall-clock budget for the whole plan [s].
         seed: seed of the random via points and IK restarts.
     """
@@ -151,6 +154,7 @@ class PlanOptions:
     acceleration_scaling: float = 1.0
     jerk_limits: float | tuple[float, ...] | None = None
     payload: Payload | None = None
+    link_padding: dict[str, float] = field(default_factory=dict)
     time_limit: float = 10.0
     seed: int = 0
 
@@ -316,6 +320,8 @@ def plan(
     checker: CollisionChecker | None = None,
     callback: Callable | None = None,
     constraints: list | None = None,
+    attached: list | None = None,
+    allowed_contacts: list | None = None,
 ) -> PlanResult:
     """Plan a collision-free, timed motion from ``start`` to ``goal``.
 
@@ -329,6 +335,10 @@ def plan(
         callback: ``callback(Q, record)`` after every QP solve, Q the (T, n) iterate (live progress).
         constraints: :class:`armopt.PoseConstraint` / :class:`armopt.LinearMotion` path constraints,
             optimized at every waypoint and proven on the timed trajectory (:mod:`armopt.constraints`).
+        attached: :class:`armopt.AttachedObject` list: objects moving with links, checked against
+            the scene and the robot (but their touch links) everywhere a link is (a ``checker`` for
+            the robot without them is replaced).
+        allowed_contacts: ``(a, b)`` pairs of links / attached objects that may touch.
 
     Returns:
         A :class:`PlanResult`; impossible problems give ``success=False`` and a status, not an exception.
@@ -339,6 +349,9 @@ def plan(
     t_start = time.perf_counter()
     opts = options or PlanOptions()
     _check_options(opts)
+    robot = robot_with(robot, attached, opts.link_padding, allowed_contacts)
+    if checker is not None and checker.robot is not robot:
+        checker = None  # built for the robot without the attached objects / padding
     q_start = robot.check_configuration(start, "start")
     if TimeParameterization(opts.time_parameterization) is TimeParameterization.TORQUE_LIMITED:
         dynamics_model(robot, opts.payload)  # no inertias or efforts: say so before planning

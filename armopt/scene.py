@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
@@ -37,6 +38,8 @@ class Obstacle:
         radius: sphere/cylinder/capsule radius [m].
         length: cylinder/capsule length along local z [m] (a capsule's straight part).
         vertices, faces: a mesh obstacle's convex hull, in its frame [m].
+        padding: margin the robot must keep from it beyond the planner's own clearance [m]: the
+            checker sees the obstacle grown by it (:meth:`grown`).
     """
 
     name: str
@@ -47,6 +50,28 @@ class Obstacle:
     length: float | None = None
     vertices: np.ndarray | None = field(default=None, repr=False)
     faces: np.ndarray | None = field(default=None, repr=False)
+    padding: float = 0.0
+
+    def grown(self) -> Obstacle:
+        """The obstacle grown by its padding (a shape that contains obstacle ⊕ ball(padding)): a box's
+        sides, round shapes' radius and a cylinder's length grow, a mesh hull's vertices each become a
+        polytope circumscribing the ball."""
+        p = float(self.padding)
+        if p == 0.0:
+            return self
+        out = {"padding": 0.0}
+        if self.shape is Shape.BOX:
+            out["size"] = self.size + 2 * p
+        elif self.shape is Shape.MESH:
+            ball = trimesh.creation.icosphere(subdivisions=1)
+            inradius = float(np.min(np.abs(np.einsum("ij,ij->i", ball.face_normals, ball.triangles[:, 0]))))
+            hull = trimesh.convex.convex_hull((self.vertices[:, None, :] + ball.vertices[None] * (p / inradius)).reshape(-1, 3))
+            out["vertices"], out["faces"] = np.asarray(hull.vertices, dtype=float), np.asarray(hull.faces, dtype=np.int64)
+        else:
+            out["radius"] = self.radius + p
+            if self.shape is Shape.CYLINDER:
+                out["length"] = self.length + 2 * p
+        return dataclasses.replace(self, **out)
 
     def to_dict(self) -> dict:
         """The obstacle in the bench problem format (meshes carry their hull's vertices and faces)."""
@@ -63,6 +88,8 @@ class Obstacle:
             out["faces"] = self.faces.tolist()
         out["position"] = position.tolist()
         out["quaternion_wxyz"] = quat.tolist()
+        if self.padding:
+            out["padding"] = self.padding
         return out
 
 
@@ -76,6 +103,8 @@ class Scene:
         ['table']
 
     ``version`` increases at every change, so a :class:`~armopt.CollisionChecker` knows to rebuild.
+    Every ``add_*`` takes ``padding=`` [m]: the margin the robot must keep from that obstacle (on top
+    of the planner's ``d_safe``; checks see it grown by it, :meth:`Obstacle.grown`).
     """
 
     def __init__(self, obstacles: Iterable[Obstacle] = ()):
@@ -86,18 +115,25 @@ class Scene:
 
     # ------------------------------------------------------------------ adding and removing
     def add_box(
-        self, name: str, size, position=(0.0, 0.0, 0.0), quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), *, replace: bool = False
+        self,
+        name: str,
+        size,
+        position=(0.0, 0.0, 0.0),
+        quaternion_wxyz=(1.0, 0.0, 0.0, 0.0),
+        *,
+        replace: bool = False,
+        padding: float = 0.0,
     ) -> Obstacle:
         """Add a box with full side lengths ``size`` (3,) [m], centred at ``position``."""
         s = _checked(lambda: as_float_list(size, f"box {name!r} size", 3))
         if min(s) <= 0:
             raise SceneError(f"box {name!r} size must be three positive side lengths [m]; got {s}")
-        return self._insert(Obstacle(name, Shape.BOX, _pose(name, position, quaternion_wxyz), size=np.array(s)), replace)
+        return self._insert(Obstacle(name, Shape.BOX, _pose(name, position, quaternion_wxyz), size=np.array(s)), replace, padding)
 
-    def add_sphere(self, name: str, radius: float, position=(0.0, 0.0, 0.0), *, replace: bool = False) -> Obstacle:
+    def add_sphere(self, name: str, radius: float, position=(0.0, 0.0, 0.0), *, replace: bool = False, padding: float = 0.0) -> Obstacle:
         """Add a sphere of ``radius`` [m] centred at ``position``."""
         r = _checked(lambda: positive_float(radius, f"sphere {name!r} radius"))
-        return self._insert(Obstacle(name, Shape.SPHERE, _pose(name, position, (1.0, 0, 0, 0)), radius=r), replace)
+        return self._insert(Obstacle(name, Shape.SPHERE, _pose(name, position, (1.0, 0, 0, 0)), radius=r), replace, padding)
 
     def add_cylinder(
         self,
@@ -108,11 +144,12 @@ class Scene:
         quaternion_wxyz=(1.0, 0.0, 0.0, 0.0),
         *,
         replace: bool = False,
+        padding: float = 0.0,
     ) -> Obstacle:
         """Add a cylinder (axis: local z, centred) of ``radius`` and ``length`` [m]."""
         r = _checked(lambda: positive_float(radius, f"cylinder {name!r} radius"))
         h = _checked(lambda: positive_float(length, f"cylinder {name!r} length"))
-        return self._insert(Obstacle(name, Shape.CYLINDER, _pose(name, position, quaternion_wxyz), radius=r, length=h), replace)
+        return self._insert(Obstacle(name, Shape.CYLINDER, _pose(name, position, quaternion_wxyz), radius=r, length=h), replace, padding)
 
     def add_capsule(
         self,
@@ -123,11 +160,12 @@ class Scene:
         quaternion_wxyz=(1.0, 0.0, 0.0, 0.0),
         *,
         replace: bool = False,
+        padding: float = 0.0,
     ) -> Obstacle:
         """Add a capsule: a segment of ``length`` along local z, rounded by ``radius`` [m]."""
         r = _checked(lambda: positive_float(radius, f"capsule {name!r} radius"))
         h = _checked(lambda: positive_float(length, f"capsule {name!r} length", allow_zero=True))
-        return self._insert(Obstacle(name, Shape.CAPSULE, _pose(name, position, quaternion_wxyz), radius=r, length=h), replace)
+        return self._insert(Obstacle(name, Shape.CAPSULE, _pose(name, position, quaternion_wxyz), radius=r, length=h), replace, padding)
 
     def add_mesh(
         self,
@@ -138,6 +176,7 @@ class Scene:
         *,
         scale: float = 1.0,
         replace: bool = False,
+        padding: float = 0.0,
     ) -> Obstacle:
         """Add a mesh obstacle (a file trimesh reads, or a ``trimesh.Trimesh``).
 
@@ -152,9 +191,9 @@ class Scene:
             except Exception as exc:
                 raise SceneError(f"mesh obstacle {name!r}: cannot read {path_or_trimesh!r}: {exc}") from exc
         s = _checked(lambda: positive_float(scale, f"mesh {name!r} scale"))
-        return self._add_hull(name, np.asarray(mesh.vertices) * s, _pose(name, position, quaternion_wxyz), replace)
+        return self._add_hull(name, np.asarray(mesh.vertices) * s, _pose(name, position, quaternion_wxyz), replace, padding)
 
-    def _add_hull(self, name: str, points: np.ndarray, T: np.ndarray, replace: bool) -> Obstacle:
+    def _add_hull(self, name: str, points: np.ndarray, T: np.ndarray, replace: bool, padding: float = 0.0) -> Obstacle:
         try:
             hull = trimesh.convex.convex_hull(points)
         except Exception as exc:
@@ -162,7 +201,7 @@ class Scene:
         if len(hull.vertices) < 4 or hull.volume <= 0:
             raise SceneError(f"mesh obstacle {name!r}: its convex hull has no volume")
         ob = Obstacle(name, Shape.MESH, T, vertices=np.asarray(hull.vertices, dtype=float), faces=np.asarray(hull.faces, dtype=np.int64))
-        return self._insert(ob, replace)
+        return self._insert(ob, replace, padding)
 
     def remove(self, name: str) -> Obstacle:
         """Remove and return the obstacle ``name``."""
@@ -177,9 +216,12 @@ class Scene:
         self._obstacles.clear()
         self.version += 1
 
-    def _insert(self, ob: Obstacle, replace: bool) -> Obstacle:
+    def _insert(self, ob: Obstacle, replace: bool, padding: float = 0.0) -> Obstacle:
         if not isinstance(ob.name, str) or not ob.name:
             raise SceneError(f"an obstacle needs a non-empty string name; got {ob.name!r}")
+        if padding:
+            p = _checked(lambda: positive_float(padding, f"obstacle {ob.name!r} padding", allow_zero=True))
+            ob = dataclasses.replace(ob, padding=p)
         if ob.name in self._obstacles and not replace:
             raise SceneError(f"an obstacle named {ob.name!r} exists already; remove it first or pass replace=True")
         self._obstacles[ob.name] = ob
@@ -240,16 +282,17 @@ class Scene:
         missing = [k for k in need if k not in ob]
         if missing:
             raise SceneError(f"{where} ({name!r}): a {shape} needs {', '.join(need)}; missing {', '.join(missing)}")
+        pad = ob.get("padding", 0.0)
         if shape == "box":
-            return self.add_box(name, ob["size"], pos, quat)
+            return self.add_box(name, ob["size"], pos, quat, padding=pad)
         if shape == "sphere":
-            return self.add_sphere(name, ob["radius"], pos)
+            return self.add_sphere(name, ob["radius"], pos, padding=pad)
         if shape == "cylinder":
-            return self.add_cylinder(name, ob["radius"], ob["length"], pos, quat)
+            return self.add_cylinder(name, ob["radius"], ob["length"], pos, quat, padding=pad)
         if shape == "capsule":
-            return self.add_capsule(name, ob["radius"], ob["length"], pos, quat)
+            return self.add_capsule(name, ob["radius"], ob["length"], pos, quat, padding=pad)
         pts = _checked(lambda: as_float_array(ob["vertices"], f"mesh {name!r} vertices", (None, 3)))
-        return self._add_hull(name, pts, _pose(name, pos, quat), replace=False)
+        return self._add_hull(name, pts, _pose(name, pos, quat), replace=False, padding=pad)
 
     def to_obstacles(self) -> list[dict]:
         """The scene as a bench-format obstacle list (round-trips through :meth:`from_obstacles`)."""

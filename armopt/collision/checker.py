@@ -232,7 +232,7 @@ class CollisionChecker:
     def _sync_scene(self) -> None:
         if self.scene.version == self._scene_version:
             return
-        obs: list[Obstacle] = list(self.scene)
+        obs: list[Obstacle] = [ob.grown() for ob in self.scene]  # padded obstacles as the robot must clear them
         self._obstacles = obs
         self._ob_shapes = [_coal_shape(ob) for ob in obs]
         # One coal functor per link–obstacle pair (cheaper per call than coal.distance).
