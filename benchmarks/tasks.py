@@ -34,6 +34,7 @@ import numpy as np
 from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
 
 import armopt
+import armopt.attached
 from armopt.collision.checker import _coal_shape
 from armopt.collision.geometry import load_mesh
 from armopt.constraints import quaternion_of
@@ -320,12 +321,53 @@ def main() -> None:
         run_carry(files, args)
     if args.section in ("linear", "all"):
         run_linear(files, args)
-    if args.section in ("box", "all") and hasattr(armopt, "AttachedObject"):
+    if args.section in ("box", "all"):
         run_box(files, args)
 
 
-def run_box(files, args):  # filled in with attached objects
-    raise SystemExit("box section needs armopt.AttachedObject")
+TOUCH = ("panda_leftfinger", "panda_rightfinger", "panda_hand")
+
+
+def run_box(files, args):
+    ok, n, skipped, false, fails, times = 0, 0, 0, [], [], []
+    for f in files:
+        p = armopt.load_problem(f)
+        robot, scene = p.robot, p.scene
+        T_grasp = robot.fk(p.goal().q, FRAME)
+        target = min(scene, key=lambda ob: np.linalg.norm(ob.T_world_obstacle[:3, 3] - T_grasp[:3, 3]))
+        scene.remove(target.name)
+        T_box = T_grasp.copy()
+        T_box[:3, :3] = target.T_world_obstacle[:3, :3]  # centred at the grasp frame, long side along the object's axis
+        pos, quat = armopt.matrix_to_pose(np.linalg.inv(T_grasp) @ T_box)
+        box = armopt.AttachedObject("box", FRAME, "box", size=BOX, position=pos, quaternion_wxyz=quat, touch_links=TOUCH)
+        view = armopt.attached.robot_with(robot, [box])
+        checker = armopt.CollisionChecker(view, scene)
+        start, goal = p.goal().q, p.start  # carry the grasped object out, back to the problem's start
+        if checker.in_collision(start) or checker.in_collision(goal):
+            skipped += 1
+            continue
+        n += 1
+        exact = ExactMeshes(robot, scene, attached=[box])
+        t0 = time.perf_counter()
+        r = armopt.plan(robot, scene, start, armopt.JointGoal(goal), attached=[box])
+        times.append(time.perf_counter() - t0)
+        name = f"{f.parent.name}/{f.stem} ({target.name} removed)"
+        if not r.success:
+            fails.append(f"{name}: {r.status.value} {r.message[:80]}")
+            continue
+        ok += 1
+        why = exact.first_contact(dense_configurations(r.trajectory))
+        if why:
+            false.append(f"{name}: {why}")
+        if args.verbose:
+            print(f"  {name}: {r.status.value} {times[-1]:.3f}s {why or ''}")
+    print(
+        f"grasped box {BOX[0] * 100:.0f}x{BOX[1] * 100:.0f}x{BOX[2] * 100:.0f} cm (goal -> start, the target object removed): "
+        f"{ok}/{n} = {100 * ok / max(n, 1):.1f} % success, {len(false)} collisions found by the exact re-check; "
+        f"{skipped} problems skipped (start or goal not free with the box); plan time median {np.median(times) * 1e3:.1f} ms"
+    )
+    for s in fails + false:
+        print("   ", s)
 
 
 if __name__ == "__main__":
