@@ -209,3 +209,111 @@ def test_bad_constraints_raise(panda, constraints, message):
             armopt.JointGoal(goal) if "pose goal" not in message else armopt.PoseGoal(FRAME, (0.5, 0, 0.5)),
             constraints=constraints,
         )
+
+
+# ------------------------------------------------------------------ attached objects and margins
+HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])  # grasp frame level, tool axis down
+FINGERS = ("panda_leftfinger", "panda_rightfinger")
+
+
+def _box(touch=FINGERS, shape="box"):
+    # 12 cm long along the tool axis, centred 4 cm below the grasp frame: it hangs out of the fingers.
+    return armopt.AttachedObject("box", FRAME, shape, size=(0.04, 0.04, 0.12), position=(0, 0, 0.04), touch_links=touch)
+
+
+def _box_corners(panda, Q):
+    """World corners of the attached box at configurations Q (independent of the checker)."""
+    T = panda.fk(Q, FRAME)
+    c = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.10)])
+    return np.einsum("kij,mj->kmi", T[:, :3, :3], c) + T[:, None, :3, 3]
+
+
+def test_attached_object_collides_with_the_scene_where_the_robot_does_not(panda):
+    tip = panda.fk(HOME, FRAME)[:3, 3]
+    scene = armopt.Scene()
+    scene.add_box("plate", (0.3, 0.3, 0.02), tip - [0, 0, 0.09])  # below the fingers, above the box's end
+    assert not armopt.CollisionChecker(panda, scene).in_collision(HOME)
+    res = armopt.plan(panda, scene, HOME, armopt.JointGoal(HOME + 0.1), attached=[_box()])
+    assert res.status is armopt.PlanStatus.START_IN_COLLISION and "box–plate" in res.message
+
+
+def test_touch_links_may_touch_the_object_and_other_links_may_not(panda):
+    def wide(touch):  # 16 cm across the fingers' closing axis: it reaches into both fingers
+        return armopt.AttachedObject("wide", FRAME, "box", size=(0.03, 0.16, 0.03), touch_links=touch)
+
+    view = armopt.attached.robot_with(panda, [wide(FINGERS)])
+    assert not armopt.CollisionChecker(view, armopt.Scene()).in_collision(HOME)  # the fingers hold it
+    untouchable = armopt.attached.robot_with(panda, [wide(())])
+    c = armopt.CollisionChecker(untouchable, armopt.Scene())
+    assert c.in_collision(HOME) and ("panda_leftfinger", "wide") in c.self_pairs
+    allowed = armopt.attached.robot_with(panda, [wide(())], allowed_contacts=[("wide", "panda_leftfinger"), ("wide", "panda_rightfinger")])
+    assert not armopt.CollisionChecker(allowed, armopt.Scene()).in_collision(HOME)
+    assert panda.collision_links is not view.collision_links and "wide" not in {c.link for c in panda.collision_links}
+
+
+def test_plan_with_an_attached_box_keeps_the_box_off_an_obstacle_the_bare_robot_passes(panda):
+    goal = HOME.copy()
+    goal[0] += 1.2  # swing about the base
+    mid = panda.fk((HOME + goal) / 2, FRAME)[:3, 3]
+    scene = armopt.Scene()
+    scene.add_box("post", (0.05, 0.05, 0.06), mid - [0, 0, 0.12])  # under the hand's arc, in the box's
+    bare = armopt.plan(panda, scene, HOME, armopt.JointGoal(goal))
+    assert bare.success
+    assert _box_hits(panda, scene["post"], bare.trajectory)  # the straight swing would drag the box through it
+    res = armopt.plan(panda, scene, HOME, armopt.JointGoal(goal), attached=[_box()])
+    assert res.success, res.message
+    assert not _box_hits(panda, scene["post"], res.trajectory)
+
+
+def _box_hits(panda, post, traj) -> bool:
+    """Exact box–box test (coal) of the attached box against the post at 2 kHz."""
+    import coal
+
+    t = np.linspace(0, traj.duration, int(traj.duration * 2000) + 2)
+    T = panda.fk(traj.sample(t)[0], FRAME)
+    T_box = T @ armopt.pose_to_matrix((0, 0, 0.04))
+    g, h = coal.Box(0.04, 0.04, 0.12), coal.Box(*post.size)
+    tf_post = coal.Transform3s(post.T_world_obstacle[:3, :3], post.T_world_obstacle[:3, 3])
+    req = coal.CollisionRequest()
+    return any(coal.collide(g, coal.Transform3s(Tb[:3, :3], Tb[:3, 3]), h, tf_post, req, coal.CollisionResult()) for Tb in T_box)
+
+
+def test_link_and_obstacle_padding_keep_their_margins(panda):
+    tip = panda.fk(HOME, "panda_hand")[:3, 3]
+    scene = armopt.Scene()
+    scene.add_sphere("ball", 0.03, tip + [0.0, 0.17, 0.0])
+    checker = armopt.CollisionChecker(panda, scene)
+    c = checker.distances(HOME, 0.2)
+    k = int(np.argmin(c.distance))
+    gap, near = float(c.distance[k]), checker.link_names[c.link[k]]
+    assert 0.01 < gap < 0.06, gap
+    padded = armopt.attached.robot_with(panda, link_padding={near: gap + 0.01})
+    assert armopt.CollisionChecker(padded, scene).in_collision(HOME)
+    assert not armopt.CollisionChecker(armopt.attached.robot_with(panda, link_padding={near: gap - 0.01}), scene).in_collision(HOME)
+    res = armopt.plan(panda, scene, HOME, armopt.JointGoal(HOME + 0.1), armopt.PlanOptions(link_padding={near: gap + 0.01}))
+    assert res.status is armopt.PlanStatus.START_IN_COLLISION
+    # The meshes' gap (the pieces' is a lower bound on it).
+    exact = min(checker.exact_clearance(HOME, checker.link_names[l], "ball") for l in set(c.link.tolist()))
+    scene.add_sphere("ball", 0.03, tip + [0.0, 0.17, 0.0], replace=True, padding=exact - 0.005)
+    assert not armopt.CollisionChecker(panda, scene).in_collision(HOME)
+    scene.add_sphere("ball", 0.03, tip + [0.0, 0.17, 0.0], replace=True, padding=exact + 0.005)
+    assert armopt.CollisionChecker(panda, scene).in_collision(HOME)
+    assert scene["ball"].to_dict()["padding"] == pytest.approx(exact + 0.005)
+    assert armopt.Scene.from_obstacles([scene["ball"].to_dict()])["ball"].padding == pytest.approx(exact + 0.005)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"attached": [_box(shape="cone")]}, "shape must be one of"),
+        ({"attached": [armopt.AttachedObject("box", "nowhere", "sphere", radius=0.1)]}, "unknown link 'nowhere'"),
+        ({"attached": [armopt.AttachedObject("panda_hand", FRAME, "sphere", radius=0.1)]}, "already a link"),
+        ({"attached": [armopt.AttachedObject("b", FRAME, "box", size=(0.1, -1, 0.1))]}, "size"),
+        ({"allowed_contacts": [("panda_hand", "ghost")]}, "unknown link or attached object 'ghost'"),
+        ({"options": armopt.PlanOptions(link_padding={"panda_hand": -0.1})}, "link_padding"),
+    ],
+)
+def test_bad_attachments_raise(panda, kwargs, message):
+    opts = kwargs.pop("options", None)
+    with pytest.raises(armopt.ArmoptError, match=message):
+        armopt.plan(panda, armopt.Scene(), HOME, armopt.JointGoal(HOME + 0.1), opts, **kwargs)

@@ -915,6 +915,7 @@ def _self_collision_pairs(robot: Robot, d: dict) -> tuple[np.ndarray, np.ndarray
     chain = robot.chain
     disabled = robot.disabled_collision_pairs
     names, joint, lever_of = d["link_names"], d["_link_joint"], d["_motion_lever"]
+    held = {a.name for a in getattr(robot, "attached", ())}  # attached objects: every pair but their touch links
     pairs, levers = [], []
     for a in range(d["_L"]):
         for b in range(a + 1, d["_L"]):
@@ -924,7 +925,7 @@ def _self_collision_pairs(robot: Robot, d: dict) -> tuple[np.ndarray, np.ndarray
             anc_a = chain.ancestors[ja] if ja >= 0 else np.zeros(chain.n, bool)
             anc_b = chain.ancestors[jb] if jb >= 0 else np.zeros(chain.n, bool)
             only_a, only_b = anc_a & ~anc_b, anc_b & ~anc_a
-            if only_a.sum() + only_b.sum() <= 1:
+            if only_a.sum() + only_b.sum() <= 1 and names[a] not in held and names[b] not in held:
                 continue  # rigidly attached or adjacent: their relative pose hardly changes
             pairs.append((a, b))
             levers.append(np.where(only_a, lever_of[a], 0.0) + np.where(only_b, lever_of[b], 0.0))
