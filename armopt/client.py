@@ -189,13 +189,16 @@ class Client:
         fixed_joints: dict[str, float] | None = None,
         options: PlanOptions | dict | None = None,
         constraints: list | None = None,
+        attached: list | None = None,
+        allowed_contacts: list | None = None,
     ) -> RemotePlan:
         """Plan on the server; the result carries the server's ``id``.
 
         ``joint_names`` is the planning group (any subset of the robot's movable joints, in the
         order of ``start`` and the goal); ``fixed_joints`` holds the others; a list of PoseGoals
         places several frames at once; ``constraints`` are :class:`armopt.PoseConstraint` /
-        :class:`armopt.LinearMotion` path constraints."""
+        :class:`armopt.LinearMotion` path constraints; ``attached`` :class:`armopt.AttachedObject`
+        list, ``allowed_contacts`` pairs of links / objects that may touch."""
         body = {"robot": robot, "start": np.asarray(start, dtype=float).tolist(), "goal": _goal(goal), "obstacles": obstacles or []}
         if joint_names is not None:
             body["joint_names"] = list(joint_names)
@@ -205,6 +208,10 @@ class Client:
             body["options"] = _jsonable(options)
         if constraints:
             body["constraints"] = [_constraint(c) for c in constraints]
+        if attached:
+            body["attached"] = [_attached(a) for a in attached]
+        if allowed_contacts:
+            body["allowed_contacts"] = [list(p) for p in allowed_contacts]
         return _remote(self._request("POST", "/v1/plan", json=body))
 
     def plan_problem(self, problem: dict, robot: str, goal_kind: str = "joints", options: PlanOptions | dict | None = None) -> RemotePlan:
@@ -228,7 +235,9 @@ class Client:
             "quaternion_wxyz": np.asarray(quaternion_wxyz, float).tolist(),
             "frame": frame,
         }
-        body = {"robot": robot, "target": target, "method": method, **{k: _jsonable(v) for k, v in kw.items()}}
+        body = {"robot": robot, "target": target, "method": method, **{k: _jsonable(v) for k, v in kw.items() if k != "attached"}}
+        if kw.get("attached"):
+            body["attached"] = [_attached(a) for a in kw["attached"]]
         return IKResult.from_dict(self._request("POST", "/v1/ik", json=body))
 
     def time_parameterize(
@@ -241,8 +250,10 @@ class Client:
             body["amax"] = np.asarray(amax, float).tolist()
         return TimedTrajectory.from_dict(self._request("POST", "/v1/timing", json=body)["trajectory"])
 
-    def check(self, robot: str, *, q=None, path=None, obstacles: list[dict] | None = None) -> dict:
+    def check(self, robot: str, *, q=None, path=None, obstacles: list[dict] | None = None, attached: list | None = None) -> dict:
         body = {"robot": robot, "obstacles": obstacles or []}
+        if attached:
+            body["attached"] = [_attached(a) for a in attached]
         if q is not None:
             body["q"] = np.asarray(q, float).tolist()
         if path is not None:
@@ -316,6 +327,28 @@ def _constraint(c) -> dict:
     if isinstance(c, dict):
         return c
     raise InvalidInputError(f"constraints must be armopt.PoseConstraint / armopt.LinearMotion (or dicts); got {type(c).__name__}")
+
+
+def _attached(a) -> dict:
+    """An :class:`armopt.AttachedObject` as the service takes it (a mesh as its vertices)."""
+    from armopt.attached import AttachedObject
+
+    if isinstance(a, dict):
+        return a
+    if not isinstance(a, AttachedObject):
+        raise InvalidInputError(f"attached must hold armopt.AttachedObject (or dicts); got {type(a).__name__}")
+    out = {"name": a.name, "link": a.link, "shape": a.shape, "touch_links": list(a.touch_links)}
+    out["position"] = np.asarray(a.position, float).tolist()
+    out["quaternion_wxyz"] = np.asarray(a.quaternion_wxyz, float).tolist()
+    for k in ("size", "radius", "length", "vertices"):
+        if getattr(a, k) is not None:
+            out[k] = np.asarray(getattr(a, k), float).tolist()
+    if a.mesh is not None:
+        import trimesh
+
+        mesh = a.mesh if isinstance(a.mesh, trimesh.Trimesh) else trimesh.load(str(a.mesh), force="mesh")
+        out["vertices"] = np.asarray(mesh.convex_hull.vertices, float).tolist()
+    return out
 
 
 def _jsonable(v):

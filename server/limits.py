@@ -28,6 +28,8 @@ MAX_PATH_WAYPOINTS = 10_000
 MAX_PLAN_WAYPOINTS = 256
 #: Path constraints of one plan request [1].
 MAX_CONSTRAINTS = 16
+#: Attached (grasped) objects of one request [1].
+MAX_ATTACHED = 16
 #: Obstacles of one request [1].
 MAX_OBSTACLES = 256
 #: Vertices of one mesh obstacle, and of all mesh obstacles of a request together [1].

@@ -300,6 +300,40 @@ class ObstacleModel(BaseModel):
     faces: Annotated[list[Face], Field(max_length=2 * L.MAX_MESH_VERTICES)] | None = None
     position: Vec3 = [0.0, 0.0, 0.0]
     quaternion_wxyz: Vec4 = [1.0, 0.0, 0.0, 0.0]
+    padding: Annotated[float, Field(ge=0, le=1)] = Field(0.0, description="margin the robot keeps from it beyond d_safe [m]")
+
+
+class AttachedModel(BaseModel):
+    """``armopt.AttachedObject``: an object moving with ``link`` (an obstacle's shape keywords, its
+    pose in the link's frame), colliding with the scene and the robot except ``touch_links``."""
+
+    model_config = _STRICT
+    name: Name
+    link: Name
+    shape: typing.Literal["box", "sphere", "cylinder", "capsule", "mesh"]
+    size: Annotated[list[Length], Field(min_length=3, max_length=3)] | None = None
+    radius: Length | None = None
+    length: Length | None = None
+    vertices: Annotated[list[Vec3], Field(min_length=4, max_length=L.MAX_MESH_VERTICES)] | None = None
+    position: Vec3 = [0.0, 0.0, 0.0]
+    quaternion_wxyz: Vec4 = [1.0, 0.0, 0.0, 0.0]
+    touch_links: Annotated[list[Name], Field(max_length=L.MAX_LINKS)] = []
+
+    def to_library(self) -> armopt.AttachedObject:
+        d = self.model_dump(exclude_none=True)
+        d["touch_links"] = tuple(d["touch_links"])
+        return armopt.AttachedObject(**d)
+
+
+Attached = Annotated[list[AttachedModel], Field(max_length=L.MAX_ATTACHED, description=f"objects held by links, at most {L.MAX_ATTACHED}")]
+AllowedContacts = Annotated[
+    list[Annotated[list[Name], Field(min_length=2, max_length=2)]],
+    Field(max_length=L.MAX_LINKS, description="pairs of links / attached objects that may touch"),
+]
+
+
+def attached_objects(attached: list[AttachedModel] | None) -> list:
+    return [a.to_library() for a in attached or ()]
 
 
 Obstacles = Annotated[list[ObstacleModel], Field(max_length=L.MAX_OBSTACLES, description=f"at most {L.MAX_OBSTACLES} obstacles")]
@@ -362,6 +396,8 @@ class PlanRequest(BaseModel):
     goal_kind: typing.Literal["joints", "pose"] | None = None
     obstacles: Obstacles = []
     constraints: Constraints = []
+    attached: Attached = []
+    allowed_contacts: AllowedContacts = []
     options: PlanOptionsModel = Field(default_factory=PlanOptionsModel)  # type: ignore[valid-type]
 
     @model_validator(mode="after")
@@ -379,6 +415,7 @@ class IKRequest(BaseModel):
     method: armopt.ik.Method = armopt.ik.Method.LM
     q0: Vector | None = None
     obstacles: Obstacles | None = None
+    attached: Attached = []
     n_solutions: int = Field(1, ge=1, le=32)
     weights: Annotated[list[Annotated[float, Field(ge=0, le=1e6)]], Field(min_length=6, max_length=6)] | None = None
     options: IKOptionsModel = Field(default_factory=IKOptionsModel)  # type: ignore[valid-type]
@@ -429,6 +466,7 @@ class CheckRequest(BaseModel):
     model_config = _example({"robot": "iiwa14", "obstacles": [_CRATE], "path": [_START, _GOAL]})
     robot: RobotId
     obstacles: Obstacles = []
+    attached: Attached = []
     q: Vector | None = None
     path: Path | None = None
     max_distance: Annotated[float, Field(ge=0, le=10)] = 0.05

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import orjson
 from armopt_server.limits import MAX_SAMPLES, ROUTE_TIME_LIMIT
-from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, obstacle_dicts, to_dataclass
+from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, attached_objects, obstacle_dicts, to_dataclass
 from armopt_server.registry import RobotSpec
 
 import armopt
@@ -154,7 +154,17 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
             frac, fixed = REPLY_RESERVE
             with deadline(arrived + options.time_limit * (1.0 - frac) - fixed - time.monotonic()):
                 constraints = [c.to_library() for c in req.constraints] or None
-                result = armopt.plan(robot, problem.scene, problem.start, goal, options, callback=callback, constraints=constraints)
+                result = armopt.plan(
+                    robot,
+                    problem.scene,
+                    problem.start,
+                    goal,
+                    options,
+                    callback=callback,
+                    constraints=constraints,
+                    attached=attached_objects(req.attached),
+                    allowed_contacts=[tuple(p) for p in req.allowed_contacts],
+                )
         except Deadline:
             elapsed = time.perf_counter() - t_plan
             diagnostics = armopt.planner.PlanDiagnostics(times={"total": elapsed})
@@ -187,8 +197,8 @@ def ik(spec: RobotSpec, body: dict) -> dict:
 def _ik(spec: RobotSpec, body: dict) -> dict:
     try:
         req = IKRequest.model_validate(body)
-        robot = spec.load()
-        scene = armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)) if req.obstacles else None
+        robot = armopt.attached.robot_with(spec.load(), attached_objects(req.attached))
+        scene = armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)) if req.obstacles or req.attached else None
         opts = to_dataclass(IKOptions, req.options)
         t = req.target
         res = armopt.solve_ik(
@@ -282,7 +292,7 @@ def check(spec: RobotSpec, body: dict) -> dict:
 def _check(spec: RobotSpec, body: dict) -> dict:
     try:
         req = CheckRequest.model_validate(body)
-        robot = spec.load()
+        robot = armopt.attached.robot_with(spec.load(), attached_objects(req.attached))
         checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)))
         if req.q is not None:
             q = robot.check_configuration(req.q, "q")

@@ -544,3 +544,32 @@ def test_path_constraints_and_per_axis_goals_round_trip(server):
             client.plan("iiwa14", start, armopt.JointGoal(goal), constraints=[{"kind": "circle"}])
         with pytest.raises(BadRequestError, match="needs a quaternion_wxyz"):
             client.plan("iiwa14", start, armopt.JointGoal(goal), constraints=[{"kind": "pose", "orientation_tolerance": [0.1, 0.1, None]}])
+
+
+def test_attached_objects_round_trip_in_plan_ik_and_check(server):
+    base, _ = server
+    iiwa = armopt.load_robot(*armopt.assets.robot_paths("iiwa14"))
+    q = np.array(iiwa.named_states["ready"], dtype=float)
+    tip = iiwa.tip_link
+    T = iiwa.fk(q)
+    rod = armopt.AttachedObject("rod", tip, "cylinder", radius=0.02, length=0.3, position=(0, 0, 0.2))
+    end = T @ armopt.pose_to_matrix((0, 0, 0.34))  # just past the rod's far end, 0.19 m beyond the flange
+    block = [{"name": "block", "shape": "box", "size": [0.05, 0.05, 0.05], "position": end[:3, 3].tolist()}]
+    with Client(base) as client:
+        assert client.check("iiwa14", q=q, obstacles=block)["in_collision"] is False  # the bare arm clears it
+        hit = client.check("iiwa14", q=q, obstacles=block, attached=[rod])
+        assert hit["in_collision"] is True and any(c["link"] == "rod" and c["other"] == "block" for c in hit["contacts"])
+        path = client.check("iiwa14", path=[q, q + 0.01], obstacles=block, attached=[rod])
+        assert path["collision_free"] is False
+        pos, quat = armopt.matrix_to_pose(T)
+        ik = client.ik("iiwa14", pos, quat, obstacles=block, attached=[rod], n_solutions=1)
+        if ik.success:  # any solution it gives keeps the rod off the block
+            assert not armopt.CollisionChecker(armopt.attached.robot_with(iiwa, [rod]), armopt.Scene.from_obstacles(block)).in_collision(
+                ik.q
+            )
+        res = client.plan("iiwa14", q, armopt.JointGoal(q + 0.2), obstacles=block, attached=[rod])
+        assert res.status is armopt.PlanStatus.START_IN_COLLISION and "rod" in res.message
+        padded = [{**block[0], "position": (T @ armopt.pose_to_matrix((0, 0, 0.45)))[:3, 3].tolist(), "padding": 0.2}]
+        assert client.check("iiwa14", q=q, obstacles=padded, attached=[rod])["in_collision"] is True
+        with pytest.raises(BadRequestError, match="unknown link 'nowhere'"):
+            client.check("iiwa14", q=q, attached=[armopt.AttachedObject("x", "nowhere", "sphere", radius=0.1)])
