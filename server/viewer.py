@@ -30,6 +30,7 @@ logger = logging.getLogger("armopt.server.viewer")
 
 _COLORS = ["#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#bfef45", "#469990"]
 _OBSTACLE_RGB = (120, 140, 170)
+_ATTACHED_RGB = (230, 140, 40)  # objects held by the robot
 
 
 #: The cookie that carries the viewer's proof of the token once a browser opened ``/?token=...``.
@@ -152,6 +153,7 @@ class Viewer:
         with self._lock:
             robot = self._robot(record["robot"])
             self._scene(record["request"].get("obstacles", []))
+            self._attached(robot, record["request"].get("attached", []))
             self.plan_id = plan_id
             if plan_id in self.plan_dropdown.options:
                 self.plan_dropdown.value = plan_id
@@ -227,29 +229,38 @@ class Viewer:
             self._nodes.pop(key).remove()
         scene = armopt.Scene.from_obstacles(obstacles)
         for ob in scene:
-            T = ob.T_world_obstacle
-            pos, wxyz = T[:3, 3], armopt.matrix_to_pose(T)[1]
-            name = f"/scene/{ob.name}"
-            if ob.shape is armopt.Shape.BOX:
-                h = self.server.scene.add_box(name, _OBSTACLE_RGB, tuple(ob.size), wxyz=wxyz, position=pos)
-            elif ob.shape is armopt.Shape.SPHERE:
-                h = self.server.scene.add_icosphere(name, ob.radius, _OBSTACLE_RGB, position=pos)
-            else:
-                if ob.shape is armopt.Shape.CYLINDER:
-                    mesh = trimesh.creation.cylinder(radius=ob.radius, height=ob.length, sections=32)
-                elif ob.shape is armopt.Shape.CAPSULE:
-                    mesh = trimesh.creation.capsule(height=ob.length, radius=ob.radius)
-                else:
-                    mesh = trimesh.Trimesh(ob.vertices, ob.faces)
-                h = self.server.scene.add_mesh_simple(
-                    name,
-                    np.asarray(mesh.vertices, np.float32),
-                    np.asarray(mesh.faces, np.uint32),
-                    color=_OBSTACLE_RGB,
-                    wxyz=wxyz,
-                    position=pos,
-                )
-            self._nodes[f"obstacle:{ob.name}"] = h
+            self._nodes[f"obstacle:{ob.name}"] = self._shape(f"/scene/{ob.name}", ob, _OBSTACLE_RGB)
+
+    def _shape(self, name: str, ob, color):
+        """A viser node drawing ``ob`` (an :class:`armopt.Obstacle`) at its pose."""
+        T = ob.T_world_obstacle
+        pos, wxyz = T[:3, 3], armopt.matrix_to_pose(T)[1]
+        if ob.shape is armopt.Shape.BOX:
+            return self.server.scene.add_box(name, color, tuple(ob.size), wxyz=wxyz, position=pos)
+        if ob.shape is armopt.Shape.SPHERE:
+            return self.server.scene.add_icosphere(name, ob.radius, color, position=pos)
+        if ob.shape is armopt.Shape.CYLINDER:
+            mesh = trimesh.creation.cylinder(radius=ob.radius, height=ob.length, sections=32)
+        elif ob.shape is armopt.Shape.CAPSULE:
+            mesh = trimesh.creation.capsule(height=ob.length, radius=ob.radius)
+        else:
+            mesh = trimesh.Trimesh(ob.vertices, ob.faces)
+        return self.server.scene.add_mesh_simple(
+            name, np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32), color=color, wxyz=wxyz, position=pos
+        )
+
+    def _attached(self, robot: armopt.Robot, attached: list[dict]) -> None:
+        """The plan's attached objects: drawn in their link's frame, moved with it by :meth:`_set_time`."""
+        for key in [k for k in self._nodes if k.startswith("attached:")]:
+            self._nodes.pop(key).remove()
+        self._held = []
+        for a in attached:
+            d = {k: v for k, v in a.items() if k not in ("link", "touch_links")}
+            ob = armopt.Scene.from_obstacles([{**d, "position": [0, 0, 0], "quaternion_wxyz": [1, 0, 0, 0]}])[a["name"]]
+            T_link_obj = armopt.pose_to_matrix(a.get("position", (0, 0, 0)), a.get("quaternion_wxyz", (1, 0, 0, 0)))
+            h = self._shape(f"/attached/{a['name']}", ob, _ATTACHED_RGB)
+            self._nodes[f"attached:{a['name']}"] = h
+            self._held.append((h, a["link"], T_link_obj))
 
     def _path(self, robot: armopt.Robot, traj: TimedTrajectory | None, waypoints: np.ndarray) -> None:
         old = self._nodes.pop("path", None)
@@ -305,6 +316,9 @@ class Viewer:
             q = self._traj.sample(t)[0]
             index = {n: i for i, n in enumerate(robot.joint_names)}
             vis.update_cfg(np.array([q[index[n]] if n in index else 0.0 for n in names]))
+            for h, link, T_link_obj in getattr(self, "_held", ()):
+                T = robot.fk(q, link) @ T_link_obj
+                h.position, h.wxyz = T[:3, 3], armopt.matrix_to_pose(T)[1]
 
     def _animate(self) -> None:
         """Play the selected plan while a browser is connected: the robot moves at 20 Hz; the slider

@@ -454,6 +454,15 @@ def test_viewer_shows_robot_and_plan_in_a_real_browser(tmp_path):
             assert state["progress_messages"] >= 2
             first = client.plans()["items"][-1]["id"]  # the demo plan, shown again on request
             assert client.show(first)["plan_id"] == first and "obstacle:crate" in client.viewer_state()["nodes"]
+            # A plan holding an object: the viewer draws it with the link that holds it.
+            iiwa = armopt.load_robot(*armopt.assets.robot_paths("iiwa14"))
+            rod = armopt.AttachedObject("rod", iiwa.tip_link, "cylinder", radius=0.02, length=0.2, position=(0, 0, 0.1))
+            q = np.array(iiwa.named_states["ready"], dtype=float)
+            held = client.plan("iiwa14", q, armopt.JointGoal(q + 0.3), attached=[rod])
+            assert held.success, held.message
+            client.show(held.id)
+            assert "attached:rod" in client.viewer_state()["nodes"]
+            client.show(first)
         png = _screenshot(chromium, f"http://127.0.0.1:{viewer_port}/", tmp_path / "profile")
     (tmp_path / "viewer.png").write_bytes(png)  # kept for a look when the test fails
     p = _picture(png)
