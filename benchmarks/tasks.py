@@ -9,8 +9,9 @@ with one path constraint against the same plans without it.
   Eligible: tasks whose start and goal satisfy the constraint and are collision-free in the first
   problem's scene (MotionBenchMaker moves the objects per problem). The same tasks are planned without
   the constraint for the time ratio.
-- **linear**: start is an IK solution (collision-free, seeded by the goal joints) 10 cm back along
-  the tool (z) axis of the problem's goal pose; ``armopt.LinearMotion`` onto the goal pose.
+- **linear**: start is the configuration 10 cm back along the tool (z) axis of the problem's goal
+  pose, tracked by IK from the goal configuration in 1 cm steps (eligible if that converges and the
+  start is collision-free); a PoseGoal with ``armopt.LinearMotion`` onto the goal pose.
 - **box**: a 4 × 4 × 12 cm box held at the grasp frame (``armopt.AttachedObject``), the object the
   goal reaches for (the obstacle nearest the goal's grasp frame) removed from the scene; from the
   problem's goal configuration back to its start (carrying the grasped box out). Eligible: start
@@ -262,16 +263,14 @@ def run_linear(files, args):
         checker, exact = armopt.CollisionChecker(robot, scene), ExactMeshes(robot, scene)
         qg = p.goal().q
         T_goal = robot.fk(qg, FRAME)
-        T_pre = T_goal.copy()
-        T_pre[:3, 3] -= 0.10 * T_goal[:3, 2]
-        ik = armopt.solve_ik(robot, T_pre, FRAME, q0=qg, scene=checker)
-        if not ik.success:
+        start = _back_along_tool_axis(robot, qg, T_goal, 0.10)
+        if start is None or checker.in_collision(start):
             continue
         n += 1
         pos, quat = armopt.matrix_to_pose(T_goal)
         t0 = time.perf_counter()
         r = armopt.plan(
-            robot, scene, ik.q, armopt.PoseGoal(FRAME, pos, quat), checker=checker, constraints=[armopt.LinearMotion(FRAME, 0.001)]
+            robot, scene, start, armopt.PoseGoal(FRAME, pos, quat), checker=checker, constraints=[armopt.LinearMotion(FRAME, 0.001)]
         )
         times.append(time.perf_counter() - t0)
         name = f"{f.parent.name}/{f.stem}"
@@ -279,7 +278,7 @@ def run_linear(files, args):
             fails.append(f"{name}: {r.status.value} {r.message[:80]}")
             continue
         ok += 1
-        p0, d = robot.fk(ik.q, FRAME)[:3, 3], T_goal[:3, 3] - robot.fk(ik.q, FRAME)[:3, 3]
+        p0, d = robot.fk(start, FRAME)[:3, 3], T_goal[:3, 3] - robot.fk(start, FRAME)[:3, 3]
         worst = 0.0
         for rate in (100.0, 10000.0):
             t = np.linspace(0.0, r.trajectory.duration, max(2, int(r.trajectory.duration * rate) + 1))
@@ -301,6 +300,26 @@ def run_linear(files, args):
         )
     for s in fails + false:
         print("   ", s)
+
+
+def _back_along_tool_axis(robot, q_goal, T_goal, distance: float):
+    """The configuration ``distance`` [m] back along the goal pose's tool (z) axis, tracked by IK
+    from the goal configuration in 1 cm steps (the same arm branch as the goal), or None."""
+    from armopt.ik.solvers import IKOptions, Method, PoseProblem
+    from armopt.ik.target import PoseTarget
+
+    q = np.asarray(q_goal, dtype=float)
+    fid = robot.frame_id(FRAME)
+    for s in np.linspace(0.01, distance, int(round(distance / 0.01))):
+        T = T_goal.copy()
+        T[:3, 3] -= s * T_goal[:3, 2]
+        res = PoseProblem(robot, fid, PoseTarget(T, np.ones(6)), IKOptions(position_tolerance=1e-5, orientation_tolerance=1e-4)).solve(
+            Method.LM, q
+        )
+        if not res.converged or np.max(np.abs(res.q - q)) > 0.3:
+            return None
+        q = res.q
+    return q
 
 
 def main() -> None:
