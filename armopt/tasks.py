@@ -129,6 +129,25 @@ def prepare(robot, path, q_start, q_goal, goals: list, opts, checker):
     return opts, Q
 
 
+def project(robot, path, Q: np.ndarray) -> np.ndarray:
+    """An initialization with its interior waypoints moved onto a single pose constraint: each
+    waypoint violating it gets a few LM steps on the constrained components only (the freed ones
+    weigh 0), from where it was; the SQP then mostly deals with collisions. Other paths: Q as is."""
+    if len(path) != 1 or not isinstance(path[0], _Pose):
+        return Q
+    it = path[0]
+    ratio = configuration_errors(robot, path, Q[1:-1])
+    if not np.any(ratio > WAYPOINT_TOLERANCE):
+        return Q
+    problem = PoseProblem(robot, it.frame_id, PoseTarget(it.T_target, it.mask.astype(float)), IKOptions(max_iterations=15))
+    out = Q.copy()
+    for k in np.flatnonzero(ratio > WAYPOINT_TOLERANCE):
+        res = problem.solve(Method.LM, Q[k + 1])
+        if configuration_errors(robot, path, res.q)[0] < ratio[k]:
+            out[k + 1] = res.q
+    return out
+
+
 def path_terms(layout, robot, path) -> list:
     """SQP terms for resolved path constraints: a pose constraint at every waypoint but the start,
     a LinearMotion's interpolated pose at each waypoint (within tolerance / (2√3) per component)."""
