@@ -317,3 +317,14 @@ def test_bad_attachments_raise(panda, kwargs, message):
     opts = kwargs.pop("options", None)
     with pytest.raises(armopt.ArmoptError, match=message):
         armopt.plan(panda, armopt.Scene(), HOME, armopt.JointGoal(HOME + 0.1), opts, **kwargs)
+
+
+def test_readme_tasks_example_runs_as_written(capsys):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    (block,) = [b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "armopt.PoseConstraint" in b]
+    exec(compile(block, "README.md", "exec"), {})
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("True success") and out[1].startswith("True")
