@@ -48,6 +48,7 @@ _BOUNDS: dict[tuple[str, str], Any] = {
     ("PlanOptions", "acceleration_scaling"): Field(gt=0, le=1),
     ("PlanOptions", "time_limit"): Field(ge=L.MIN_TIME_LIMIT, le=L.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]"),
     ("PlanOptions", "seed"): Field(ge=0, le=2**32 - 1),
+    ("PlanOptions", "link_padding"): Field(max_length=L.MAX_LINKS, description="{link: padding [m]}, each in [0, 1]"),
     ("SQPParameters", "improve_ratio_threshold"): Field(ge=0, le=1),
     ("SQPParameters", "min_trust_box_size"): Field(gt=0, le=10),
     ("SQPParameters", "min_approx_improve"): Field(ge=0, le=L.MAX_FLOAT),

@@ -582,3 +582,5 @@ def test_attached_objects_round_trip_in_plan_ik_and_check(server):
         assert client.check("iiwa14", q=q, obstacles=padded, attached=[rod])["in_collision"] is True
         with pytest.raises(BadRequestError, match="unknown link 'nowhere'"):
             client.check("iiwa14", q=q, attached=[armopt.AttachedObject("x", "nowhere", "sphere", radius=0.1)])
+        with pytest.raises(BadRequestError, match="unknown collision link 'nowhere'"):
+            client.plan("iiwa14", q, armopt.JointGoal(q + 0.2), options=armopt.PlanOptions(link_padding={"nowhere": 0.1}))
