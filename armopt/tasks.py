@@ -19,6 +19,10 @@ from armopt.sco.path import PathPoseTerm
 #: Fraction of a path constraint's tolerance the optimizer asks for at the waypoints: the rest is
 #: room for the motion between them (measured on the dev problems' level carry, benchmarks/tasks.py).
 WAYPOINT_TOLERANCE = 0.5
+#: Penalty coefficient of the path constraint rows [1/m or 1/rad]: 5x the collision rows' (20), so
+#: that a path constraint wins over d_safe, which is a preference (validation asks for no contact),
+#: e.g. a linear approach onto a grasp 15 mm from the shelf (measured on the dev linear approaches).
+PATH_COEFF = 100.0
 #: Largest slerp angle between line waypoints [rad].
 LINE_ANGLE_STEP = 0.05
 #: Waypoints a LinearMotion (or a densified plan) may have at most [1] (the service's n_waypoints bound).
@@ -156,11 +160,11 @@ def path_terms(layout, robot, path) -> list:
     for k, it in enumerate(path):
         if isinstance(it, _Pose):
             tol = np.where(np.isfinite(it.tol6), it.tol6 * WAYPOINT_TOLERANCE, INF)
-            terms.append(PathPoseTerm(layout, robot, it.frame_id, it.T_target, tol, free, name=f"path_pose{k}"))
+            terms.append(PathPoseTerm(layout, robot, it.frame_id, it.T_target, tol, free, PATH_COEFF, name=f"path_pose{k}"))
         else:
             s = np.arange(1, layout.T) / (layout.T - 1)
             tol = np.r_[np.full(3, it.tol[0]), np.full(3, it.tol[1])] * WAYPOINT_TOLERANCE / np.sqrt(3.0)
-            terms.append(PathPoseTerm(layout, robot, it.frame_id, interpolate_poses(it.T0, it.T1, s), tol, free, name=f"linear{k}"))
+            terms.append(PathPoseTerm(layout, robot, it.frame_id, interpolate_poses(it.T0, it.T1, s), tol, free, PATH_COEFF, name=f"linear{k}"))
     return terms
 
 
