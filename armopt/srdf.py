@@ -82,8 +82,7 @@ def derive_disabled_pairs(robot, samples: int = DEFAULT_SAMPLES, rng: np.random.
                 out.pairs[p] = "adjacent"
 
     def colliding(q) -> set[tuple[str, str]]:
-        c = checker.distances(q, 0.0)
-        return {tuple(sorted((names[i], names[j]))) for i, j, s in zip(c.link, c.other, c.other_is_link) if s}
+        return _self_contacts(checker, q)
 
     for p in colliding(whole.clip(np.zeros(whole.n))):
         out.pairs[p] = "default"
@@ -127,16 +126,22 @@ def self_collisions_at_rest(robot) -> dict[str, list[tuple[str, str]]]:
     from armopt.scene import Scene
 
     checker = CollisionChecker(robot, Scene())
-    names = checker.link_names
     out = {}
     for state, q in {"default": robot.clip(np.zeros(robot.n)), **robot.named_states}.items():
         if not robot.within_limits(q, 1e-6):
             continue
-        c = checker.distances(q, 0.0)
-        hits = sorted({tuple(sorted((names[i], names[j]))) for i, j, s in zip(c.link, c.other, c.other_is_link) if s})
+        hits = sorted(_self_contacts(checker, q))
         if hits:
             out[state] = hits
     return out
+
+
+def _self_contacts(checker, q: np.ndarray) -> set[tuple[str, str]]:
+    """Link pairs in self-collision at q: contacts of the convex pieces confirmed on the exact geometry."""
+    names = checker.link_names
+    c = checker.distances(q, 0.0)
+    pairs = {tuple(sorted((names[i], names[j]))) for i, j, s in zip(c.link.tolist(), c.other.tolist(), c.other_is_link.tolist()) if s}
+    return {p for p in pairs if checker.exact_clearance(q, p[0], p[1]) <= 0.0}
 
 
 def _tree_sorted(robot, names: list[str]) -> list[str]:

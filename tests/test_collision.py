@@ -164,6 +164,7 @@ def test_stationary_segment_swept_equals_discrete_up_to_margin(panda, rng):
 def test_continuous_check_never_misses_a_collision_found_at_1mm_steps(dev_problem_files, rng):
     """Exact continuous check vs. a discrete check every ≤ 1 mm of end-effector travel."""
     files = [dev_problem_files[i] for i in (3, 17, 25, 38, 44, 57, 66)]
+    outcomes = []
     for f in files:
         problem = armopt.load_problem(f)
         robot, checker = problem.robot, armopt.CollisionChecker(problem.robot, problem.scene)
@@ -177,11 +178,14 @@ def test_continuous_check_never_misses_a_collision_found_at_1mm_steps(dev_proble
             samples = np.linspace(q0, q1, steps + 1)
             dense_hit = any(checker.in_collision(q) for q in samples)
             exact = checker.check_path(np.vstack([q0, q1]))
+            outcomes.append(dense_hit)
             if dense_hit:
                 assert not exact.collision_free, f"{problem.id}: continuous check missed a collision"
             if exact.collision_free:
                 assert not dense_hit
                 assert exact.min_distance > 1e-4  # it never calls free a motion where it saw a contact
+    # The motions exercised both verdicts (a set where nothing collides would assert nothing).
+    assert 3 <= sum(outcomes) <= len(outcomes) - 3, outcomes
 
 
 def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):

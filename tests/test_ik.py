@@ -30,17 +30,19 @@ def test_each_method_converges_on_known_targets(panda, method):
 @pytest.mark.parametrize("method", METHODS)
 def test_cost_falls_at_every_accepted_step(panda, method):
     _, T = _targets(panda, 1, 3)
-    problem = PoseProblem(panda, panda.frame_id(None), PoseTarget.make(T[0]), IKOptions())
+    problem = PoseProblem(panda, panda.frame_id("panda_grasptarget"), PoseTarget.make(T[0]), IKOptions())
     problem.max_iterations = 50 if method != "gradient" else 400
     trace = np.full(problem.max_iterations + 1, np.nan)  # the kernel writes rᵀr of every evaluation
     res = problem.solve(Method(method), (panda.lower + panda.upper) / 2, trace)
     costs = trace[: res.iterations + 1]
     assert np.all(np.isfinite(costs)) and np.all(np.isnan(trace[res.iterations + 1 :]))
-    # Accepted steps are those whose cost beat the best so far; the best-so-far must fall strictly.
+    # The solver returns the best configuration it evaluated, and that is far below the seed's cost:
+    # LM and Gauss-Newton converge from the middle of the limits, gradient descent falls > 1000x.
     best = np.minimum.accumulate(costs)
-    accepted = [c for c, b in zip(costs[1:], best[:-1]) if c < b]
-    assert all(b > a for a, b in zip(accepted[1:], accepted[:-1])) and len(accepted) >= 2
-    assert res.cost == pytest.approx(best[-1])
+    assert res.cost == pytest.approx(best[-1]) and res.cost <= 1e-3 * costs[0]
+    assert np.sum(np.diff(best) < 0) >= 2  # it improved more than once
+    if method != "gradient":
+        assert res.converged and res.position_error <= 1e-4 and res.orientation_error <= 1e-3
     r = problem.evaluate(res.q, jacobian=False)[0]
     assert float(r @ r) == pytest.approx(res.cost)
 

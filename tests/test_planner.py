@@ -152,7 +152,12 @@ def test_live_progress_callback_sees_every_iterate(iiwa):
     res = armopt.plan(
         p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), callback=lambda Q, rec: seen.append((Q.shape, rec.iteration))
     )
-    assert res.success and len(seen) >= 1 and seen[0][0] == (armopt.PlanOptions().n_waypoints, 7)
+    assert res.success and all(shape == (armopt.PlanOptions().n_waypoints, 7) for shape, _ in seen)
+    # Every QP solve but those that end a convexification (the model predicts no improvement) is seen, in order.
+    iterations = [it for _, it in seen]
+    assert iterations == sorted(set(iterations))
+    d = res.diagnostics
+    assert d.iterations - d.convexifications <= len(seen) <= d.iterations
 
 
 def test_trapezoid_timing_follows_the_validated_polyline():
@@ -168,10 +173,28 @@ def test_trapezoid_timing_follows_the_validated_polyline():
     traj = res.trajectory
     assert traj.max_violation(0.5 * p.robot.velocity_limits, p.robot.acceleration_limits) <= 1e-9
     # Every waypoint is passed at rest.
+    t_s, q_s, qd_s, _ = traj.resample(0.001)
     for q in res.waypoints:
-        _, q_s, qd_s, _ = traj.resample(0.005)
         k = np.argmin(np.linalg.norm(q_s - q, axis=1))
-        assert np.linalg.norm(q_s[k] - q) < 0.02
+        assert np.linalg.norm(q_s[k] - q) < 1e-3 and np.linalg.norm(qd_s[k]) < 1e-2  # there, and at rest
+    # Between waypoints it stays on the straight segment: every sample is on some segment of the polyline.
+    W = res.waypoints
+    d = np.min(
+        [
+            np.linalg.norm(
+                q_s
+                - (
+                    W[i]
+                    + np.clip(((q_s - W[i]) @ (W[i + 1] - W[i])) / max((W[i + 1] - W[i]) @ (W[i + 1] - W[i]), 1e-18), 0, 1)[:, None]
+                    * (W[i + 1] - W[i])
+                ),
+                axis=1,
+            )
+            for i in range(len(W) - 1)
+        ],
+        axis=0,
+    )
+    assert d.max() < 1e-9
 
 
 @pytest.mark.parametrize(

@@ -112,9 +112,12 @@ def test_continuous_prismatic_and_unaligned_axes(rng):
     for q in Q:
         np.testing.assert_allclose(robot.jacobian(q), _fd_jacobian(robot, q, None), atol=1e-6)
     np.testing.assert_allclose(robot.fk(Q), np.array([robot.fk(q) for q in Q]), atol=1e-12)
-    # The locked joint sits at 0 clipped into its limits (0.2).
+    # The held joint sits at 0 clipped into its limits (0.2): its link is turned 0.2 rad about x.
+    assert robot.fixed_joints == {"side_joint": 0.2}
     full = pin.buildModelFromXML(MIXED_URDF)
-    assert "side_joint" in list(full.names)
+    assert "side_joint" in list(full.names) and "side_joint" not in list(robot.model.names)
+    R = robot.fk(np.zeros(3), "side")[:3, :3]
+    np.testing.assert_allclose(R, pin.rpy.rpyToMatrix(0.2, 0.0, 0.0), atol=1e-12)
 
 
 def test_planning_group_defaults_and_subchain(panda):

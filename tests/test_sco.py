@@ -228,12 +228,33 @@ def test_swept_rows_point_away_from_the_obstacle(dev_problem_files, rng):
     assert len(opened) > 5 and np.mean(opened) >= 0.9
 
 
-def test_planner_repairs_long_segments_and_validates(dev_problem_files):
+def test_planner_repairs_a_segment_the_exact_check_found_in_contact(dev_problem_files, monkeypatch):
+    """When validation finds a contact inside segment s at fraction f, the planner inserts that
+    configuration as a waypoint and optimizes again (the swept hull missed the arc there)."""
+    import armopt.planner as planner
+
     p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
+    validate, seeds = planner._validate_and_time, []
+    real_optimize = planner._optimize
+
+    def optimize(robot, checker, q_start, q_goal, Q0, *a, **k):
+        seeds.append(Q0.copy())
+        return real_optimize(robot, checker, q_start, q_goal, Q0, *a, **k)
+
+    def first_in_contact(robot, checker, Q, *a, **k):
+        if len(seeds) == 1:  # the first optimized path: "a contact in segment 3, 40 % along"
+            return planner.PlanStatus.COLLISION, planner.PathCheck(False, 3, 0.4, 0.0, ("panda_hand", "x"), 0.0), None, "none"
+        return validate(robot, checker, Q, *a, **k)
+
+    monkeypatch.setattr(planner, "_optimize", optimize)
+    monkeypatch.setattr(planner, "_validate_and_time", first_in_contact)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(n_waypoints=10))
+    assert res.success and res.diagnostics.attempts[0].init == "straight+repaired"
+    assert len(seeds) == 2 and len(seeds[1]) == 11  # one waypoint more, at 40 % of the first result's segment 3
+    first = seeds[1]  # the inserted configuration lies on the segment it repaired
+    np.testing.assert_allclose(first[4], first[3] + 0.4 * (first[5] - first[3]), atol=1e-12)
     checker = armopt.CollisionChecker(p.robot, p.scene)
-    assert res.success and checker.check_path(res.waypoints).collision_free
-    assert checker.check_trajectory(res.trajectory).collision_free
+    assert checker.check_path(res.waypoints).collision_free and checker.check_trajectory(res.trajectory).collision_free
 
 
 def test_quadratic_costs_are_exact(rng):

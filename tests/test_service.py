@@ -347,19 +347,13 @@ def test_the_client_keeps_a_path_prefix_and_says_when_the_answer_is_late():
 
 
 def _need_chromium() -> str:
+    """Debian's chromium, which .ci/run installs (tests install nothing themselves)."""
     path = shutil.which("chromium")
-    if path is None and os.geteuid() == 0:
-        subprocess.run(["apt-get", "update", "-qq"], check=False, capture_output=True, timeout=600)
-        subprocess.run(
-            ["apt-get", "install", "-y", "-qq", "chromium"],
-            check=False,
-            capture_output=True,
-            timeout=900,
-            env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"},
-        )
-        path = shutil.which("chromium")
     if path is None:
-        pytest.skip("the viewer test needs Debian's chromium (apt-get install chromium) and could not install it")
+        message = "the viewer test needs Debian's chromium: apt-get install -y chromium (.ci/run installs it)"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
     return path
 
 

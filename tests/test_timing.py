@@ -49,9 +49,10 @@ def test_three_joints_time_synchronized_to_the_slowest():
     # Everyone is still moving just before the end and at rest at it.
     assert np.all(np.abs(t.sample(19.2)[1]) > 0)
     np.testing.assert_allclose(t.sample(19.25)[1], 0, atol=1e-12)
-    # The others run below their limits.
-    assert np.all(t.peak_velocity()[:2] < v[:2] - 1e-9) or t.peak_velocity()[1] <= v[1]
-    assert np.all(t.peak_acceleration()[:2] < a[:2])
+    # J3, the slowest, runs at its limits; J1 well below both; J2, stretched to 19.25 s, within them.
+    assert t.peak_velocity()[2] == pytest.approx(v[2], rel=1e-9) and t.peak_acceleration()[2] == pytest.approx(a[2], rel=1e-9)
+    assert t.peak_velocity()[0] < 0.6 * v[0] and t.peak_velocity()[1] <= v[1] * (1 + 1e-9)
+    assert np.all(t.peak_acceleration()[:2] < 0.7 * a[:2])
 
 
 def test_phase_synchronized_moves_stay_on_the_straight_segment():
