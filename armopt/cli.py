@@ -106,6 +106,111 @@ def _plan(args: argparse.Namespace) -> int:
     return 0 if result.success else 1
 
 
+def _batch_files(paths: list[str]) -> list[str]:
+    from pathlib import Path
+
+    from armopt.errors import ProblemFileError
+
+    files = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            found = sorted(str(f) for f in path.glob("**/*.json"))
+            if not found:
+                raise ProblemFileError(f"no problem files (*.json) under {p}")
+            files += found
+        elif path.is_file():
+            files.append(str(path))
+        else:
+            raise ProblemFileError(f"no such problem file or folder: {p}")
+    return files
+
+
+def _read_finished(out) -> dict[str, dict]:
+    """The problems an earlier run of this batch finished (key -> status and success), from the
+    results file; a last line cut short by an interruption is dropped from the file."""
+    import orjson
+
+    finished = {}
+    if not out.is_file():
+        return finished
+    data = out.read_bytes()
+    end = data.rfind(b"\n") + 1
+    if end < len(data):  # the line being written when the run was stopped
+        with open(out, "r+b") as f:
+            f.truncate(end)
+    for line in data[:end].splitlines():
+        try:
+            rec = orjson.loads(line)
+            finished[rec["problem"]] = {"success": bool(rec["success"]), "status": str(rec["status"])}
+        except (orjson.JSONDecodeError, KeyError, TypeError):
+            continue  # not one of ours: planned again
+    return finished
+
+
+def _batch(args: argparse.Namespace) -> int:
+    from collections import Counter
+    from pathlib import Path
+
+    import orjson
+
+    from armopt.batch import plan_many, problem_key
+
+    files = _batch_files(args.problems)
+    out = Path(args.out)
+    finished = _read_finished(out)
+    keys = {problem_key(f, i): f for i, f in enumerate(dict.fromkeys(files))}
+    todo = [f for k, f in keys.items() if k not in finished]
+    resumed = len(keys) - len(todo)
+    outcome = {k: v for k, v in finished.items() if k in keys}
+    backend = "ray" if args.ray else "processes"
+    workers = args.workers
+    tty = sys.stderr.isatty()
+    shown = [0.0]
+
+    def progress(done: int, rate: float, final: bool = False) -> None:
+        now = time.monotonic()
+        if not final and not tty and now - shown[0] < 2.0:
+            return
+        shown[0] = now
+        failed = sum(not v["success"] for v in outcome.values())
+        left = len(todo) - done
+        eta = f"{left / rate:.0f} s" if rate > 0 else "-"
+        line = f"batch: {done + resumed}/{len(keys)} done ({resumed} resumed), {failed} failed, {rate:.1f} problems/s, ETA {eta}"
+        print(("\r" + line + " " * 8) if tty else line, end="\n" if final or not tty else "", file=sys.stderr, flush=True)
+
+    if resumed:
+        print(f"batch: {resumed} of {len(keys)} problems already in {out}; planning the other {len(todo)}", file=sys.stderr)
+    t0 = time.perf_counter()
+    done, rate, interrupted = 0, 0.0, False
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "ab") as f:
+        try:
+            for r in plan_many(todo, workers=workers, backend=backend, goal=args.goal, address=args.ray if args.ray != "local" else None):
+                f.write(orjson.dumps(r.record, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
+                f.flush()
+                outcome[r.problem] = {"success": r.success, "status": r.status}
+                done += 1
+                rate = done / max(r.elapsed, 1e-9)
+                progress(done, rate)
+        except KeyboardInterrupt:
+            interrupted = True
+    progress(done, rate, final=True)
+    wall = time.perf_counter() - t0
+    statuses = Counter(v["status"] for v in outcome.values() if not v["success"])
+    ok = sum(v["success"] for v in outcome.values())
+    why = f" ({', '.join(f'{k}: {n}' for k, n in sorted(statuses.items()))})" if statuses else ""
+    print(
+        f"batch: planned {done} problems in {wall:.1f} s on {workers or 'all'} {'Ray actors' if args.ray else 'worker processes'}; "
+        f"{len(outcome)}/{len(keys)} in {out}: {ok} succeeded, {len(outcome) - ok} failed{why}",
+        file=sys.stderr,
+    )
+    if interrupted:
+        print("batch: interrupted; run the same command again to plan the rest", file=sys.stderr)
+        return 130
+    return 0 if ok == len(keys) else 1
+
+
 def _guess_robot_id(problem: dict) -> str:
     from pathlib import Path
 
@@ -187,6 +292,19 @@ def main(argv: list[str] | None = None) -> int:
     plan.add_argument("--robot", help="robot id on the server (default: the URDF file's name)")
     plan.add_argument("--goal", choices=["joints", "pose"], default="joints")
     plan.set_defaults(func=_plan)
+    batch = sub.add_parser(
+        "batch",
+        help="plan many problem files in parallel, one JSON line per problem (resumes an interrupted run)",
+        description="Plan every problem (bench format; a folder means every *.json under it), writing one JSON line "
+        "per problem to --out as each finishes. Problems already in --out are not planned again. Exit status: "
+        "0 all succeeded, 1 some failed, 130 interrupted.",
+    )
+    batch.add_argument("problems", nargs="+", metavar="PROBLEMS", help="problem files or folders")
+    batch.add_argument("--out", required=True, help="results file (JSON lines), appended to")
+    batch.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per core, or the Ray cluster's CPUs)")
+    batch.add_argument("--ray", metavar="ADDRESS", help="plan on a Ray cluster: auto, host:port, ray://host:port, or local")
+    batch.add_argument("--goal", choices=["joints", "pose"], default="joints")
+    batch.set_defaults(func=_batch)
     view = sub.add_parser("view", help="show a problem file (planned here) or a server's plan id in the browser")
     view.add_argument("target", help="a problem file, or a plan id on --server")
     view.add_argument("--server", default="http://127.0.0.1:8000")
