@@ -57,6 +57,8 @@ def _serve(args: argparse.Namespace) -> int:
         args.workers,
         demo=not args.no_demo,
         log_level=args.log_level,
+        store=args.store,
+        ray=args.ray,
     )
     return 0
 
@@ -285,6 +287,10 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--workers", type=int, default=None, help="solver processes (default: one per core)")
     serve.add_argument("--no-demo", action="store_true", help="do not plan the bundled demo scene at start")
     serve.add_argument("--log-level", default="info")
+    serve.add_argument(
+        "--store", metavar="URL", help="keep plans and robots in PostgreSQL (postgresql://user:pass@host:port/db), shared by instances"
+    )
+    serve.add_argument("--ray", metavar="ADDRESS", help="solvers as Ray actors on this cluster: auto, host:port, ray://host:port or local")
     serve.set_defaults(func=_serve)
     plan = sub.add_parser("plan", help="plan a problem file (bench format) here or on a server")
     plan.add_argument("file")

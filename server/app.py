@@ -23,7 +23,7 @@ from armopt_server import worker
 from armopt_server.models import CheckRequest, IKRequest, PlanRequest, RobotRegistration, TimingRequest
 from armopt_server.pool import ProcessPool, SolveTimeout, WorkerDied
 from armopt_server.registry import RobotRegistry, robot_info
-from armopt_server.store import PlanStore
+from armopt_server.store import PlanStore, open_store
 from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -76,8 +76,19 @@ class _Guard:
 class Service:
     """State shared by the routes: the pool, the store, the robots, the viewer."""
 
-    def __init__(self, data_dir: Path, workers: int, token: str | None, viewer_host: str | None, viewer_port: int | None, demo: bool):
+    def __init__(
+        self,
+        data_dir: Path,
+        workers: int,
+        token: str | None,
+        viewer_host: str | None,
+        viewer_port: int | None,
+        demo: bool,
+        store_url: str | None = None,
+        ray_address: str | None = None,
+    ):
         self.data_dir = Path(data_dir)
+        self.store_url, self.ray_address = store_url, ray_address
         self.workers = workers
         self.token = token
         self.viewer_host, self.viewer_port = viewer_host, viewer_port
@@ -89,17 +100,28 @@ class Service:
         self._robots: dict[str, armopt.Robot] = {}
 
     async def start(self) -> None:
-        self.store = PlanStore(self.data_dir)
-        self.registry = RobotRegistry(self.data_dir)
+        self.store = open_store(self.data_dir, self.store_url)
+        self.registry = RobotRegistry(self.data_dir, shared=self.store if getattr(self.store, "shares_robots", False) else None)
         initializers = [(worker.exit_with_parent, (os.getpid(),)), (worker.warm_up, ())]
         if self.viewer_port is not None:
             from armopt_server.viewer import ViewerProcess
 
             self.viewer = ViewerProcess(
-                self.viewer_host or "127.0.0.1", self.viewer_port, self.data_dir, multiprocessing.get_context("spawn"), os.getpid()
+                self.viewer_host or "127.0.0.1",
+                self.viewer_port,
+                self.data_dir,
+                multiprocessing.get_context("spawn"),
+                os.getpid(),
+                store_url=self.store_url,
             )
             initializers.append((worker.send_progress_to, (self.viewer.queue,)))
-        self.pool = ProcessPool(self.workers, initializers)
+        if self.ray_address:  # solvers as Ray actors (each warms up when it starts)
+            from armopt_server.ray_pool import RayPool
+
+            self.pool = RayPool(self.workers, self.ray_address)
+            self.workers = self.pool.workers
+        else:
+            self.pool = ProcessPool(self.workers, initializers)
         await self.pool.broadcast(os.getpid)  # answered once every process has run its initializers
         if self.viewer is not None:
             await asyncio.get_running_loop().run_in_executor(None, self.viewer.wait_ready)
@@ -182,7 +204,8 @@ class Service:
         spec = self.registry.get(req.robot)
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + TIMEOUT_MARGIN
-        live = self.viewer is not None and self.viewer.alive  # the solver sends its iterates to the viewer
+        # The solver sends its iterates to the viewer (from local processes only, not from Ray actors).
+        live = self.viewer is not None and self.viewer.alive and getattr(self.pool, "local", True)
         out = await self.run(worker.plan, spec, req, plan_id, live, timeout=timeout)
         created = time.time()
 
@@ -216,6 +239,8 @@ def create_app(
     viewer_host: str | None = "127.0.0.1",
     viewer_port: int | None = None,
     demo: bool = False,
+    store: str | None = None,
+    ray: str | None = None,
 ) -> FastAPI:
     """The FastAPI app.
 
@@ -226,14 +251,20 @@ def create_app(
             ``Authorization: Bearer <token>``.
         viewer_port: start the Viser viewer on this port (None: no viewer).
         demo: plan the bundled default scene at start when the store is empty.
+        store: None (plans in SQLite under ``data_dir``) or a ``postgresql://`` URL: plans and
+            registered robots in PostgreSQL, shared by every instance given the same URL.
+        ray: run the solvers as Ray actors on this cluster (``auto``, ``host:port``, ``ray://...``,
+            or ``local`` for a new local one); ``workers`` then defaults to the cluster's CPUs.
     """
     svc = Service(
         Path(data_dir),
-        workers or os.cpu_count() or 1,
+        workers or (None if ray else os.cpu_count() or 1),
         token if token is not None else os.environ.get("ARMOPT_TOKEN") or None,
         viewer_host,
         viewer_port,
         demo,
+        store,
+        ray,
     )
 
     @asynccontextmanager
@@ -347,11 +378,13 @@ def serve(
     workers: int | None = None,
     demo: bool = True,
     log_level: str = "info",
+    store: str | None = None,
+    ray: str | None = None,
 ) -> None:
-    """Run the service (blocking)."""
+    """Run the service (blocking); ``store`` and ``ray`` as in :func:`create_app`."""
     import uvicorn
 
-    app = create_app(data_dir, workers=workers, viewer_host=host, viewer_port=viewer_port, demo=demo)
+    app = create_app(data_dir, workers=workers, viewer_host=host, viewer_port=viewer_port, demo=demo, store=store, ray=ray)
     # uvicorn re-raises SIGTERM once it has shut down gracefully. Leave through Python then, so that
     # exit handlers run (multiprocessing's unlink the viewer queue's semaphores; killed by the signal,
     # the process would leave that to its resource tracker, which warns of a leak).

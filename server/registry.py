@@ -7,6 +7,7 @@ import binascii
 import json
 import shutil
 import threading
+import uuid
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -35,7 +36,13 @@ class RobotSpec:
 
 
 class RobotRegistry:
-    def __init__(self, data_dir: Path):
+    """The bundled robots and those registered under ``<data_dir>/robots``; with ``shared`` (a store
+    with ``put_robot``/``get_robot``/``robot_ids``, e.g. :class:`armopt_server.store_postgres.PostgresStore`),
+    registered robots are also kept there, and robots registered by other instances are fetched
+    from it (their files written under this data directory) when first asked for."""
+
+    def __init__(self, data_dir: Path, shared=None):
+        self.shared = shared
         self.root = data_dir / "robots"
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
@@ -52,6 +59,8 @@ class RobotRegistry:
             spec = self._specs.get(robot_id)
             if spec is None:  # registered since (by another process sharing the data dir, e.g. the viewer's)
                 spec = self._from_disk(robot_id)
+            if spec is None and self.shared is not None:  # registered by another instance sharing the store
+                spec = self._from_shared(robot_id)
             if spec is None:
                 raise UnknownNameError("robot", robot_id, self._specs)
             return spec
@@ -64,6 +73,32 @@ class RobotRegistry:
         self._specs[spec.id] = spec
         return spec
 
+    def _from_shared(self, robot_id: str) -> RobotSpec | None:
+        if "/" in robot_id or robot_id.startswith(".") or not robot_id:
+            return None
+        stored = self.shared.get_robot(robot_id)
+        if stored is None:
+            return None
+        meta, files = stored
+        folder = self.root / robot_id
+        staging = self.root / f".{robot_id}.{uuid.uuid4().hex[:8]}.tmp"
+        staging.mkdir(parents=True)
+        for rel, blob in files.items():
+            path = PurePosixPath(rel)
+            if path.is_absolute() or ".." in path.parts or not path.parts:
+                continue  # never written so by register(); not followed outside the folder
+            target = staging.joinpath(*path.parts)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(blob)
+        spec = _spec_in(folder, robot_id, meta)
+        (staging / "robot.json").write_text(json.dumps(spec.__dict__))
+        try:
+            staging.rename(folder)
+        except OSError:  # written meanwhile by another process on this data dir
+            shutil.rmtree(staging, ignore_errors=True)
+        self._specs[robot_id] = spec
+        return spec
+
     def add(self, spec: RobotSpec) -> None:
         """Know a robot whose files already exist (no copy is made; not kept across restarts)."""
         with self._lock:
@@ -71,14 +106,17 @@ class RobotRegistry:
 
     def ids(self) -> list[str]:
         with self._lock:
-            return list(self._specs)
+            ids = list(self._specs)
+        if self.shared is not None:
+            ids += [i for i in self.shared.robot_ids() if i not in set(ids)]
+        return ids
 
     def register(
         self, robot_id: str, urdf: str, srdf: str | None, files: dict[str, str], base_link=None, tip_link=None
     ) -> tuple[RobotSpec, armopt.Robot]:
         """Write the robot's files under ``robots/<id>/`` and load it; nothing is kept if it fails."""
         with self._lock:
-            if robot_id in self._specs:
+            if robot_id in self._specs or (self.shared is not None and robot_id in self.shared.robot_ids()):
                 raise InvalidInputError(f"a robot with id {robot_id!r} exists already; choose another id")
         folder = self.root / robot_id
         staging = self.root / f".{robot_id}.tmp"
@@ -109,6 +147,13 @@ class RobotRegistry:
             # Load from the staging folder first: a broken robot never reaches the registry.
             armopt.Robot.from_urdf(staging / "robot.urdf", staging / "robot.srdf" if srdf else None, [staging], base_link, tip_link)
             (staging / "robot.json").write_text(json.dumps(spec.__dict__))
+            if self.shared is not None:
+                meta = {"urdf": "robot.urdf", "srdf": "robot.srdf" if srdf else None, "base_link": base_link, "tip_link": tip_link}
+                blobs = {
+                    p.relative_to(staging).as_posix(): p.read_bytes() for p in staging.rglob("*") if p.is_file() and p.name != "robot.json"
+                }
+                if not self.shared.put_robot(robot_id, meta, blobs):
+                    raise InvalidInputError(f"a robot with id {robot_id!r} exists already; choose another id")
             staging.rename(folder)
         except ArmoptError:
             shutil.rmtree(staging, ignore_errors=True)
@@ -119,6 +164,19 @@ class RobotRegistry:
         with self._lock:
             self._specs[robot_id] = spec
         return spec, spec.load()
+
+
+def _spec_in(folder: Path, robot_id: str, meta: dict) -> RobotSpec:
+    """The spec of a shared robot whose files are in ``folder`` (``meta``: paths relative to it)."""
+    srdf = meta.get("srdf")
+    return RobotSpec(
+        robot_id,
+        str(folder / meta["urdf"]),
+        str(folder / srdf) if srdf else None,
+        (str(folder),),
+        meta.get("base_link"),
+        meta.get("tip_link"),
+    )
 
 
 def robot_info(spec: RobotSpec, robot: armopt.Robot) -> dict:

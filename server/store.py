@@ -93,3 +93,22 @@ class PlanStore:
     def close(self) -> None:
         with self._lock:
             self._db.close()
+
+
+def open_store(data_dir: Path, url: str | None = None):
+    """The plan store: SQLite under ``data_dir`` (``url`` None, the default), or PostgreSQL at a
+    ``postgresql://`` URL (:class:`armopt_server.store_postgres.PostgresStore`), shared by every
+    instance given the same URL.
+
+    Raises:
+        InvalidInputError: a URL of another kind.
+    """
+    if url is None:
+        return PlanStore(Path(data_dir))
+    if url.startswith(("postgresql://", "postgres://")):
+        from armopt_server.store_postgres import PostgresStore
+
+        return PostgresStore(url)
+    from armopt.errors import InvalidInputError
+
+    raise InvalidInputError(f"--store must be a postgresql://user:password@host:port/database URL; got {url.split('://')[0]}://...")

@@ -14,7 +14,7 @@ import viser
 import viser.uplot as uplot
 import yourdfpy
 from armopt_server.registry import RobotRegistry
-from armopt_server.store import PlanStore
+from armopt_server.store import PlanStore, open_store
 from viser.extras import ViserUrdf
 
 import armopt
@@ -264,14 +264,17 @@ class ViewerProcess:
     solver processes when they start.
     """
 
-    def __init__(self, host: str, port: int, data_dir: Path, ctx, parent_pid: int):
+    def __init__(self, host: str, port: int, data_dir: Path, ctx, parent_pid: int, store_url: str | None = None):
         self.port = port
         self.queue = ctx.Queue()
         self._conn, child = ctx.Pipe(duplex=False)
         self._lock = threading.Lock()
         self._seq = 0
         self.process = ctx.Process(
-            target=_viewer_main, args=(host, port, str(data_dir), self.queue, child, parent_pid), daemon=True, name="armopt-viewer"
+            target=_viewer_main,
+            args=(host, port, str(data_dir), self.queue, child, parent_pid, store_url),
+            daemon=True,
+            name="armopt-viewer",
         )
         self.process.start()
         child.close()
@@ -338,13 +341,14 @@ class ViewerProcess:
         self._conn.close()
 
 
-def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: int) -> None:
+def _viewer_main(host: str, port: int, data_dir: str, queue, conn, parent_pid: int, store_url: str | None = None) -> None:
     """The viewer process: serve the page, then handle the queue until told to stop."""
     from armopt_server.worker import exit_with_parent
 
     exit_with_parent(parent_pid)
     try:
-        viewer = Viewer(host, port, RobotRegistry(Path(data_dir)), PlanStore(Path(data_dir)))
+        store = open_store(Path(data_dir), store_url)
+        viewer = Viewer(host, port, RobotRegistry(Path(data_dir), shared=store if getattr(store, "shares_robots", False) else None), store)
     except Exception as exc:  # e.g. the host cannot be bound
         conn.send((0, "error", f"{type(exc).__name__}: {exc}"))
         return

@@ -40,7 +40,9 @@ def _free_ports(k: int) -> list[int]:
 
 
 @contextmanager
-def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = False, demo: bool = False, workers: int = 1):
+def running_server(
+    data_dir: Path, *, token: str | None = None, viewer: bool = False, demo: bool = False, workers: int = 1, extra: tuple[str, ...] = ()
+):
     port, viewer_port = _free_ports(2)
     args = [
         sys.executable,
@@ -63,6 +65,7 @@ def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = F
         args += ["--no-viewer"]
     if not demo:
         args += ["--no-demo"]
+    args += list(extra)
     env = {k: v for k, v in os.environ.items() if k != "ARMOPT_TOKEN"}
     if token:
         env["ARMOPT_TOKEN"] = token
