@@ -25,6 +25,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 import os
+import signal
 import socket
 import time
 from collections import deque
@@ -193,7 +194,9 @@ def warm_up(problem=None, root: str | None = None) -> None:
 
 
 def _init_process(barrier, problem, root) -> None:
-    """A batch process's initializer: warm up, then wait until every process has."""
+    """A batch process's initializer: warm up, then wait until every process has. Ctrl-C is the
+    parent's to handle (it stops the pool): a worker interrupted mid-problem would break it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     warm_up(problem, root)
     barrier.wait(timeout=600)
 

@@ -188,7 +188,8 @@ def _batch(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "ab") as f:
         try:
-            for r in plan_many(todo, workers=workers, backend=backend, goal=args.goal, address=args.ray if args.ray != "local" else None):
+            address = args.ray if args.ray != "local" else None
+            for r in plan_many(todo, workers=workers, backend=backend, goal=args.goal, root=args.root, address=address):
                 f.write(orjson.dumps(r.record, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
                 f.flush()
                 outcome[r.problem] = {"success": r.success, "status": r.status}
@@ -310,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     batch.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per core, or the Ray cluster's CPUs)")
     batch.add_argument("--ray", metavar="ADDRESS", help="plan on a Ray cluster: auto, host:port, ray://host:port, or local")
     batch.add_argument("--goal", choices=["joints", "pose"], default="joints")
+    batch.add_argument("--root", help="the bench folder robot paths are relative to (default: found above each file)")
     batch.set_defaults(func=_batch)
     view = sub.add_parser("view", help="show a problem file (planned here) or a server's plan id in the browser")
     view.add_argument("target", help="a problem file, or a plan id on --server")
