@@ -27,6 +27,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
@@ -55,7 +56,8 @@ class BatchResult:
         record: the JSON-ready line ``armopt batch`` writes: ``problem``, ``id``, ``goal``, the
             :meth:`armopt.PlanResult.to_dict` fields (``success``, ``status``, ``message``,
             ``waypoints``, ``trajectory``, ``duration``, ``diagnostics`` with its ``times``), and
-            ``worker`` (pid and host). A problem that could not be read has ``status`` ``"error"``
+            ``worker`` (pid and host) and ``attempts`` (times it was handed to a worker: more than 1
+            when a worker died with it in hand, and it was planned again). A problem that could not be read has ``status`` ``"error"``
             and an ``error`` with the exception's type and message.
         elapsed: seconds from the start of dispatch (all workers warm) to this result [s].
     """
@@ -163,7 +165,7 @@ def plan_many(
         raise InvalidInputError(f"workers must be an integer >= 1; got {workers!r}")
     if address is not None and backend != "ray":
         raise InvalidInputError("address= is a Ray cluster address: pass backend='ray' with it")
-    items = [(i, problem_key(p, i), p) for i, p in enumerate(problems)]
+    items = [[i, problem_key(p, i), p, 0] for i, p in enumerate(problems)]  # index, key, problem, attempts
     if not items:
         return
     root = None if root is None else str(root)
@@ -239,9 +241,11 @@ def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchRe
             while todo or running:
                 while todo and len(running) < workers * (1 + AHEAD) and not broken:
                     item = todo.popleft()
+                    item[3] += 1
                     try:
                         running[pool.submit(plan_one, item[2], goal, options, root)] = item
                     except (cf.process.BrokenProcessPool, RuntimeError):
+                        item[3] -= 1
                         todo.appendleft(item)
                         broken = True
                 if not running:
@@ -256,7 +260,7 @@ def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchRe
                         broken = True
                         continue
                     breaks = 0
-                    yield BatchResult(item[1], item[0], {"problem": item[1], **record}, time.perf_counter() - t0)
+                    yield BatchResult(item[1], item[0], {"problem": item[1], **record, "attempts": item[3]}, time.perf_counter() - t0)
                 if broken and not running:
                     break
             if broken:
@@ -283,6 +287,10 @@ def ray_connect(address: str | None, cpus: int | None):
     if ray.is_initialized():
         return ray, False
     kwargs = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    # ray.init replaces the SIGTERM handler with one that exits at once; keep the caller's (the
+    # service's shuts down gracefully through uvicorn).
+    main = threading.current_thread() is threading.main_thread()
+    saved = signal.getsignal(signal.SIGTERM) if main else None
     try:
         if address in (None, "local"):
             ray.init(num_cpus=cpus or os.cpu_count() or 1, **kwargs)
@@ -290,6 +298,9 @@ def ray_connect(address: str | None, cpus: int | None):
             ray.init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise ArmoptError(f"cannot reach the Ray cluster at {address!r}: {exc}") from exc
+    finally:
+        if main and saved is not None:
+            signal.signal(signal.SIGTERM, saved)
     return ray, True
 
 
@@ -346,6 +357,7 @@ def _run_ray(items, workers: int | None, goal, options, root, address) -> Iterat
             for actor in actors:
                 while todo and load[id(actor)] < 1 + AHEAD:
                     item = todo.popleft()
+                    item[3] += 1
                     running[actor.plan.remote(item[2], goal, options, root)] = (item, actor)
                     load[id(actor)] += 1
             done, _ = ray.wait(list(running), num_returns=1)
@@ -365,7 +377,7 @@ def _run_ray(items, workers: int | None, goal, options, root, address) -> Iterat
                         load[id(fresh)] = 0
                     continue
                 breaks = 0
-                yield BatchResult(item[1], item[0], {"problem": item[1], **record}, time.perf_counter() - t0)
+                yield BatchResult(item[1], item[0], {"problem": item[1], **record, "attempts": item[3]}, time.perf_counter() - t0)
     finally:
         for actor in locals().get("actors", []):
             ray.kill(actor)
