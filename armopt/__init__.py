@@ -4,6 +4,7 @@ The public API is what this module exports; see ``__all__``.
 """
 
 from armopt import ik, sco, timing  # noqa: E402  (subpackages)
+from armopt.batch import BatchResult, plan_many
 from armopt.collision import CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.errors import (
     ArmoptError,
@@ -26,6 +27,8 @@ __version__ = "0.1.0"
 __all__ = [
     "sco",
     "plan",
+    "plan_many",
+    "BatchResult",
     "TimeParameterization",
     "PoseGoal",
     "PlanStatus",

@@ -1,0 +1,172 @@
+"""Beyond one machine: batch throughput on processes and on Ray, a Ray worker killed mid-batch, and
+two services sharing one PostgreSQL store.
+
+    python benchmarks/batch.py [--problems DIR] [--repeat R] [--skip-store]
+
+1. ``armopt.plan_many`` over the dev problems (each ``--repeat`` times) with 1 worker process,
+   2 worker processes, and 2 Ray actors on a local 2-CPU cluster (``ray.init(num_cpus=2)``), side by
+   side. Throughput is problems / seconds from dispatch (all workers warm) to the last result;
+   start-up (spawning, importing, warming) is printed apart. The results of all three must be
+   identical bit for bit (waypoints and timed trajectory of every problem).
+2. The same Ray batch with one actor killed (SIGKILL) after the first results: every problem must
+   still come back exactly once, identical.
+3. Two ``armopt serve`` instances on one PostgreSQL store (a throwaway server: initdb + pg_ctl): a
+   plan posted to one is read from the other; 100 concurrent plans spread over both, none lost.
+
+The machine is shared: the load average (``os.getloadavg``) is printed beside every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from _common import DEV_PROBLEMS, REPO, problem_files
+
+from armopt.batch import plan_many
+
+sys.path.insert(0, str(REPO))
+
+
+def _load() -> str:
+    a, b, c = os.getloadavg()
+    return f"load {a:.2f} {b:.2f} {c:.2f}"
+
+
+def _bytes(record: dict) -> bytes:
+    traj = record["trajectory"] or {}
+    parts = [np.asarray(record["waypoints"], dtype=np.float64).tobytes()]
+    parts += [np.asarray(traj.get(k, []), dtype=np.float64).tobytes() for k in ("breaks", "coefficients")]
+    return b"|".join(parts)
+
+
+def _run(label: str, files: list[str], **kw) -> tuple[dict, float]:
+    t0 = time.perf_counter()
+    load0 = _load()
+    out: dict[str, set] = {}
+    last = 0.0
+    ok = 0
+    times = []
+    for r in plan_many(files, **kw):
+        out.setdefault(r.problem, set()).add(_bytes(r.record))
+        last = max(last, r.elapsed)
+        ok += r.success
+        times.append(r.record["diagnostics"]["times"].get("total", np.nan) if r.record.get("diagnostics") else np.nan)
+    wall = time.perf_counter() - t0
+    rate = len(files) / last
+    print(
+        f"{label:28} {len(files)} problems, {ok} succeeded: {rate:6.1f} problems/s  (planning {last:5.2f} s, start-up {wall - last:4.1f} s, "
+        f"median plan {np.nanmedian(times) * 1e3:.0f} ms)  [{load0} -> {_load()}]",
+        flush=True,
+    )
+    return out, rate
+
+
+def _throughput(files: list[str]) -> None:
+    print(f"== batch throughput over {len(files)} problems ==")
+    import ray
+
+    single, r1 = _run("processes, 1 worker", files, workers=1, backend="processes")
+    double, r2 = _run("processes, 2 workers", files, workers=2, backend="processes")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        onray, r3 = _run("ray (local, 2 CPUs), 2 actors", files, workers=2, backend="ray")
+    finally:
+        ray.shutdown()
+    same = all(len(single[k]) == 1 and single[k] == double[k] == onray[k] for k in single)
+    print(f"speed-up: 2 processes {r2 / r1:.2f}x, ray {r3 / r1:.2f}x the single worker; results identical across all three: {same}")
+
+
+def _kill(files: list[str]) -> None:
+    print("== kill -9 of a Ray actor mid-batch ==")
+    import ray
+
+    reference, _ = _run("processes, 2 workers (reference)", files, workers=2, backend="processes")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        seen: dict[str, list] = {}
+        retried = 0
+        killed = None
+        for i, r in enumerate(plan_many(files, workers=2, backend="ray")):
+            seen.setdefault(r.problem, []).append(_bytes(r.record))
+            retried += r.record["attempts"] > 1
+            if i == 5:
+                killed = r.record["worker"]["pid"]
+                os.kill(killed, signal.SIGKILL)
+                print(f"killed actor pid {killed} after 6 results", flush=True)
+    finally:
+        ray.shutdown()
+    once = all(len(v) == 1 for v in seen.values()) and set(seen) == set(reference)
+    same = all({v[0]} == reference[k] for k, v in seen.items())
+    print(
+        f"{len(seen)} problems back, each exactly once: {once}; planned again after the kill: {retried}; identical to the reference: {same}"
+    )
+
+
+def _store() -> None:
+    print("== two services on one PostgreSQL store ==")
+    import tempfile
+
+    import httpx
+
+    from armopt.client import Client
+    from tests.conftest import PANDA_DIR
+    from tests.postgres_server import postgres_server
+    from tests.test_service import running_server
+
+    problem = json.loads((DEV_PROBLEMS / "box/0004.json").read_text())
+    tmp = Path(tempfile.mkdtemp(prefix="armopt-bench-store-"))
+    with postgres_server() as url:
+        extra = ("--store", url)
+        with running_server(tmp / "a", extra=extra) as (a, _), running_server(tmp / "b", extra=extra) as (b, _):
+            with Client(a) as ca, Client(b) as cb:
+                ca.register_robot("panda_mbm", PANDA_DIR / "panda.urdf", PANDA_DIR / "panda.srdf", PANDA_DIR)
+                first = ca.plan_problem(problem, "panda_mbm")
+                back = cb.get_plan(first.id)
+                print(
+                    f"plan {first.id} posted to A, read from B: same waypoints {np.array_equal(back.waypoints, first.waypoints)}; "
+                    f"robot registered on A listed by B: {'panda_mbm' in [r['id'] for r in cb.robots()]}"
+                )
+
+            def post(i: int) -> tuple[str, int]:
+                r = httpx.post((a, b)[i % 2] + "/v1/plan", json={**problem, "robot": "panda_mbm"}, timeout=120)
+                return (r.json()["id"] if r.status_code == 200 else ""), r.status_code
+
+            t0 = time.perf_counter()
+            load0 = _load()
+            with ThreadPoolExecutor(16) as pool:
+                replies = list(pool.map(post, range(100)))
+            dt = time.perf_counter() - t0
+            ids = [i for i, code in replies if code == 200]
+            found = {base: {item["id"] for item in httpx.get(base + "/v1/plans", params={"limit": 500}).json()["items"]} for base in (a, b)}
+            cross = sum(httpx.get((b, a)[i % 2] + f"/v1/plans/{pid}").status_code == 200 for i, pid in enumerate(ids))
+            print(
+                f"100 concurrent plans (16 clients) over A and B in {dt:.1f} s ({100 / dt:.1f} plans/s) [{load0} -> {_load()}]: "
+                f"{len(ids)} answered 200, {len(set(ids))} distinct ids; listed by A {len(set(ids) & found[a])}, "
+                f"by B {len(set(ids) & found[b])}; read from the other instance {cross}/100; lost {100 - len(set(ids) & found[a] & found[b])}"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--problems", default=str(DEV_PROBLEMS))
+    parser.add_argument("--repeat", type=int, default=3, help="plan every problem this many times (more work per start-up)")
+    parser.add_argument("--skip-store", action="store_true", help="leave out the PostgreSQL part")
+    args = parser.parse_args()
+    files = [str(f) for f in problem_files(Path(args.problems))] * args.repeat
+    print(f"machine: {os.cpu_count()} cores, shared; {_load()}")
+    _throughput(files)
+    _kill(files[: len(files) // args.repeat])
+    if not args.skip_store:
+        _store()
+
+
+if __name__ == "__main__":
+    main()
