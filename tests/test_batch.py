@@ -71,19 +71,23 @@ def test_same_bytes_in_a_fresh_process(reference):
     assert _bytes(json.loads(out.stdout)) == reference[first]
 
 
-def test_plan_many_on_processes_gives_every_result_once_and_identical(reference):
+def test_plan_many_on_processes_survives_a_killed_worker_and_gives_every_result_once_and_identical(reference):
     files = _files()
-    seen = {}
+    seen, killed = {}, None
     for r in plan_many(files, workers=2, backend="processes"):
         assert r.problem not in seen
         seen[r.problem] = r
         assert r.record["problem"] == r.problem and r.elapsed >= 0
+        if killed is None:  # kill -9 the process that answered first: the pool is started again
+            killed = r.record["worker"]["pid"]
+            os.kill(killed, signal.SIGKILL)
     assert set(seen) == set(reference)
     for key, r in seen.items():
         assert r.success, r.record["message"]
         assert _bytes(r.record) == reference[key], key
         assert r.plan_result().waypoints.shape[1] == 7
-    assert len({r.record["worker"]["pid"] for r in seen.values()}) == 2  # both workers planned
+    retried = [r for r in seen.values() if r.record["attempts"] > 1]
+    assert retried and all(r.record["worker"]["pid"] != killed for r in retried)
 
 
 def test_plan_many_rejects_bad_arguments_and_reports_unreadable_problems(tmp_path):
