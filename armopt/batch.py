@@ -23,6 +23,7 @@ worker plans it, and whatever was planned before (``tests/test_batch.py``).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import logging
 import multiprocessing
 import os
 import signal
@@ -91,7 +92,9 @@ def problem_key(problem: str | Path | dict, index: int) -> str:
 
 def plan_one(problem: str | Path | dict, goal: str = "joints", options=None, root: str | Path | None = None) -> dict:
     """Plan one problem (a bench-format file or dict) and return its JSON-ready record
-    (see :attr:`BatchResult.record`); what a batch worker runs. Never raises for a bad problem."""
+    (see :attr:`BatchResult.record`); what a batch worker runs. Never raises: a problem that could
+    not be planned (unreadable, or an error inside armopt) gets ``status`` ``"error"``, with the
+    exception's type and message under ``error``."""
     import armopt
     from armopt.problem import load_problem, problem_from_dict
 
@@ -113,7 +116,11 @@ def plan_one(problem: str | Path | dict, goal: str = "joints", options=None, roo
         else:
             raise InvalidInputError(f"goal must be 'joints' or 'pose'; got {goal!r}")
         result = armopt.plan(p.robot, p.scene, p.start, g, options)
-    except ArmoptError as exc:
+    except Exception as exc:  # an ArmoptError (a bad problem), or a bug: recorded, and the batch goes on
+        if not isinstance(exc, ArmoptError):
+            logging.getLogger("armopt.batch").exception(
+                "planning %s failed inside armopt", problem if not isinstance(problem, dict) else "a problem"
+            )
         ident = problem.get("id") if isinstance(problem, dict) else Path(problem).stem
         return {
             "id": ident,

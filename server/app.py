@@ -328,6 +328,9 @@ def create_app(
         """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``)."""
         body, times, keep = await svc.plan(req)
         timing = ", ".join(f"{k};dur={v * 1000:.2f}" for k, v in times.items())
+        if getattr(svc.store, "shared", False):  # another instance may be asked for it as soon as the client has the reply
+            await keep()
+            return Response(body, media_type="application/json", headers={"Server-Timing": timing})
         return Response(body, media_type="application/json", headers={"Server-Timing": timing}, background=BackgroundTask(keep))
 
     @app.get("/v1/plans/{plan_id}")

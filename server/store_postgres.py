@@ -65,6 +65,9 @@ class PostgresStore:
         InvalidInputError: psycopg is not installed; StoreUnavailable: the server cannot be reached.
     """
 
+    #: Other instances read this store: a plan is stored before its reply is sent (so it can be
+    #: read from any instance once the client has the reply).
+    shared = True
     #: Robots are shared through this store (the registry keeps their files here too).
     shares_robots = True
 
