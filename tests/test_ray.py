@@ -71,3 +71,17 @@ def test_service_on_ray_plans_with_a_robot_registered_over_http(cluster, tmp_pat
     assert shipped, "the registered robot's files never reached an actor"
     local = plan_one(str(DEV_PROBLEMS / "box/0004.json"))
     assert _bytes({"waypoints": again.waypoints.tolist(), "trajectory": again.trajectory.to_dict()}) == _bytes(local)
+
+
+def test_cli_batch_on_ray(cluster, tmp_path, capsys):
+    need_bench()
+    from armopt.cli import main
+
+    files = [str(f) for f in sorted(DEV_PROBLEMS.glob("*/*.json"))[3:6]]
+    out = tmp_path / "results.jsonl"
+    assert main(["batch", *files, "--out", str(out), "--ray", cluster]) == 0  # joins the running cluster
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert sorted(r["problem"] for r in lines) == sorted(str(Path(f).resolve()) for f in files)
+    assert all(r["success"] and r["attempts"] == 1 for r in lines)
+    err = capsys.readouterr().err
+    assert "3/3 in" in err and "on all Ray actors" in err and "3 succeeded, 0 failed" in err
