@@ -47,7 +47,20 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from armopt_server import serve
+
+    # Say what is wrong with --store or --ray here, as an error, rather than as a traceback from
+    # the app's start-up (the service then reuses the Ray connection made here).
+    if args.store:
+        from armopt_server.store import open_store
+
+        open_store(Path(args.data_dir), args.store).close()
+    if args.ray:
+        from armopt.batch import ray_connect
+
+        ray_connect(None if args.ray == "local" else args.ray, args.workers)
 
     serve(
         args.host,
