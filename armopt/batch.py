@@ -6,9 +6,8 @@ each robot's geometry is cached by the worker on its first problem on that robot
 
 Two backends, one result:
 
-- ``"processes"``: ``workers`` spawned processes on this machine (:mod:`concurrent.futures`). A
-  process that dies takes the pool down with it; the pool is started again and the problems it
-  had not answered are handed out again.
+- ``"processes"``: ``workers`` spawned processes on this machine, each fed through its own pipe. A
+  process that dies is replaced, and the problems it held are handed out again.
 - ``"ray"``: ``workers`` Ray actors (one CPU each) on a cluster (``address``: ``"auto"``, a
   ``host:port`` or ``ray://`` address; None starts a local cluster of ``workers`` CPUs, or uses the
   one this process already joined with ``ray.init``). An actor that dies (its node lost, its process
@@ -22,7 +21,6 @@ worker plans it, and whatever was planned before (``tests/test_batch.py``).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import logging
 import multiprocessing
 import os
@@ -34,12 +32,13 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from multiprocessing import connection as mp_connection
 from pathlib import Path
 
 from armopt.errors import ArmoptError, InvalidInputError
 
 #: Problems handed to each worker ahead of its current one, hiding the dispatch round trip.
-AHEAD = 1
+AHEAD = 2
 #: A pool that breaks this many times in a row without answering a problem gives up.
 MAX_BREAKS = 3
 
@@ -177,9 +176,10 @@ def plan_many(
         return
     root = None if root is None else str(root)
     if backend == "processes":
-        yield from _run_processes(items, workers or os.cpu_count() or 1, goal, options, root)
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        yield from _run_processes(items, min(workers or cores, len(items)), goal, options, root)
     else:
-        yield from _run_ray(items, workers, goal, options, root, address)
+        yield from _run_ray(items, workers and min(workers, len(items)), goal, options, root, address)
 
 
 # ----------------------------------------------------------------------------------- processes
@@ -202,12 +202,21 @@ def warm_up(problem=None, root: str | None = None) -> None:
         CollisionChecker(p.robot, p.scene)
 
 
-def _init_process(barrier, problem, root) -> None:
-    """A batch process's initializer: warm up, then wait until every process has. Ctrl-C is the
-    parent's to handle (it stops the pool): a worker interrupted mid-problem would break it."""
+def _process_main(conn, problem, root, goal, options) -> None:
+    """A batch process: warm up, say so, then plan what comes down the pipe until it closes. Ctrl-C
+    is the parent's to handle (it stops the workers): a worker interrupted mid-problem would die."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warm_up(problem, root)
-    barrier.wait(timeout=600)
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        index, prob = msg
+        conn.send((index, plan_one(prob, goal, options, root)))
 
 
 @contextmanager
@@ -227,58 +236,82 @@ def _single_threaded_blas():
                 os.environ[k] = v
 
 
-def _ready() -> int:
-    return os.getpid()
+class _Worker:
+    """One batch process, its pipe, and the problems handed to it and not yet answered (in order)."""
+
+    def __init__(self, ctx, args):
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(target=_process_main, args=(child, *args), daemon=True, name="armopt-batch")
+        with _single_threaded_blas():
+            self.process.start()
+        child.close()
+        self.ready = False
+        self.held: deque = deque()
+
+    def send(self, item) -> None:
+        try:
+            self.conn.send((item[0], item[2]))
+        except OSError:  # it died: its pipe reports the end at the next wait
+            pass
+        self.held.append(item)
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except OSError:
+            pass
+        self.process.join(2.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(1.0)
+        self.conn.close()
 
 
 def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchResult]:
+    """Each process has its own pipe holding its next problems, so it never waits for this process
+    to hand it work (with concurrent.futures' shared queue, two workers on a loaded 2-core machine
+    spent 207 ms of wall time per 55 ms of CPU time per plan, waiting for the feeding thread)."""
     ctx = multiprocessing.get_context("spawn")
+    args = (items[0][2], root, goal, options)
+    pool = [_Worker(ctx, args) for _ in range(workers)]
     todo = deque(items)
-    breaks = 0
-    while todo:
-        barrier = ctx.Barrier(workers)
-        pool = cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_process, initargs=(barrier, todo[0][2], root))
-        running: dict[cf.Future, tuple] = {}
-        try:
-            with _single_threaded_blas():  # the processes start at these submits
-                ready = [pool.submit(_ready) for _ in range(workers)]
-            cf.wait(ready)  # returns once every process is warm (each waits at the barrier for the others)
-            t0 = time.perf_counter()
-            broken = False
-            while todo or running:
-                while todo and len(running) < workers * (1 + AHEAD) and not broken:
-                    item = todo.popleft()
-                    item[3] += 1
-                    try:
-                        running[pool.submit(plan_one, item[2], goal, options, root)] = item
-                    except (cf.process.BrokenProcessPool, RuntimeError):
-                        item[3] -= 1
-                        todo.appendleft(item)
-                        broken = True
-                if not running:
-                    break
-                done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
-                for fut in done:
-                    item = running.pop(fut)
-                    try:
-                        record = fut.result()
-                    except cf.process.BrokenProcessPool:
-                        todo.appendleft(item)  # planned again by the restarted pool
-                        broken = True
-                        continue
-                    breaks = 0
-                    yield BatchResult(item[1], item[0], {"problem": item[1], **record, "attempts": item[3]}, time.perf_counter() - t0)
-                if broken and not running:
-                    break
-            if broken:
-                breaks += 1
-                if breaks >= MAX_BREAKS:
-                    raise ArmoptError(
-                        f"the batch's worker processes died {breaks} times in a row without finishing a problem "
-                        f"({len(todo)} problems left); see the log for the cause"
-                    )
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+    deaths = 0
+    t0 = None
+    try:
+        while todo or any(w.held for w in pool) or t0 is None:
+            if t0 is None and all(w.ready for w in pool):
+                t0 = time.perf_counter()  # every process warm: dispatch starts
+            if t0 is not None:
+                for w in pool:
+                    while w.ready and todo and len(w.held) < 1 + AHEAD:
+                        item = todo.popleft()
+                        item[3] += 1
+                        w.send(item)
+            by_conn = {w.conn: w for w in pool}
+            for conn in mp_connection.wait(list(by_conn)):
+                w = by_conn[conn]
+                try:
+                    msg = conn.recv()
+                except (EOFError, OSError):  # the process died: its problems go to the others, and a new one starts
+                    todo.extendleft(reversed(w.held))
+                    w.held.clear()
+                    w.stop()
+                    deaths += 1
+                    if deaths >= MAX_BREAKS * workers:
+                        raise ArmoptError(
+                            f"batch worker processes died {deaths} times without finishing a problem ({len(todo)} problems left)"
+                        ) from None
+                    pool[pool.index(w)] = _Worker(ctx, args)
+                    continue
+                if msg[0] == "ready":
+                    w.ready = True
+                    continue
+                item = w.held.popleft()
+                deaths = 0
+                yield BatchResult(item[1], item[0], {"problem": item[1], **msg[1], "attempts": item[3]}, time.perf_counter() - t0)
+    finally:
+        for w in pool:
+            w.stop()
 
 
 # ----------------------------------------------------------------------------------- ray

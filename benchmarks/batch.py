@@ -1,11 +1,11 @@
 """Beyond one machine: batch throughput on processes and on Ray, a Ray worker killed mid-batch, and
 two services sharing one PostgreSQL store.
 
-    python benchmarks/batch.py [--problems DIR] [--repeat R] [--skip-store]
+    python benchmarks/batch.py [--problems DIR] [--repeat R] [--rounds K] [--skip-store]
 
 1. ``armopt.plan_many`` over the dev problems (each ``--repeat`` times) with 1 worker process,
-   2 worker processes, and 2 Ray actors on a local 2-CPU cluster (``ray.init(num_cpus=2)``), side by
-   side. Throughput is problems / seconds from dispatch (all workers warm) to the last result;
+   2 worker processes, and 2 Ray actors on a local 2-CPU cluster (``ray.init(num_cpus=2)``), in turn,
+   ``--rounds`` times (the machine is shared: medians over rounds). Throughput is problems / seconds from dispatch (all workers warm) to the last result;
    start-up (spawning, importing, warming) is printed apart. The results of all three must be
    identical bit for bit (waypoints and timed trajectory of every problem).
 2. The same Ray batch with one actor killed (SIGKILL) after the first results: every problem must
@@ -13,7 +13,12 @@ two services sharing one PostgreSQL store.
 3. Two ``armopt serve`` instances on one PostgreSQL store (a throwaway server: initdb + pg_ctl): a
    plan posted to one is read from the other; 100 concurrent plans spread over both, none lost.
 
-The machine is shared: the load average (``os.getloadavg``) is printed beside every figure.
+The machine is shared: the load average (``os.getloadavg``) is printed beside every figure, and
+so is the share of time the workers were runnable but waiting for a CPU (``/proc/PID/schedstat``).
+With the kernel's autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``), CPU time is
+shared fairly between sessions: worker processes share this script's session, while Ray's workers,
+started by its raylet, are a session of their own. On a loaded machine the processes therefore
+gain less from a second worker than Ray's actors do; on an idle one both get the two cores.
 """
 
 from __future__ import annotations
@@ -47,6 +52,15 @@ def _bytes(record: dict) -> bytes:
     return b"|".join(parts)
 
 
+def _schedstat(pid: int) -> tuple[float, float] | None:
+    """(seconds on a CPU, seconds runnable but waiting for one) of a process (Linux)."""
+    try:
+        run, wait, _ = open(f"/proc/{pid}/schedstat").read().split()
+        return int(run) / 1e9, int(wait) / 1e9
+    except (OSError, ValueError):
+        return None
+
+
 def _run(label: str, files: list[str], **kw) -> tuple[dict, float]:
     t0 = time.perf_counter()
     load0 = _load()
@@ -54,7 +68,14 @@ def _run(label: str, files: list[str], **kw) -> tuple[dict, float]:
     last = 0.0
     ok = 0
     times = []
+    first: dict[int, tuple] = {}
+    latest: dict[int, tuple] = {}
     for r in plan_many(files, **kw):
+        pid = r.record["worker"]["pid"]
+        stat = _schedstat(pid)
+        if stat is not None:
+            first.setdefault(pid, stat)
+            latest[pid] = stat
         out.setdefault(r.problem, set()).add(_bytes(r.record))
         last = max(last, r.elapsed)
         ok += r.success
@@ -63,25 +84,49 @@ def _run(label: str, files: list[str], **kw) -> tuple[dict, float]:
     rate = len(files) / last
     print(
         f"{label:28} {len(files)} problems, {ok} succeeded: {rate:6.1f} problems/s  (planning {last:5.2f} s, start-up {wall - last:4.1f} s, "
-        f"median plan {np.nanmedian(times) * 1e3:.0f} ms)  [{load0} -> {_load()}]",
+        f"median plan {np.nanmedian(times) * 1e3:.0f} ms; workers waited for a CPU {_waited(first, latest):.0%} of the time)  [{load0} -> {_load()}]",
         flush=True,
     )
     return out, rate
 
 
-def _throughput(files: list[str]) -> None:
-    print(f"== batch throughput over {len(files)} problems ==")
+def _waited(first: dict, latest: dict) -> float:
+    """Share of the workers' runnable time spent waiting for a CPU (the machine's other load)."""
+    run = sum(latest[p][0] - first[p][0] for p in first)
+    wait = sum(latest[p][1] - first[p][1] for p in first)
+    return wait / (run + wait) if run + wait > 0 else float("nan")
+
+
+def _throughput(files: list[str], rounds: int) -> None:
+    print(f"== batch throughput over {len(files)} problems, {rounds} rounds (the three configurations in turn) ==")
     import ray
 
-    single, r1 = _run("processes, 1 worker", files, workers=1, backend="processes")
-    double, r2 = _run("processes, 2 workers", files, workers=2, backend="processes")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    configs = {
+        "processes, 1 worker": dict(workers=1, backend="processes"),
+        "processes, 2 workers": dict(workers=2, backend="processes"),
+        "ray (local, 2 CPUs), 2 actors": dict(workers=2, backend="ray"),
+    }
+    rates: dict[str, list[float]] = {k: [] for k in configs}
+    results: dict[str, list[dict]] = {k: [] for k in configs}
     try:
-        onray, r3 = _run("ray (local, 2 CPUs), 2 actors", files, workers=2, backend="ray")
+        for _ in range(rounds):
+            for label, kw in configs.items():
+                out, rate = _run(label, files, **kw)
+                rates[label].append(rate)
+                results[label].append(out)
     finally:
         ray.shutdown()
-    same = all(len(single[k]) == 1 and single[k] == double[k] == onray[k] for k in single)
-    print(f"speed-up: 2 processes {r2 / r1:.2f}x, ray {r3 / r1:.2f}x the single worker; results identical across all three: {same}")
+    base = results["processes, 1 worker"][0]
+    same = all(len(v) == 1 for v in base.values()) and all(out == base for outs in results.values() for out in outs)
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    for k, v in rates.items():
+        print(f"{k:30} median {med[k]:5.1f} problems/s over {rounds} rounds ({', '.join(f'{x:.1f}' for x in v)})")
+    one = med["processes, 1 worker"]
+    print(
+        f"speed-up (medians): 2 processes {med['processes, 2 workers'] / one:.2f}x, ray {med['ray (local, 2 CPUs), 2 actors'] / one:.2f}x "
+        f"the single worker; every result identical across all runs and configurations: {same}"
+    )
 
 
 def _kill(files: list[str]) -> None:
@@ -157,12 +202,13 @@ def _store() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--problems", default=str(DEV_PROBLEMS))
-    parser.add_argument("--repeat", type=int, default=3, help="plan every problem this many times (more work per start-up)")
+    parser.add_argument("--repeat", type=int, default=2, help="plan every problem this many times (more work per start-up)")
+    parser.add_argument("--rounds", type=int, default=3, help="run the three configurations in turn this many times (medians)")
     parser.add_argument("--skip-store", action="store_true", help="leave out the PostgreSQL part")
     args = parser.parse_args()
     files = [str(f) for f in problem_files(Path(args.problems))] * args.repeat
     print(f"machine: {os.cpu_count()} cores, shared; {_load()}")
-    _throughput(files)
+    _throughput(files, args.rounds)
     _kill(files[: len(files) // args.repeat])
     if not args.skip_store:
         _store()
