@@ -268,9 +268,9 @@ class _Worker:
 
 
 def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchResult]:
-    """Each process has its own pipe holding its next problems, so it never waits for this process
-    to hand it work (with concurrent.futures' shared queue, two workers on a loaded 2-core machine
-    spent 207 ms of wall time per 55 ms of CPU time per plan, waiting for the feeding thread)."""
+    """Each process has its own pipe holding its next problems (no feeder threads, one wake-up
+    each way), and a process that dies is replaced alone: the problems it held go to the others.
+    (With concurrent.futures, one dead process breaks the whole pool and every running problem.)"""
     ctx = multiprocessing.get_context("spawn")
     args = (items[0][2], root, goal, options)
     pool = [_Worker(ctx, args) for _ in range(workers)]
