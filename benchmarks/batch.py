@@ -84,7 +84,7 @@ def _run(label: str, files: list[str], **kw) -> tuple[dict, float]:
     rate = len(files) / last
     print(
         f"{label:28} {len(files)} problems, {ok} succeeded: {rate:6.1f} problems/s  (planning {last:5.2f} s, start-up {wall - last:4.1f} s, "
-        f"median plan {np.nanmedian(times) * 1e3:.0f} ms; workers waited for a CPU {_waited(first, latest):.0%} of the time)  [{load0} -> {_load()}]",
+        f"median plan {np.nanmedian(times) * 1e3:.0f} ms; {_cpu_per_problem(first, latest, len(files)) * 1e3:.0f} ms on a CPU per problem, workers waited for one {_waited(first, latest):.0%} of the time)  [{load0} -> {_load()}]",
         flush=True,
     )
     return out, rate
@@ -95,6 +95,11 @@ def _waited(first: dict, latest: dict) -> float:
     run = sum(latest[p][0] - first[p][0] for p in first)
     wait = sum(latest[p][1] - first[p][1] for p in first)
     return wait / (run + wait) if run + wait > 0 else float("nan")
+
+
+def _cpu_per_problem(first: dict, latest: dict, n: int) -> float:
+    """Workers' CPU time per problem [s] (the same for 1 and 2 workers: they do not slow each other)."""
+    return sum(latest[p][0] - first[p][0] for p in first) / max(n - len(first), 1)
 
 
 def _throughput(files: list[str], rounds: int) -> None:

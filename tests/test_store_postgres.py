@@ -92,8 +92,9 @@ def test_a_store_that_cannot_be_reached_says_so(tmp_path):
 
 
 def test_two_services_share_one_store(pg_url, tmp_path):
-    """A robot registered on one instance and a plan posted to it are read from the other; 100
-    concurrent plans spread over both are all stored, each readable from either."""
+    """A robot registered on one instance and a plan posted to it are read from the other; 40
+    concurrent plans spread over both are all stored, each readable from either (100 in
+    benchmarks/batch.py)."""
     need_bench()
     url = _fresh_db(pg_url, "shared")
     problem = json.loads((DEV_PROBLEMS / "box/0004.json").read_text())
@@ -113,11 +114,11 @@ def test_two_services_share_one_store(pg_url, tmp_path):
             return r.json()["id"]
 
         with ThreadPoolExecutor(16) as pool:
-            ids = list(pool.map(post, range(100)))
-        assert len(set(ids)) == 100
+            ids = list(pool.map(post, range(40)))
+        assert len(set(ids)) == 40
         for base in (a, b):
             listed = httpx.get(base + "/v1/plans", params={"limit": 500}).json()
-            assert listed["total"] == 101
+            assert listed["total"] == 41
             assert set(ids) <= {item["id"] for item in listed["items"]}
         for i, pid in enumerate(ids[:10]):
             r = httpx.get((b, a)[i % 2] + f"/v1/plans/{pid}")  # each read from the instance it was not posted to
