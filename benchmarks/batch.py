@@ -15,10 +15,9 @@ two services sharing one PostgreSQL store.
 
 The machine is shared: the load average (``os.getloadavg``) is printed beside every figure, and
 so is the share of time the workers were runnable but waiting for a CPU (``/proc/PID/schedstat``).
-With the kernel's autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``), CPU time is
-shared fairly between sessions: worker processes share this script's session, while Ray's workers,
-started by its raylet, are a session of their own. On a loaded machine the processes therefore
-gain less from a second worker than Ray's actors do; on an idle one both get the two cores.
+A second worker can only be faster by the CPU the machine has free: the workers' CPU time per
+problem shows whether they slow each other (they should not), the wait whether the machine had
+the second core to give.
 """
 
 from __future__ import annotations
