@@ -4,6 +4,7 @@ own, and two real ``armopt serve`` instances sharing it."""
 from __future__ import annotations
 
 import json
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
@@ -22,8 +23,8 @@ psycopg = pytest.importorskip("psycopg", reason="psycopg is in the test extra: p
 @pytest.fixture(scope="module")
 def pg_url():
     reason = unavailable_reason()
-    if reason:
-        pytest.skip(f"cannot start a PostgreSQL server here: {reason}")
+    if reason:  # CI installs the server (.ci/run): there a missing one is a failure, not a skip
+        (pytest.fail if os.environ.get("CI") else pytest.skip)(f"cannot start a PostgreSQL server here: {reason}")
     with postgres_server() as url:
         yield url
 
