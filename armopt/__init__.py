@@ -5,6 +5,7 @@ The public API is what this module exports; see ``__all__``.
 
 from armopt import control, ik, sco, timing  # noqa: E402  (subpackages)
 from armopt.attached import AttachedObject
+from armopt.batch import BatchResult, plan_many
 from armopt.collision import CollisionChecker, Contacts, LinkGeometry, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.constraints import ConstraintCheck, LinearMotion, PoseConstraint
 from armopt.errors import (
@@ -36,6 +37,8 @@ __all__ = [
     "Segment",
     "plan_program",
     "plan",
+    "plan_many",
+    "BatchResult",
     "TimeParameterization",
     "PoseGoal",
     "PlanStatus",

@@ -40,7 +40,9 @@ def _free_ports(k: int) -> list[int]:
 
 
 @contextmanager
-def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = False, demo: bool = False, workers: int = 1):
+def running_server(
+    data_dir: Path, *, token: str | None = None, viewer: bool = False, demo: bool = False, workers: int = 1, extra: tuple[str, ...] = ()
+):
     port, viewer_port = _free_ports(2)
     args = [
         sys.executable,
@@ -63,6 +65,7 @@ def running_server(data_dir: Path, *, token: str | None = None, viewer: bool = F
         args += ["--no-viewer"]
     if not demo:
         args += ["--no-demo"]
+    args += list(extra)
     env = {k: v for k, v in os.environ.items() if k != "ARMOPT_TOKEN"}
     if token:
         env["ARMOPT_TOKEN"] = token
@@ -347,19 +350,13 @@ def test_the_client_keeps_a_path_prefix_and_says_when_the_answer_is_late():
 
 
 def _need_chromium() -> str:
+    """Debian's chromium, which .ci/run installs (tests install nothing themselves)."""
     path = shutil.which("chromium")
-    if path is None and os.geteuid() == 0:
-        subprocess.run(["apt-get", "update", "-qq"], check=False, capture_output=True, timeout=600)
-        subprocess.run(
-            ["apt-get", "install", "-y", "-qq", "chromium"],
-            check=False,
-            capture_output=True,
-            timeout=900,
-            env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"},
-        )
-        path = shutil.which("chromium")
     if path is None:
-        pytest.skip("the viewer test needs Debian's chromium (apt-get install chromium) and could not install it")
+        message = "the viewer test needs Debian's chromium: apt-get install -y chromium (.ci/run installs it)"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
     return path
 
 
