@@ -456,7 +456,7 @@ def plan(
     if Q_line is not None:
         inits = itertools.chain([("line", Q_line, Q_line[-1])], inits)
     if path:
-        inits = ((name, tasks.project(robot, path, Q0), g) for name, Q0, g in inits)
+        inits = tasks.projected(robot, path, inits)
     T_check = None if isinstance(goal, JointGoal) else list(zip(pose_goals, T_goals))
 
     def attempt(Q0: np.ndarray, q_goal: np.ndarray):

@@ -19,10 +19,13 @@ from armopt.sco.path import PathPoseTerm
 #: Fraction of a path constraint's tolerance the optimizer asks for at the waypoints: the rest is
 #: room for the motion between them (measured on the dev problems' level carry, benchmarks/tasks.py).
 WAYPOINT_TOLERANCE = 0.5
-#: Penalty coefficient of the path constraint rows [1/m or 1/rad]: 5x the collision rows' (20), so
-#: that a path constraint wins over d_safe, which is a preference (validation asks for no contact),
-#: e.g. a linear approach onto a grasp 15 mm from the shelf (measured on the dev linear approaches).
-PATH_COEFF = 100.0
+#: Penalty coefficients of the path constraint rows [1/m or 1/rad]. A LinearMotion's weigh 5x the
+#: collision rows' (20), so that the line wins over d_safe, a preference (validation asks for no
+#: contact): dev linear approaches 47/50 -> 49/50 (a grasp 15 mm from the table). A PoseConstraint's
+#: weigh 10: at 100 the dev level carry (A, 66 tasks) fell from 62 to 60 successes and its plan time
+#: ratio to unconstrained rose from 1.3 to 2.9 (benchmarks/tasks.py).
+LINE_COEFF = 100.0
+POSE_COEFF = 10.0
 #: Largest slerp angle between line waypoints [rad].
 LINE_ANGLE_STEP = 0.05
 #: Waypoints a LinearMotion (or a densified plan) may have at most [1] (the service's n_waypoints bound).
@@ -152,6 +155,20 @@ def project(robot, path, Q: np.ndarray) -> np.ndarray:
     return out
 
 
+def projected(robot, path, inits):
+    """Each initialization moved onto the path constraint (:func:`project`) and, when that changed
+    it, also as it was (a projection can swing the arm into an obstacle). Dev level carry A (66
+    tasks): 62 -> 64 successes with the unprojected ones tried too, plan time ratio to unconstrained
+    1.33 -> 1.20 (benchmarks/tasks.py)."""
+    for name, Q0, g in inits:
+        P = project(robot, path, Q0)
+        if P is Q0:
+            yield name, Q0, g
+            continue
+        yield f"{name}+projected", P, g
+        yield name, Q0, g
+
+
 def path_terms(layout, robot, path) -> list:
     """SQP terms for resolved path constraints: a pose constraint at every waypoint but the start,
     a LinearMotion's interpolated pose at each waypoint (within tolerance / (2√3) per component)."""
@@ -160,11 +177,13 @@ def path_terms(layout, robot, path) -> list:
     for k, it in enumerate(path):
         if isinstance(it, _Pose):
             tol = np.where(np.isfinite(it.tol6), it.tol6 * WAYPOINT_TOLERANCE, INF)
-            terms.append(PathPoseTerm(layout, robot, it.frame_id, it.T_target, tol, free, PATH_COEFF, name=f"path_pose{k}"))
+            terms.append(PathPoseTerm(layout, robot, it.frame_id, it.T_target, tol, free, POSE_COEFF, name=f"path_pose{k}"))
         else:
             s = np.arange(1, layout.T) / (layout.T - 1)
             tol = np.r_[np.full(3, it.tol[0]), np.full(3, it.tol[1])] * WAYPOINT_TOLERANCE / np.sqrt(3.0)
-            terms.append(PathPoseTerm(layout, robot, it.frame_id, interpolate_poses(it.T0, it.T1, s), tol, free, PATH_COEFF, name=f"linear{k}"))
+            terms.append(
+                PathPoseTerm(layout, robot, it.frame_id, interpolate_poses(it.T0, it.T1, s), tol, free, LINE_COEFF, name=f"linear{k}")
+            )
     return terms
 
 
