@@ -35,7 +35,7 @@ import numpy as np
 
 from armopt import kernels
 from armopt._validate import positive_float
-from armopt.collision.geometry import REDUCED_HULL_VERTICES, SLAB_SPHERES, coal_convex
+from armopt.collision.geometry import REDUCED_HULL_VERTICES, SLAB_SPHERES, coal_box, coal_convex
 from armopt.errors import InvalidInputError
 from armopt.scene import Obstacle, Scene, Shape
 
@@ -209,6 +209,7 @@ class CollisionChecker:
             hull.setSweptSphereRadius(float(self._link_margin[l]))
             self._swept_hulls.append(hull)
             self._swept_points.append(hull.points())  # a writable view: rewritten per segment
+        self._pair_fn: dict = {}  # (id, id) -> (functor, shape, shape): the shapes kept alive with it
         self._req = coal.DistanceRequest()
         self._req.enable_signed_distance = True
         self._res = coal.DistanceResult()
@@ -310,10 +311,15 @@ class CollisionChecker:
 
     # ------------------------------------------------------------------ narrow phase
     def _pair(self, shape1, tf1, shape2, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        res = self._res
-        res.clear()  # coal keeps the smaller of the stored and the new distance otherwise
-        d = coal.distance(shape1, tf1, shape2, tf2, self._req, res)
-        return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
+        # A functor this checker owns, never coal's free function: that one keeps solver state
+        # between calls in the process (one penetrating box–box query anywhere changed every later
+        # distance in its last bits, and a plan's waypoints by up to mrad), so results would depend
+        # on what the process computed before. A checker's own functors see only its own calls.
+        key = (id(shape1), id(shape2))
+        entry = self._pair_fn.get(key)
+        if entry is None:
+            entry = self._pair_fn[key] = (coal.ComputeDistance(shape1, shape2), shape1, shape2)
+        return self._call(entry[0], tf1, tf2)
 
     def _self_fn_for(self, a: int, b: int):
         k = self._self_index.get((a, b))
@@ -784,7 +790,7 @@ _ONE_TRIANGLE.append(coal.Triangle(0, 1, 2))
 
 def _coal_shape(ob: Obstacle):
     if ob.shape is Shape.BOX:
-        return coal.Box(*map(float, ob.size))
+        return coal_box(ob.size)
     if ob.shape is Shape.SPHERE:
         return coal.Sphere(ob.radius)
     if ob.shape is Shape.CYLINDER:

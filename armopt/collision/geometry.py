@@ -77,6 +77,27 @@ class ConvexGeometry:
         return shape
 
 
+def coal_box(size) -> coal.Convex:
+    """A box of full side lengths ``size`` [m], centred, as a coal Convex — never a ``coal.Box``.
+
+    Measured with coal 3.0: one penetrating distance query on a ``coal.Box`` (against a box or a
+    convex) changes coal's process-wide state, so every later query involving a box answers
+    differently in its last bits, and a plan's SQP then takes another path (up to 0.46 rad on the
+    Panda dev problems). Convex–convex queries leave no such trace, so boxes are convex here and
+    the same request gives the same waypoints whatever the process computed before.
+    """
+    hx, hy, hz = (0.5 * float(v) for v in size)
+    corners = np.array([[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    return coal_convex(corners, _BOX_FACES)
+
+
+# The 12 outward triangles of the corners above (index = 4·(x>0) + 2·(y>0) + (z>0)).
+_BOX_FACES = [
+    (0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
+    (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3),
+]  # fmt: skip
+
+
 def coal_convex(vertices: np.ndarray, faces: np.ndarray) -> coal.Convex:
     pts = coal.StdVec_Vec3s()
     pts.extend(list(np.asarray(vertices, dtype=float)))

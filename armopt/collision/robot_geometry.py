@@ -36,7 +36,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
 
-from armopt.collision.geometry import ConvexGeometry, load_mesh, primitive_points
+from armopt.collision.geometry import ConvexGeometry, coal_box, load_mesh, primitive_points
 from armopt.errors import RobotModelError
 
 if TYPE_CHECKING:
@@ -118,7 +118,7 @@ class ExactGeometry:
                 out.append((bvh, np.eye(4)))
             for kind, p, T in self.primitives:
                 if kind == "box":
-                    shape = coal.Box(*map(float, p))
+                    shape = coal_box(p)  # not a coal.Box: see armopt.collision.geometry.coal_box
                 elif kind == "cylinder":
                     shape = coal.Cylinder(float(p[0]), float(p[1]))
                 else:
