@@ -96,6 +96,19 @@ class RayPool:
         for a in self._all:
             self._idle.put_nowait(a)
         self._shipped: dict[str, ShippedRobot] = {}
+        self.replaced = 0  # actors replaced so far
+        self.waiting = 0  # calls waiting for an idle actor
+
+    def state(self) -> dict:
+        """As :meth:`ProcessPool.state`: actors, those that are busy, calls waiting, replacements.
+        An actor that died is replaced when a call finds it dead, so every actor held counts as alive."""
+        return {
+            "workers": self.workers,
+            "alive": len(self._all),
+            "busy": self.workers - self._idle.qsize(),
+            "queued": self.waiting,
+            "replaced": self.replaced,
+        }
 
     def _ship(self, arg):
         if not isinstance(arg, RobotSpec) or arg.bundled:
@@ -120,7 +133,11 @@ class RayPool:
         Raises:
             SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the actor died first.
         """
-        actor = await self._idle.get()
+        self.waiting += 1
+        try:
+            actor = await self._idle.get()
+        finally:
+            self.waiting -= 1
         shipped = tuple(self._ship(a) for a in args)
         ref = actor.call.remote(run_localized, (fn, *shipped))
         try:
@@ -145,6 +162,7 @@ class RayPool:
         return await asyncio.gather(*(self.call(fn, *args, timeout=timeout) for _ in range(self.workers)))
 
     def _replace(self, actor) -> None:
+        self.replaced += 1
         self._ray.kill(actor)
         fresh = self._actor_class.remote()
         self._all[self._all.index(actor)] = fresh
