@@ -264,7 +264,7 @@ def _view(args: argparse.Namespace) -> int:
         rid = f"{p.robot.name}-{Path(args.target).stem}"
         from armopt_server.registry import RobotSpec
 
-        registry.add(RobotSpec(rid, str(p.robot.source), None, tuple(str(d) for d in p.robot.package_dirs)))
+        registry.add(RobotSpec(rid, str(p.robot.source), p.robot.srdf_source, tuple(str(d) for d in p.robot.package_dirs)))
         pid = uuid.uuid4().hex[:12]
         store.put(pid, rid, {"obstacles": raw.get("obstacles", [])}, result.to_dict())
         viewer = Viewer("127.0.0.1", args.viewer_port, registry, store)

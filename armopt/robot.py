@@ -67,8 +67,10 @@ class Robot:
         fixed_joints: dict[str, float] | None = None,
         source: str | None = None,
         warn_self_collision: bool = True,
+        srdf_source: str | None = None,
     ):
         self.source = source
+        self.srdf_source = srdf_source  # the SRDF file read, if it came from one
         self.urdf_xml = urdf_xml
         self.srdf_xml = srdf_xml
         self.package_dirs = tuple(Path(p) for p in package_dirs)
@@ -199,6 +201,7 @@ class Robot:
             group=group,
             fixed_joints=fixed_joints,
             source=str(urdf_path.resolve()),
+            srdf_source=str(Path(srdf).resolve()) if isinstance(srdf, (str, Path)) and not str(srdf).lstrip().startswith("<") else None,
         )
 
     @classmethod

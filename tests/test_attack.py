@@ -343,11 +343,11 @@ def test_sigterm_stops_the_service_during_long_solves(tmp_path):
         slow["goal"]["joints"] = [0.7, -0.6, 0.0, 1.5, 0.0, -1.0, 0.0]
         slow["obstacles"] = json.loads(scene_path("table").read_text())["obstacles"]
         threads = burst_of(base, slow, 4)
-        deadline = time.monotonic() + 30
-        while httpx.get(base + "/v1/health").json()["busy"] < 2 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(1.0)
-        assert httpx.get(base + "/v1/health").json()["busy"] == 2  # both solvers in a long solve
+        deadline, busy = time.monotonic() + 30, 0
+        while busy < 2 and time.monotonic() < deadline:
+            busy = httpx.get(base + "/v1/health").json()["busy"]
+            time.sleep(0.05)
+        assert busy == 2  # both solvers in a solve (and two more requests queued): stop now
         t0 = time.monotonic()
         proc.terminate()
         assert proc.wait(timeout=30) in (0, 128 + 15, -15)

@@ -72,7 +72,18 @@ class ConvexGeometry:
         for a mesh link) and shared by every checker: distance queries only read it."""
         shape = self.__dict__.get("_coal")
         if shape is None:
-            shape = coal_convex(self.vertices, self.faces)
+            try:
+                shape = coal_convex(self.vertices, self.faces)
+            except RobotModelError:
+                # coal refuses hulls of very detailed meshes (a vertex of > 255 neighbours, as in
+                # Tiago Pro's links): the reduced hull rounded by its margin contains the hull, so
+                # it is a conservative stand-in (distances shrink by at most the margin).
+                red = self.reduced_vertices
+                hull = ConvexHull(red)
+                faces = [s if np.dot(np.cross(red[s[1]] - red[s[0]], red[s[2]] - red[s[0]]), e[:3]) > 0 else s[::-1]
+                         for s, e in zip(hull.simplices, hull.equations)]  # fmt: skip
+                shape = coal_convex(red, faces)
+                shape.setSweptSphereRadius(float(self.reduced_margin))
             object.__setattr__(self, "_coal", shape)
         return shape
 
@@ -99,12 +110,25 @@ _BOX_FACES = [
 
 
 def coal_convex(vertices: np.ndarray, faces: np.ndarray) -> coal.Convex:
+    """A convex polytope as a coal shape.
+
+    Raises:
+        RobotModelError: coal refuses the polytope (e.g. a hull of a detailed mesh with a vertex of
+            over 255 neighbours: "Too many neighbors"), saying how many vertices and faces it has.
+    """
     pts = coal.StdVec_Vec3s()
     pts.extend(list(np.asarray(vertices, dtype=float)))
     tris = coal.StdVec_Triangle()
     for a, b, c in faces:
         tris.append(coal.Triangle(int(a), int(b), int(c)))
-    return coal.Convex(pts, tris)
+    try:
+        return coal.Convex(pts, tris)
+    except RuntimeError as exc:
+        reason = str(exc).strip().splitlines()[-1][:200]
+        raise RobotModelError(
+            f"coal cannot build a convex body of {len(pts)} vertices and {len(tris)} faces ({reason}); "
+            "simplify the link's collision mesh (fewer, larger triangles) and load the robot again"
+        ) from None
 
 
 SLAB_SPHERES = 3
