@@ -72,18 +72,63 @@ class ConvexGeometry:
         for a mesh link) and shared by every checker: distance queries only read it."""
         shape = self.__dict__.get("_coal")
         if shape is None:
-            shape = coal_convex(self.vertices, self.faces)
+            try:
+                shape = coal_convex(self.vertices, self.faces)
+            except RobotModelError:
+                # coal refuses hulls of very detailed meshes (a vertex of > 255 neighbours, as in
+                # Tiago Pro's links): the reduced hull rounded by its margin contains the hull, so
+                # it is a conservative stand-in (distances shrink by at most the margin).
+                red = self.reduced_vertices
+                hull = ConvexHull(red)
+                faces = [s if np.dot(np.cross(red[s[1]] - red[s[0]], red[s[2]] - red[s[0]]), e[:3]) > 0 else s[::-1]
+                         for s, e in zip(hull.simplices, hull.equations)]  # fmt: skip
+                shape = coal_convex(red, faces)
+                shape.setSweptSphereRadius(float(self.reduced_margin))
             object.__setattr__(self, "_coal", shape)
         return shape
 
 
+def coal_box(size) -> coal.Convex:
+    """A box of full side lengths ``size`` [m], centred, as a coal Convex — never a ``coal.Box``.
+
+    Measured with coal 3.0: one penetrating distance query on a ``coal.Box`` (against a box or a
+    convex) changes coal's process-wide state, so every later query involving a box answers
+    differently in its last bits, and a plan's SQP then takes another path (up to 0.46 rad on the
+    Panda dev problems). Convex–convex queries leave no such trace, so boxes are convex here and
+    the same request gives the same waypoints whatever the process computed before.
+    """
+    hx, hy, hz = (0.5 * float(v) for v in size)
+    corners = np.array([[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    return coal_convex(corners, _BOX_FACES)
+
+
+# The 12 outward triangles of the corners above (index = 4·(x>0) + 2·(y>0) + (z>0)).
+_BOX_FACES = [
+    (0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
+    (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3),
+]  # fmt: skip
+
+
 def coal_convex(vertices: np.ndarray, faces: np.ndarray) -> coal.Convex:
+    """A convex polytope as a coal shape.
+
+    Raises:
+        RobotModelError: coal refuses the polytope (e.g. a hull of a detailed mesh with a vertex of
+            over 255 neighbours: "Too many neighbors"), saying how many vertices and faces it has.
+    """
     pts = coal.StdVec_Vec3s()
     pts.extend(list(np.asarray(vertices, dtype=float)))
     tris = coal.StdVec_Triangle()
     for a, b, c in faces:
         tris.append(coal.Triangle(int(a), int(b), int(c)))
-    return coal.Convex(pts, tris)
+    try:
+        return coal.Convex(pts, tris)
+    except RuntimeError as exc:
+        reason = str(exc).strip().splitlines()[-1][:200]
+        raise RobotModelError(
+            f"coal cannot build a convex body of {len(pts)} vertices and {len(tris)} faces ({reason}); "
+            "simplify the link's collision mesh (fewer, larger triangles) and load the robot again"
+        ) from None
 
 
 SLAB_SPHERES = 3
