@@ -8,7 +8,9 @@ written along the path as a(s) s̈ + b(s) ṡ² + c(s) (pinocchio RNEA at each g
 included; a compiled RNEA, :func:`rnea_batch`, over all grid points at once, tested equal to
 pinocchio's — which costs ~2 µs a call from Python, the compiled one 0.6 µs a state): a backward
 pass of controllable sets of ṡ², then a greedy forward pass, each stage a two-variable LP
-(:func:`topp_ra`, compiled). The ``toppra`` package implements the same algorithm and
+(:func:`topp_ra`, compiled; each stage's interval of ṡ² by Newton's method on the convex gap
+between its bounds on s̈, O(rows), where intersecting every pair of rows cost O(rows²) and 85 % of
+the time). The ``toppra`` package implements the same algorithm and
 is the reference in the tests and benchmarks/timing.py (equal durations on its grid); armopt carries
 its own compiled loop because toppra's stages run in Python, ~35 µs each — 10–100 ms for a 7×50 path,
 where the whole torque-limited timing has to fit in a few milliseconds.
@@ -16,9 +18,10 @@ where the whole torque-limited timing has to fit in a few milliseconds.
 TOPP-RA's constraints hold on its grid only; armopt joins the grid's states (positions, velocities
 p′(s) ṡ, times from the speed profile) by cubic Hermite pieces (C¹: the time-optimal acceleration
 jumps where a constraint switches), then checks the result — velocity and acceleration exactly,
-torque by RNEA at 3 points of every piece, both ends included — halves the grid intervals that fail
+torque by RNEA at 3 points of every piece, both ends included — splits the grid intervals that fail
 and solves again (at most REFINE_ROUNDS times), and as a last resort slows the whole trajectory down
-until every check passes.
+until every check passes. The first grid is denser where the path bends (:data:`GRID_DENSITY`), so
+that the first solve usually passes.
 """
 
 from __future__ import annotations
@@ -41,13 +44,20 @@ from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoi
 #: Measured on random smooth and random-walk paths (benchmarks/timing.py): 1 % vs 2 % the same
 #: violations (none) and ~1 % shorter.
 DEFAULT_MARGIN = 0.01
-#: Grid points per piece of the geometric path to start from (TOPP-RA: ~100 points for a 7×50 path).
+#: Grid points per piece of the geometric path at least.
 GRID_PER_PIECE = 2
 #: Grid points at least, however few the pieces: TOPP-RA's interpolated constraints are conservative
 #: on a coarse grid. Duration over a 1000-point toppra on the same path (Panda, Franka limits, 7×50
 #: random walks | smooth paths): 100 points 1.05–1.08 | 1.011, 200: 1.03 | 1.010, 300: 1.02 | 1.009,
 #: 500: 1.014 | 1.009, each step costing ~+30 % time.
 MIN_GRID = 300
+#: Grid points per unit of ∫ √‖p″(s)‖ ds [rad^½] along the path, shared among the spline's pieces by
+#: that integral (the joined motion's excess over the grid's limits grows as h² ‖p″‖): a path that
+#: bends hard gets a grid fine enough that its first solve passes the checks. On the 7×50 paths of
+#: benchmarks/timing.py (the integral ~47 on random walks, ~12 on smooth paths, ~3 on planner paths,
+#: so those keep MIN_GRID): 0 (MIN_GRID, even) took 3.1 solves per walk, 20 took 1.8, 25 1.16, at
+#: 1.6 % shorter durations than 300 even points refined.
+GRID_DENSITY = 25.0
 #: TOPP-RA runs at most: after each, the grid intervals whose joined motion crosses a limit are halved.
 REFINE_ROUNDS = 4
 #: Torque checks per piece of the result, plus one (its ends and evenly between): 2 (ends and middle)
@@ -57,6 +67,9 @@ CHECKS_PER_PIECE = 2
 #: random walks of benchmarks/timing.py one peak inside a piece passed its checks (ends and middle)
 #: by 6e-5 of the effort; 1e-3 covers that by an order of magnitude.
 CHECK_MARGIN = 1e-3
+#: A failing grid interval is split into ⌈√(excess / (SPLIT_TARGET · margin))⌉ parts (2 to MAX_SPLIT).
+SPLIT_TARGET = 0.5
+MAX_SPLIT = 4
 #: Slow-down rounds at most before giving up (each stretches by the factor its checks ask for).
 MAX_STRETCH_ROUNDS = 5
 
@@ -255,9 +268,7 @@ def torque_limited(
 
 def _topp(dyn: _Dynamics, curve: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray, margin: float) -> TimedTrajectory:
     """TOPP-RA on ``curve``, its grid refined where the joined result crosses a limit, then checked."""
-    per_piece = max(GRID_PER_PIECE, -(-MIN_GRID // len(curve.coefficients)))
-    fractions = np.arange(per_piece) / per_piece
-    grid = np.append((curve.breaks[:-1, None] + np.diff(curve.breaks)[:, None] * fractions).ravel(), curve.duration)
+    grid = _initial_grid(curve)
     rows = _path_rows(dyn, curve, grid)
     keep = 1.0 - margin
     bounds = np.concatenate([a, limit]) * keep
@@ -274,15 +285,42 @@ def _topp(dyn: _Dynamics, curve: TimedTrajectory, v: np.ndarray, a: np.ndarray, 
         if not np.all(np.isfinite(dt)):
             raise TimingError("the effort limits allow no motion somewhere along this path")
         traj = _hermite(np.concatenate([[0.0], np.cumsum(dt)]), P, Ps * sd[:, None])
-        bad = _violating_pieces(dyn, traj, v, a, limit)
-        if not bad.any():
+        ratio = _piece_ratios(dyn, traj, v, a, limit)
+        if not np.any(ratio > 1.0):
             return traj
-        mids = (grid[:-1][bad] + grid[1:][bad]) / 2
+        bad = ratio > 1.0
+        # the joined motion's excess over the grid's limits shrinks as h²: split each failing
+        # interval into enough parts to bring its excess to half the margin
+        parts = np.ceil(np.sqrt((ratio[bad] - keep) / (SPLIT_TARGET * margin + 1e-12)))
+        parts = np.clip(parts, 2, MAX_SPLIT).astype(np.int64)
+        lo, width = grid[:-1][bad], np.diff(grid)[bad]
+        reps = parts - 1
+        idx = np.repeat(np.arange(len(parts)), reps)
+        offs = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps) + 1
+        mids = lo[idx] + width[idx] * offs / parts[idx]
         new = _path_rows(dyn, curve, mids)
         order = np.argsort(np.concatenate([grid, mids]), kind="stable")
         grid = np.concatenate([grid, mids])[order]
         rows = tuple(np.concatenate([r, m])[order] for r, m in zip(rows, new))
     return _within_limits(dyn, traj, v, a, limit)
+
+
+def _initial_grid(curve: TimedTrajectory) -> np.ndarray:
+    """TOPP-RA's first grid on the path: every break of the spline and, in each piece, evenly spaced
+    points, GRID_DENSITY per unit of ∫ √‖p″(s)‖ ds over the path (at least MIN_GRID in all, evenly in
+    s if the integral is zero), shared among the pieces by their part of that integral."""
+    h = np.diff(curve.breaks)
+    c = curve.coefficients
+    # p″ is linear on a piece: √‖p″‖ by Simpson's rule on its ends and middle
+    start, middle, end = (np.linalg.norm(2 * c[:, 2] + f * c[:, 3] * h[:, None], axis=1) for f in (0.0, 3.0, 6.0))
+    bend = h * (np.sqrt(start) + 4 * np.sqrt(middle) + np.sqrt(end)) / 6
+    total = max(float(MIN_GRID), GRID_DENSITY * float(bend.sum()))
+    share = bend / float(bend.sum()) if bend.sum() > 0 else h / curve.duration
+    per_piece = np.maximum(GRID_PER_PIECE, np.ceil(total * share)).astype(np.int64)
+    first = np.repeat(np.cumsum(per_piece) - per_piece, per_piece)
+    piece = np.repeat(np.arange(len(h)), per_piece)
+    frac = (np.arange(int(per_piece.sum())) - first) / per_piece[piece]
+    return np.append(curve.breaks[piece] + h[piece] * frac, curve.duration)
 
 
 def _path_rows(dyn: _Dynamics, curve: TimedTrajectory, s: np.ndarray):
@@ -295,8 +333,9 @@ def _path_rows(dyn: _Dynamics, curve: TimedTrajectory, s: np.ndarray):
     return P, Ps, np.hstack([Ps, Mps]), np.hstack([Pss, bias]), np.hstack([np.zeros_like(g), g])
 
 
-def _violating_pieces(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """Pieces (K,) whose exact velocity or acceleration peak, or torque at CHECKS_PER_PIECE points, crosses a limit."""
+def _piece_ratios(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """Per piece (K,), the largest ratio to its limit of the exact velocity and acceleration peaks
+    and of the torque at CHECKS_PER_PIECE + 1 points (over (1 − CHECK_MARGIN) effort): > 1 fails."""
     c, h = traj.coefficients, np.diff(traj.breaks)[:, None]
     acc = np.maximum(np.abs(2 * c[:, 2]), np.abs(2 * c[:, 2] + 6 * c[:, 3] * h))
     vel = np.maximum(np.abs(c[:, 1]), np.abs(c[:, 1] + 2 * c[:, 2] * h + 3 * c[:, 3] * h * h))
@@ -304,10 +343,10 @@ def _violating_pieces(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: n
         tau = np.where(c[:, 3] != 0, -c[:, 2] / (3 * c[:, 3]), -1.0)
     inside = (tau > 0) & (tau < h)
     vel = np.where(inside, np.maximum(vel, np.abs(c[:, 1] + 2 * c[:, 2] * tau + 3 * c[:, 3] * tau * tau)), vel)
-    bad = np.any((vel > v) | (acc > a), axis=1)
+    ratio = np.maximum(np.max(vel / v, axis=1), np.max(acc / a, axis=1))
     q, qd, qdd = _piece_states(traj)
     over = np.max(np.abs(dyn.torques(q, qd, qdd)) / limit, axis=1).reshape(-1, CHECKS_PER_PIECE + 1)
-    return bad | np.any(over > 1.0 - CHECK_MARGIN, axis=1)
+    return np.maximum(ratio, np.max(over, axis=1) / (1.0 - CHECK_MARGIN))
 
 
 def _piece_states(traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -367,6 +406,36 @@ _JIT = dict(cache=True, nogil=True)
 
 
 @njit(**_JIT)
+def _gap_root(lines, n_lo, n_up, x, direction):
+    """The first x' from x along ``direction`` (−1: down, +1: up) where the gap f(x') = max_l (pl +
+    ql x') − min_k (pk + qk x') ≤ 0 (lines[0:2, :n_lo] = pl, ql; lines[2:4, :n_up] = pk, qk), x
+    itself if f(x) ≤ 0 there; NaN if f stays > 0 that way (f is convex: its slope there points away)."""
+    for _ in range(n_lo + n_up + 2):
+        f_lo, s_lo = -np.inf, 0.0
+        for l in range(n_lo):
+            val = lines[0, l] + lines[1, l] * x
+            if val > f_lo or (val == f_lo and lines[1, l] * direction > s_lo * direction):
+                f_lo, s_lo = val, lines[1, l]
+        f_up, s_up = np.inf, 0.0
+        for k in range(n_up):
+            val = lines[2, k] + lines[3, k] * x
+            if val < f_up or (val == f_up and lines[3, k] * direction < s_up * direction):
+                f_up, s_up = val, lines[3, k]
+        f = f_lo - f_up
+        if f <= 1e-12 * (1.0 + abs(f_lo) + abs(f_up)):
+            return x
+        slope = (s_lo - s_up) * direction  # f's rate along the direction
+        if slope >= 0.0:
+            return np.nan
+        step = -f / slope
+        x_new = x + direction * step
+        if x_new == x:
+            return x
+        x = x_new
+    return x
+
+
+@njit(**_JIT)
 def _x_range(i, grid, A, B, C, bounds, xmax, u_row, lines, k_lo, k_hi, out):
     """The interval of x = ṡ² at stage i for which some u = s̈ satisfies every row at s_i and,
     interpolated (x + 2Δu at s_{i+1}), at s_{i+1}, with x + 2Δu in [k_lo, k_hi]; out = (x_lo, x_hi).
@@ -402,7 +471,10 @@ def _x_range(i, grid, A, B, C, bounds, xmax, u_row, lines, k_lo, k_hi, out):
                 x_lo = max(x_lo, ga / be)
             elif ga < -1e-12:
                 return False
-    # u ≥ pl + ql x (rows with α < 0) and u ≤ pk + qk x (α > 0), then every (lower, upper) pair
+    # u ≥ pl + ql x (rows with α < 0) and u ≤ pk + qk x (α > 0): x is feasible where the gap
+    # f(x) = max_l (pl + ql x) − min_k (pk + qk x) ≤ 0, f convex piecewise linear, so the interval's
+    # ends are f's roots, found by Newton from x_hi down and from x_lo up (exact in finitely many
+    # steps: each lands on the root of one pair's lines, as the pairwise intersection would)
     n_lo = n_up = 0
     for r in range(n_rows):
         al, be, ga = u_row[r, 0], u_row[r, 1], u_row[r, 2]
@@ -414,16 +486,16 @@ def _x_range(i, grid, A, B, C, bounds, xmax, u_row, lines, k_lo, k_hi, out):
         else:
             lines[2, n_up], lines[3, n_up] = ga / al, -be / al
             n_up += 1
-    for l in range(n_lo):
-        pl, ql = lines[0, l], lines[1, l]
-        for k in range(n_up):
-            dq, dp = ql - lines[3, k], lines[2, k] - pl
-            if dq > 0.0:
-                x_hi = min(x_hi, dp / dq)
-            elif dq < 0.0:
-                x_lo = max(x_lo, dp / dq)
-            elif dp < -1e-12:
-                return False
+    if n_lo > 0 and n_up > 0:
+        if x_hi < x_lo - 1e-12:
+            return False
+        hi = _gap_root(lines, n_lo, n_up, x_hi, -1.0)
+        if math.isnan(hi) or hi < x_lo - 1e-12:
+            return False
+        lo = _gap_root(lines, n_lo, n_up, x_lo, 1.0)
+        if math.isnan(lo):
+            return False
+        x_lo, x_hi = max(x_lo, lo), min(x_hi, hi)
     out[0], out[1] = x_lo, x_hi
     return x_hi >= x_lo - 1e-12
 
