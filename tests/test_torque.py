@@ -186,3 +186,31 @@ def test_compiled_rnea_equals_pinocchio(iiwa, ur5e):
         Q, V, A = (rng.normal(size=(20, robot.n)) for _ in range(3))
         ref = np.array([pin.rnea(dyn.model, dyn.data, q, v, a) for q, v, a in zip(Q, V, A)])
         np.testing.assert_allclose(dyn.torques(Q, V, A), ref, atol=1e-10)
+
+
+def test_compiled_path_terms_and_piece_checks_equal_pinocchio(iiwa):
+    """The fused kernels (three RNEAs on one set of joint placements; torques at the check points of
+    every piece) against the same quantities by pinocchio, state by state."""
+    from armopt.timing.torque import geometric_path
+
+    rng = np.random.default_rng(7)
+    dyn = _Dynamics(iiwa, dynamics_model(iiwa, Payload(2.0, (0.0, 0.01, 0.04))))
+    ref = _Dynamics(iiwa, dynamics_model(iiwa, Payload(2.0, (0.0, 0.01, 0.04))))
+    ref.chain = None  # pinocchio's RNEA, one state at a time
+    P, Ps, Pss = (rng.normal(size=(15, 7)) for _ in range(3))
+    for got, want in zip(dyn.path_terms(P, Ps, Pss), ref.path_terms(P, Ps, Pss)):
+        np.testing.assert_allclose(got, want, atol=1e-9)
+    g, Mps, _ = dyn.path_terms(P, Ps, Pss)
+    np.testing.assert_allclose(
+        Mps,
+        [pin.rnea(dyn.model, dyn.data, q, 0 * q, a) - pin.computeGeneralizedGravity(dyn.model, dyn.data, q) for q, a in zip(P, Ps)],
+        atol=1e-9,
+    )
+    traj = geometric_path(np.cumsum(rng.normal(scale=0.3, size=(6, 7)), axis=0))
+    limit = effort_limits(iiwa)
+    for checks in (1, 2, 4):
+        np.testing.assert_allclose(
+            dyn.piece_torque_ratios(traj, limit, checks), ref.piece_torque_ratios(traj, limit, checks), rtol=1e-12, atol=1e-12
+        )
+    # a ratio above 1 where the torque is above its limit: the check can fail
+    assert np.max(dyn.piece_torque_ratios(traj, limit * 1e-3, 2)) > 1.0

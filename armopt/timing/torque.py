@@ -5,7 +5,7 @@ The geometric path is the natural C² cubic spline through the waypoints over th
 Parameterization Based on Reachability Analysis", IEEE T-RO 2018) finds the time-optimal speed
 along it under |τ| ≤ effort, |q̇| ≤ vmax and |q̈| ≤ amax, with τ = M(q) q̈ + C(q, q̇) q̇ + g(q)
 written along the path as a(s) s̈ + b(s) ṡ² + c(s) (pinocchio RNEA at each grid point, the payload
-included; a compiled RNEA, :func:`rnea_batch`, over all grid points at once, tested equal to
+included; a compiled RNEA, :func:`rnea_passes`, over all grid points at once, tested equal to
 pinocchio's — which costs ~2 µs a call from Python, the compiled one 0.6 µs a state): a backward
 pass of controllable sets of ṡ², then a greedy forward pass, each stage a two-variable LP
 (:func:`topp_ra`, compiled; each stage's interval of ṡ² by Newton's method on the convex gap
@@ -136,7 +136,7 @@ _AXES = {"RX": (0, 1, 0, 0), "RY": (0, 0, 1, 0), "RZ": (0, 0, 0, 1), "PX": (1, 1
 
 
 def _chain_arrays(model: pin.Model):
-    """The serial chain's placements, joint axes and link inertias for :func:`rnea_batch`, or None
+    """The serial chain's placements, joint axes and link inertias for :func:`rnea_passes`, or None
     if the model is not one (a tree, continuous joints) — then pinocchio's own RNEA runs, per state."""
     n = model.nv
     if model.nq != n or list(model.parents)[1:] != list(range(n)):
@@ -177,16 +177,43 @@ class _Dynamics:
         return pin.computeGeneralizedGravity(self.model, self.data, self.q(q))
 
     def torques(self, Q: np.ndarray, Qd: np.ndarray, Qdd: np.ndarray) -> np.ndarray:
-        """τ (k, n) for k states (compiled, :func:`rnea_batch`, for a serial chain)."""
+        """τ (k, n) for k states (compiled, :func:`rnea_passes`, for a serial chain)."""
         if self.chain is not None:
-            out = np.empty(Q.shape)
-            rnea_batch(np.ascontiguousarray(Q), np.ascontiguousarray(Qd), np.ascontiguousarray(Qdd), *self.chain, out)
-            return out
+            return self._passes(Q, np.asarray(Qd)[None], np.asarray(Qdd)[None], (True,))[0]
         return np.array([self.rnea(q, v, a) for q, v, a in zip(Q, Qd, Qdd)])
+
+    def _passes(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, gravity: tuple[bool, ...]) -> np.ndarray:
+        """:func:`rnea_passes` on the chain: out[j] = RNEA(Q, V[j], A[j]), with gravity where gravity[j]."""
+        *arrays, g = self.chain
+        base = np.array([-g if on else np.zeros(3) for on in gravity])
+        out = np.empty(V.shape)
+        rnea_passes(np.ascontiguousarray(Q), np.ascontiguousarray(V), np.ascontiguousarray(A), base, *arrays, out)
+        return out
 
     def gravities(self, Q: np.ndarray) -> np.ndarray:
         zero = np.zeros_like(Q)
         return self.torques(Q, zero, zero)
+
+    def path_terms(self, P: np.ndarray, Ps: np.ndarray, Pss: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """At k path points (p, p′, p″) (k, n): g(p), M(p) p′ and M(p) p″ + C(p, p′) p′, each (k, n)
+        (compiled: three passes of :func:`rnea_passes` on one set of joint placements, for a serial chain)."""
+        if self.chain is not None:
+            zero = np.zeros_like(P)
+            G, Mps, bias = self._passes(P, np.stack([zero, zero, Ps]), np.stack([zero, Ps, Pss]), (True, False, False))
+            return G, Mps, bias
+        G = self.gravities(P)
+        return G, self.torques(P, np.zeros_like(P), Ps) - G, self.torques(P, Ps, Pss) - G
+
+    def piece_torque_ratios(self, traj: TimedTrajectory, limit: np.ndarray, checks: int) -> np.ndarray:
+        """Per piece of ``traj`` (K,), the largest |τ| / limit at checks + 1 even points of the piece
+        (:func:`_piece_states`; compiled, :func:`piece_points`, for a serial chain)."""
+        if self.chain is not None:
+            c = np.ascontiguousarray(traj.coefficients)
+            q, qd, qdd = (np.empty((len(c) * (checks + 1), c.shape[2])) for _ in range(3))
+            piece_points(c, np.diff(traj.breaks), checks, q, qd, qdd)
+        else:
+            q, qd, qdd = _piece_states(traj, checks)
+        return np.max(np.abs(self.torques(q, qd, qdd)) / limit, axis=1).reshape(-1, checks + 1).max(axis=1)
 
 
 def inverse_dynamics(robot, trajectory: TimedTrajectory, times: object, payload: Payload | None = None) -> np.ndarray:
@@ -327,9 +354,7 @@ def _path_rows(dyn: _Dynamics, curve: TimedTrajectory, s: np.ndarray):
     """At path points s: p, p′ and the constraint rows a u + b x + c (u = s̈, x = ṡ²) of the joint
     accelerations (a = p′, b = p″, c = 0) then the torques (a = M p′, b = M p″ + C(p, p′) p′, c = g)."""
     P, Ps, Pss = curve.sample(s)
-    g = dyn.gravities(P)
-    Mps = dyn.torques(P, np.zeros_like(P), Ps) - g
-    bias = dyn.torques(P, Ps, Pss) - g
+    g, Mps, bias = dyn.path_terms(P, Ps, Pss)
     return P, Ps, np.hstack([Ps, Mps]), np.hstack([Pss, bias]), np.hstack([np.zeros_like(g), g])
 
 
@@ -344,16 +369,14 @@ def _piece_ratios(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.nd
     inside = (tau > 0) & (tau < h)
     vel = np.where(inside, np.maximum(vel, np.abs(c[:, 1] + 2 * c[:, 2] * tau + 3 * c[:, 3] * tau * tau)), vel)
     ratio = np.maximum(np.max(vel / v, axis=1), np.max(acc / a, axis=1))
-    q, qd, qdd = _piece_states(traj)
-    over = np.max(np.abs(dyn.torques(q, qd, qdd)) / limit, axis=1).reshape(-1, CHECKS_PER_PIECE + 1)
-    return np.maximum(ratio, np.max(over, axis=1) / (1.0 - CHECK_MARGIN))
+    return np.maximum(ratio, dyn.piece_torque_ratios(traj, limit, CHECKS_PER_PIECE) / (1.0 - CHECK_MARGIN))
 
 
-def _piece_states(traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(q, q̇, q̈), each (K·(CHECKS_PER_PIECE + 1), n), at CHECKS_PER_PIECE + 1 even points of every
-    piece from each piece's own polynomial: both sides of a break, where q̈ may jump."""
+def _piece_states(traj: TimedTrajectory, checks: int = CHECKS_PER_PIECE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, q̇, q̈), each (K·(checks + 1), n), at checks + 1 even points of every piece from each
+    piece's own polynomial: both sides of a break, where q̈ may jump."""
     c = traj.coefficients
-    tau = (np.diff(traj.breaks)[:, None] * (np.arange(CHECKS_PER_PIECE + 1) / CHECKS_PER_PIECE))[:, :, None]  # (K, m, 1)
+    tau = (np.diff(traj.breaks)[:, None] * (np.arange(checks + 1) / checks))[:, :, None]  # (K, m, 1)
     c0, c1, c2, c3 = (c[:, None, i] for i in range(4))
     q = c0 + tau * (c1 + tau * (c2 + tau * c3))
     qd = c1 + tau * (2 * c2 + 3 * tau * c3)
@@ -562,94 +585,114 @@ def _crs(a, b, out):
 
 
 @njit(**_JIT)
-def rnea_batch(Q, V, A, R0, p0, axis, prismatic, mass, com, Ic, gravity, out):
-    """Joint torques out (k, n) = RNEA(q, q̇, q̈) for k states of a serial chain (Featherstone's
-    recursive Newton–Euler in each joint's frame, pinocchio's conventions: joint i sits at placement
-    (R0[i], p0[i]) in joint i − 1's frame and turns (slides) about (along) ``axis[i]``; link i has
-    ``mass``, centre of mass ``com`` and rotational inertia ``Ic`` about it, in joint i's frame;
-    the base accelerates by −gravity). Tested equal to ``pinocchio.rnea``."""
+def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
+    """Joint torques out[j] (k, n) = RNEA(q, q̇[j], q̈[j]) for k positions Q (k, n) of a serial chain,
+    each with passes j of velocities V[j] and accelerations A[j] (J, k, n), the base accelerating by
+    base[j] (J, 3): −gravity, or 0 for none (Featherstone's recursive Newton–Euler in each joint's
+    frame, pinocchio's conventions: joint i sits at placement (R0[i], p0[i]) in joint i − 1's frame
+    and turns (slides) about (along) ``axis[i]``; link i has ``mass``, centre of mass ``com`` and
+    rotational inertia ``Ic`` about it, in joint i's frame). The joint placements are computed once
+    per position for all passes. Tested equal to ``pinocchio.rnea``."""
     k, n = Q.shape
     w, vl, dw, al = np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
     fl, fm = np.empty((n, 3)), np.empty((n, 3))
     Rs, ps = np.empty((n, 3, 3)), np.empty((n, 3))
     t1, t2, t3, hl, ha, gl = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for s in range(k):
-        for c in range(3):
-            al[0, c] = -gravity[c]  # row 0: the base; row i + 1: joint i
-        for i in range(n):
-            ax = axis[i]
-            R, p = Rs[i], ps[i]
-            if prismatic[i]:
-                for r in range(3):
-                    p[r] = p0[i, r] + (R0[i, r, 0] * ax[0] + R0[i, r, 1] * ax[1] + R0[i, r, 2] * ax[2]) * Q[s, i]
-                    for c in range(3):
-                        R[r, c] = R0[i, r, c]
-            else:
-                cq, sq = math.cos(Q[s, i]), math.sin(Q[s, i])
-                x, y, z = ax[0], ax[1], ax[2]
-                C = 1.0 - cq
-                # Rodrigues: rotation by q about the unit axis
-                J00, J01, J02 = cq + x * x * C, x * y * C - z * sq, x * z * C + y * sq
-                J10, J11, J12 = y * x * C + z * sq, cq + y * y * C, y * z * C - x * sq
-                J20, J21, J22 = z * x * C - y * sq, z * y * C + x * sq, cq + z * z * C
-                for r in range(3):
-                    a0, a1, a2 = R0[i, r, 0], R0[i, r, 1], R0[i, r, 2]
-                    R[r, 0] = a0 * J00 + a1 * J10 + a2 * J20
-                    R[r, 1] = a0 * J01 + a1 * J11 + a2 * J21
-                    R[r, 2] = a0 * J02 + a1 * J12 + a2 * J22
-                    p[r] = p0[i, r]
-            # parent motion carried to this frame: ω = Rᵀ ω_p, v = Rᵀ (v_p + ω_p × p) (and their rates)
-            _crs(w[i], p, t1)
-            _crs(dw[i], p, t2)
+        for j in range(V.shape[0]):
             for c in range(3):
-                w[i + 1, c] = R[0, c] * w[i, 0] + R[1, c] * w[i, 1] + R[2, c] * w[i, 2]
-                dw[i + 1, c] = R[0, c] * dw[i, 0] + R[1, c] * dw[i, 1] + R[2, c] * dw[i, 2]
-                vl[i + 1, c] = R[0, c] * (vl[i, 0] + t1[0]) + R[1, c] * (vl[i, 1] + t1[1]) + R[2, c] * (vl[i, 2] + t1[2])
-                al[i + 1, c] = R[0, c] * (al[i, 0] + t2[0]) + R[1, c] * (al[i, 1] + t2[1]) + R[2, c] * (al[i, 2] + t2[2])
-            qd, qdd = V[s, i], A[s, i]
-            for c in range(3):
-                t3[c] = qd * ax[c]  # S q̇
-            if prismatic[i]:
-                _crs(w[i + 1], t3, t1)
-                for c in range(3):
-                    al[i + 1, c] += qdd * ax[c] + t1[c]
-                    vl[i + 1, c] += t3[c]
-            else:
-                _crs(vl[i + 1], t3, t1)
-                _crs(w[i + 1], t3, t2)
-                for c in range(3):
-                    al[i + 1, c] += t1[c]
-                    dw[i + 1, c] += qdd * ax[c] + t2[c]
-                    w[i + 1, c] += t3[c]
-            # f = I a + v ×* (I v): momentum h of the velocity, g of the acceleration
-            cm, m, I = com[i], mass[i], Ic[i]
-            _crs(w[i + 1], cm, t1)
-            _crs(dw[i + 1], cm, t2)
-            for c in range(3):
-                hl[c] = m * (vl[i + 1, c] + t1[c])
-                gl[c] = m * (al[i + 1, c] + t2[c])
-            _crs(cm, hl, t1)
-            _crs(cm, gl, t2)
-            for c in range(3):
-                ha[c] = I[c, 0] * w[i + 1, 0] + I[c, 1] * w[i + 1, 1] + I[c, 2] * w[i + 1, 2] + t1[c]
-                fm[i, c] = I[c, 0] * dw[i + 1, 0] + I[c, 1] * dw[i + 1, 1] + I[c, 2] * dw[i + 1, 2] + t2[c]
-            _crs(w[i + 1], hl, t1)
-            for c in range(3):
-                fl[i, c] = gl[c] + t1[c]
-            _crs(w[i + 1], ha, t1)
-            _crs(vl[i + 1], hl, t2)
-            for c in range(3):
-                fm[i, c] += t1[c] + t2[c]
-        for i in range(n - 1, -1, -1):
-            ax = axis[i]
-            f = fl[i] if prismatic[i] else fm[i]
-            out[s, i] = ax[0] * f[0] + ax[1] * f[1] + ax[2] * f[2]
-            if i > 0:
+                al[0, c] = base[j, c]  # row 0: the base; row i + 1: joint i
+            for i in range(n):
+                ax = axis[i]
                 R, p = Rs[i], ps[i]
-                for r in range(3):
-                    t1[r] = R[r, 0] * fl[i, 0] + R[r, 1] * fl[i, 1] + R[r, 2] * fl[i, 2]
-                    t2[r] = R[r, 0] * fm[i, 0] + R[r, 1] * fm[i, 1] + R[r, 2] * fm[i, 2]
-                _crs(p, t1, t3)
-                for r in range(3):
-                    fl[i - 1, r] += t1[r]
-                    fm[i - 1, r] += t2[r] + t3[r]
+                if j == 0:  # joint i's placement at Q[s], for every pass
+                    if prismatic[i]:
+                        for r in range(3):
+                            p[r] = p0[i, r] + (R0[i, r, 0] * ax[0] + R0[i, r, 1] * ax[1] + R0[i, r, 2] * ax[2]) * Q[s, i]
+                            for c in range(3):
+                                R[r, c] = R0[i, r, c]
+                    else:
+                        cq, sq = math.cos(Q[s, i]), math.sin(Q[s, i])
+                        x, y, z = ax[0], ax[1], ax[2]
+                        C = 1.0 - cq
+                        # Rodrigues: rotation by q about the unit axis
+                        J00, J01, J02 = cq + x * x * C, x * y * C - z * sq, x * z * C + y * sq
+                        J10, J11, J12 = y * x * C + z * sq, cq + y * y * C, y * z * C - x * sq
+                        J20, J21, J22 = z * x * C - y * sq, z * y * C + x * sq, cq + z * z * C
+                        for r in range(3):
+                            a0, a1, a2 = R0[i, r, 0], R0[i, r, 1], R0[i, r, 2]
+                            R[r, 0] = a0 * J00 + a1 * J10 + a2 * J20
+                            R[r, 1] = a0 * J01 + a1 * J11 + a2 * J21
+                            R[r, 2] = a0 * J02 + a1 * J12 + a2 * J22
+                            p[r] = p0[i, r]
+                # parent motion carried to this frame: ω = Rᵀ ω_p, v = Rᵀ (v_p + ω_p × p) (and their rates)
+                _crs(w[i], p, t1)
+                _crs(dw[i], p, t2)
+                for c in range(3):
+                    w[i + 1, c] = R[0, c] * w[i, 0] + R[1, c] * w[i, 1] + R[2, c] * w[i, 2]
+                    dw[i + 1, c] = R[0, c] * dw[i, 0] + R[1, c] * dw[i, 1] + R[2, c] * dw[i, 2]
+                    vl[i + 1, c] = R[0, c] * (vl[i, 0] + t1[0]) + R[1, c] * (vl[i, 1] + t1[1]) + R[2, c] * (vl[i, 2] + t1[2])
+                    al[i + 1, c] = R[0, c] * (al[i, 0] + t2[0]) + R[1, c] * (al[i, 1] + t2[1]) + R[2, c] * (al[i, 2] + t2[2])
+                qd, qdd = V[j, s, i], A[j, s, i]
+                for c in range(3):
+                    t3[c] = qd * ax[c]  # S q̇
+                if prismatic[i]:
+                    _crs(w[i + 1], t3, t1)
+                    for c in range(3):
+                        al[i + 1, c] += qdd * ax[c] + t1[c]
+                        vl[i + 1, c] += t3[c]
+                else:
+                    _crs(vl[i + 1], t3, t1)
+                    _crs(w[i + 1], t3, t2)
+                    for c in range(3):
+                        al[i + 1, c] += t1[c]
+                        dw[i + 1, c] += qdd * ax[c] + t2[c]
+                        w[i + 1, c] += t3[c]
+                # f = I a + v ×* (I v): momentum h of the velocity, g of the acceleration
+                cm, m, I = com[i], mass[i], Ic[i]
+                _crs(w[i + 1], cm, t1)
+                _crs(dw[i + 1], cm, t2)
+                for c in range(3):
+                    hl[c] = m * (vl[i + 1, c] + t1[c])
+                    gl[c] = m * (al[i + 1, c] + t2[c])
+                _crs(cm, hl, t1)
+                _crs(cm, gl, t2)
+                for c in range(3):
+                    ha[c] = I[c, 0] * w[i + 1, 0] + I[c, 1] * w[i + 1, 1] + I[c, 2] * w[i + 1, 2] + t1[c]
+                    fm[i, c] = I[c, 0] * dw[i + 1, 0] + I[c, 1] * dw[i + 1, 1] + I[c, 2] * dw[i + 1, 2] + t2[c]
+                _crs(w[i + 1], hl, t1)
+                for c in range(3):
+                    fl[i, c] = gl[c] + t1[c]
+                _crs(w[i + 1], ha, t1)
+                _crs(vl[i + 1], hl, t2)
+                for c in range(3):
+                    fm[i, c] += t1[c] + t2[c]
+            for i in range(n - 1, -1, -1):
+                ax = axis[i]
+                f = fl[i] if prismatic[i] else fm[i]
+                out[j, s, i] = ax[0] * f[0] + ax[1] * f[1] + ax[2] * f[2]
+                if i > 0:
+                    R, p = Rs[i], ps[i]
+                    for r in range(3):
+                        t1[r] = R[r, 0] * fl[i, 0] + R[r, 1] * fl[i, 1] + R[r, 2] * fl[i, 2]
+                        t2[r] = R[r, 0] * fm[i, 0] + R[r, 1] * fm[i, 1] + R[r, 2] * fm[i, 2]
+                    _crs(p, t1, t3)
+                    for r in range(3):
+                        fl[i - 1, r] += t1[r]
+                        fm[i - 1, r] += t2[r] + t3[r]
+
+
+@njit(**_JIT)
+def piece_points(c, h, checks, q, qd, qdd):
+    """(q, q̇, q̈) into (K·(checks + 1), n) at checks + 1 even points of every piece of the piecewise
+    cubic with coefficients c (K, 4, n) on pieces of durations h (K,): :func:`_piece_states`, compiled."""
+    K, n = c.shape[0], c.shape[2]
+    for k in range(K):
+        for j in range(checks + 1):
+            t = h[k] * j / checks
+            row = k * (checks + 1) + j
+            for i in range(n):
+                c0, c1, c2, c3 = c[k, 0, i], c[k, 1, i], c[k, 2, i], c[k, 3, i]
+                q[row, i] = c0 + t * (c1 + t * (c2 + t * c3))
+                qd[row, i] = c1 + t * (2.0 * c2 + 3.0 * t * c3)
+                qdd[row, i] = 2.0 * c2 + 6.0 * t * c3
