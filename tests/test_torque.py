@@ -20,6 +20,22 @@ NO_INERTIA = """<?xml version="1.0"?>
 """
 
 
+SLIDER = """<?xml version="1.0"?>
+<robot name="slider">
+  <link name="base"/>
+  <link name="l1"><inertial><origin xyz="0.05 0 0.1"/><mass value="3"/><inertia ixx="0.02" iyy="0.03" izz="0.01" ixy="0.001" ixz="0" iyz="0.002"/></inertial></link>
+  <link name="l2"><inertial><origin xyz="0 0.02 0.2"/><mass value="2"/><inertia ixx="0.01" iyy="0.01" izz="0.005" ixy="0" ixz="0.001" iyz="0"/></inertial></link>
+  <link name="l3"><inertial><origin xyz="0.1 0 0"/><mass value="1"/><inertia ixx="0.004" iyy="0.002" izz="0.003" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="50"/></joint>
+  <joint name="j2" type="prismatic"><parent link="l1"/><child link="l2"/><origin xyz="0.1 0 0.3" rpy="0.3 0 0"/><axis xyz="0.6 0 0.8"/>
+    <limit lower="-0.5" upper="0.5" velocity="1" effort="100"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0 0 0.4"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="1" effort="20"/></joint>
+</robot>
+"""
+
+
 def _path(robot, seed=0, T=12):
     rng = np.random.default_rng(seed)
     u = np.linspace(0, 1, T)[:, None]
@@ -180,7 +196,8 @@ def _toppra_torque(W, dyn, vmax, amax, effort, grid=1000):
 
 def test_compiled_rnea_equals_pinocchio(iiwa, ur5e):
     rng = np.random.default_rng(5)
-    for robot in (iiwa, ur5e):  # iiwa joint 4 is a revolute about −y: pinocchio's RevoluteUnaligned
+    slider = armopt.Robot.from_urdf_string(SLIDER)  # a prismatic joint along an unaligned axis
+    for robot in (iiwa, ur5e, slider):  # iiwa joint 4 is a revolute about −y: pinocchio's RevoluteUnaligned
         dyn = _Dynamics(robot, dynamics_model(robot, Payload(1.5, (0.02, -0.01, 0.05))))
         assert dyn.chain is not None
         Q, V, A = (rng.normal(size=(20, robot.n)) for _ in range(3))

@@ -575,13 +575,30 @@ def topp_ra(grid, A, B, C, bounds, xmax, x):
     return True
 
 
-@njit(**_JIT)
-def _crs(a, b, out):
-    """out = a × b (3-vectors, no allocation)."""
-    x = a[1] * b[2] - a[2] * b[1]
-    y = a[2] * b[0] - a[0] * b[2]
-    z = a[0] * b[1] - a[1] * b[0]
-    out[0], out[1], out[2] = x, y, z
+@njit(inline="always", **_JIT)
+def _cross(ax, ay, az, bx, by, bz):
+    """a × b of 3-vectors given by their components."""
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(inline="always", **_JIT)
+def _mul(M, x, y, z):
+    """M (3, 3) @ (x, y, z)."""
+    return (
+        M[0, 0] * x + M[0, 1] * y + M[0, 2] * z,
+        M[1, 0] * x + M[1, 1] * y + M[1, 2] * z,
+        M[2, 0] * x + M[2, 1] * y + M[2, 2] * z,
+    )
+
+
+@njit(inline="always", **_JIT)
+def _mul_t(M, x, y, z):
+    """Mᵀ (3, 3) @ (x, y, z)."""
+    return (
+        M[0, 0] * x + M[1, 0] * y + M[2, 0] * z,
+        M[0, 1] * x + M[1, 1] * y + M[2, 1] * z,
+        M[0, 2] * x + M[1, 2] * y + M[2, 2] * z,
+    )
 
 
 @njit(**_JIT)
@@ -594,14 +611,14 @@ def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
     rotational inertia ``Ic`` about it, in joint i's frame). The joint placements are computed once
     per position for all passes. Tested equal to ``pinocchio.rnea``."""
     k, n = Q.shape
-    w, vl, dw, al = np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
     fl, fm = np.empty((n, 3)), np.empty((n, 3))
     Rs, ps = np.empty((n, 3, 3)), np.empty((n, 3))
-    t1, t2, t3, hl, ha, gl = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for s in range(k):
         for j in range(V.shape[0]):
-            for c in range(3):
-                al[0, c] = base[j, c]  # row 0: the base; row i + 1: joint i
+            # the spatial velocity (ω, v) and acceleration (ω̇, a) of the link so far, in its frame
+            # (scalars, not arrays, so that the compiled loop keeps them in registers); the base's first
+            wx = wy = wz = vx = vy = vz = dwx = dwy = dwz = 0.0
+            ax_, ay_, az_ = base[j, 0], base[j, 1], base[j, 2]
             for i in range(n):
                 ax = axis[i]
                 R, p = Rs[i], ps[i]
@@ -626,60 +643,59 @@ def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
                             R[r, 2] = a0 * J02 + a1 * J12 + a2 * J22
                             p[r] = p0[i, r]
                 # parent motion carried to this frame: ω = Rᵀ ω_p, v = Rᵀ (v_p + ω_p × p) (and their rates)
-                _crs(w[i], p, t1)
-                _crs(dw[i], p, t2)
-                for c in range(3):
-                    w[i + 1, c] = R[0, c] * w[i, 0] + R[1, c] * w[i, 1] + R[2, c] * w[i, 2]
-                    dw[i + 1, c] = R[0, c] * dw[i, 0] + R[1, c] * dw[i, 1] + R[2, c] * dw[i, 2]
-                    vl[i + 1, c] = R[0, c] * (vl[i, 0] + t1[0]) + R[1, c] * (vl[i, 1] + t1[1]) + R[2, c] * (vl[i, 2] + t1[2])
-                    al[i + 1, c] = R[0, c] * (al[i, 0] + t2[0]) + R[1, c] * (al[i, 1] + t2[1]) + R[2, c] * (al[i, 2] + t2[2])
+                px, py, pz = p[0], p[1], p[2]
+                t1x, t1y, t1z = _cross(wx, wy, wz, px, py, pz)
+                t2x, t2y, t2z = _cross(dwx, dwy, dwz, px, py, pz)
+                wx, wy, wz = _mul_t(R, wx, wy, wz)
+                dwx, dwy, dwz = _mul_t(R, dwx, dwy, dwz)
+                vx, vy, vz = _mul_t(R, vx + t1x, vy + t1y, vz + t1z)
+                ax_, ay_, az_ = _mul_t(R, ax_ + t2x, ay_ + t2y, az_ + t2z)
                 qd, qdd = V[j, s, i], A[j, s, i]
-                for c in range(3):
-                    t3[c] = qd * ax[c]  # S q̇
+                sx, sy, sz = ax[0], ax[1], ax[2]
+                ux, uy, uz = qd * sx, qd * sy, qd * sz  # S q̇
                 if prismatic[i]:
-                    _crs(w[i + 1], t3, t1)
-                    for c in range(3):
-                        al[i + 1, c] += qdd * ax[c] + t1[c]
-                        vl[i + 1, c] += t3[c]
+                    t1x, t1y, t1z = _cross(wx, wy, wz, ux, uy, uz)
+                    ax_, ay_, az_ = ax_ + qdd * sx + t1x, ay_ + qdd * sy + t1y, az_ + qdd * sz + t1z
+                    vx, vy, vz = vx + ux, vy + uy, vz + uz
                 else:
-                    _crs(vl[i + 1], t3, t1)
-                    _crs(w[i + 1], t3, t2)
-                    for c in range(3):
-                        al[i + 1, c] += t1[c]
-                        dw[i + 1, c] += qdd * ax[c] + t2[c]
-                        w[i + 1, c] += t3[c]
+                    t1x, t1y, t1z = _cross(vx, vy, vz, ux, uy, uz)
+                    t2x, t2y, t2z = _cross(wx, wy, wz, ux, uy, uz)
+                    ax_, ay_, az_ = ax_ + t1x, ay_ + t1y, az_ + t1z
+                    dwx, dwy, dwz = dwx + qdd * sx + t2x, dwy + qdd * sy + t2y, dwz + qdd * sz + t2z
+                    wx, wy, wz = wx + ux, wy + uy, wz + uz
                 # f = I a + v ×* (I v): momentum h of the velocity, g of the acceleration
-                cm, m, I = com[i], mass[i], Ic[i]
-                _crs(w[i + 1], cm, t1)
-                _crs(dw[i + 1], cm, t2)
-                for c in range(3):
-                    hl[c] = m * (vl[i + 1, c] + t1[c])
-                    gl[c] = m * (al[i + 1, c] + t2[c])
-                _crs(cm, hl, t1)
-                _crs(cm, gl, t2)
-                for c in range(3):
-                    ha[c] = I[c, 0] * w[i + 1, 0] + I[c, 1] * w[i + 1, 1] + I[c, 2] * w[i + 1, 2] + t1[c]
-                    fm[i, c] = I[c, 0] * dw[i + 1, 0] + I[c, 1] * dw[i + 1, 1] + I[c, 2] * dw[i + 1, 2] + t2[c]
-                _crs(w[i + 1], hl, t1)
-                for c in range(3):
-                    fl[i, c] = gl[c] + t1[c]
-                _crs(w[i + 1], ha, t1)
-                _crs(vl[i + 1], hl, t2)
-                for c in range(3):
-                    fm[i, c] += t1[c] + t2[c]
+                cx, cy, cz = com[i, 0], com[i, 1], com[i, 2]
+                m, I = mass[i], Ic[i]
+                t1x, t1y, t1z = _cross(wx, wy, wz, cx, cy, cz)
+                t2x, t2y, t2z = _cross(dwx, dwy, dwz, cx, cy, cz)
+                hx, hy, hz = m * (vx + t1x), m * (vy + t1y), m * (vz + t1z)
+                gx, gy, gz = m * (ax_ + t2x), m * (ay_ + t2y), m * (az_ + t2z)
+                chx, chy, chz = _cross(cx, cy, cz, hx, hy, hz)
+                cgx, cgy, cgz = _cross(cx, cy, cz, gx, gy, gz)
+                Iwx, Iwy, Iwz = _mul(I, wx, wy, wz)
+                Idx, Idy, Idz = _mul(I, dwx, dwy, dwz)
+                hax, hay, haz = Iwx + chx, Iwy + chy, Iwz + chz
+                t1x, t1y, t1z = _cross(wx, wy, wz, hx, hy, hz)
+                fl[i, 0], fl[i, 1], fl[i, 2] = gx + t1x, gy + t1y, gz + t1z
+                t1x, t1y, t1z = _cross(wx, wy, wz, hax, hay, haz)
+                t2x, t2y, t2z = _cross(vx, vy, vz, hx, hy, hz)
+                fm[i, 0], fm[i, 1], fm[i, 2] = Idx + cgx + t1x + t2x, Idy + cgy + t1y + t2y, Idz + cgz + t1z + t2z
+            # forces back to the base: each link's wrench carried into its parent's frame
+            flx, fly, flz = fl[n - 1, 0], fl[n - 1, 1], fl[n - 1, 2]
+            fmx, fmy, fmz = fm[n - 1, 0], fm[n - 1, 1], fm[n - 1, 2]
             for i in range(n - 1, -1, -1):
                 ax = axis[i]
-                f = fl[i] if prismatic[i] else fm[i]
-                out[j, s, i] = ax[0] * f[0] + ax[1] * f[1] + ax[2] * f[2]
+                if prismatic[i]:
+                    out[j, s, i] = ax[0] * flx + ax[1] * fly + ax[2] * flz
+                else:
+                    out[j, s, i] = ax[0] * fmx + ax[1] * fmy + ax[2] * fmz
                 if i > 0:
                     R, p = Rs[i], ps[i]
-                    for r in range(3):
-                        t1[r] = R[r, 0] * fl[i, 0] + R[r, 1] * fl[i, 1] + R[r, 2] * fl[i, 2]
-                        t2[r] = R[r, 0] * fm[i, 0] + R[r, 1] * fm[i, 1] + R[r, 2] * fm[i, 2]
-                    _crs(p, t1, t3)
-                    for r in range(3):
-                        fl[i - 1, r] += t1[r]
-                        fm[i - 1, r] += t2[r] + t3[r]
+                    t1x, t1y, t1z = _mul(R, flx, fly, flz)
+                    t2x, t2y, t2z = _mul(R, fmx, fmy, fmz)
+                    t3x, t3y, t3z = _cross(p[0], p[1], p[2], t1x, t1y, t1z)
+                    flx, fly, flz = fl[i - 1, 0] + t1x, fl[i - 1, 1] + t1y, fl[i - 1, 2] + t1z
+                    fmx, fmy, fmz = fm[i - 1, 0] + t2x + t3x, fm[i - 1, 1] + t2y + t3y, fm[i - 1, 2] + t2z + t3z
 
 
 @njit(**_JIT)
