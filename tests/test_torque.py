@@ -5,7 +5,7 @@ import pytest
 import armopt
 from armopt.timing import Payload, dynamics_model, effort_limits, inverse_dynamics, torque_limited
 from armopt.timing.jerk import TimingError
-from armopt.timing.torque import _Dynamics
+from armopt.timing.torque import CHECKS_PER_PIECE, _Dynamics, _piece_states
 
 pytest.importorskip("toppra")
 
@@ -225,9 +225,10 @@ def test_compiled_path_terms_and_piece_checks_equal_pinocchio(iiwa):
     )
     traj = geometric_path(np.cumsum(rng.normal(scale=0.3, size=(6, 7)), axis=0))
     limit = effort_limits(iiwa)
-    for checks in (1, 2, 4):
-        np.testing.assert_allclose(
-            dyn.piece_torque_ratios(traj, limit, checks), ref.piece_torque_ratios(traj, limit, checks), rtol=1e-12, atol=1e-12
-        )
+    q, qd, qdd = _piece_states(traj)  # CHECKS_PER_PIECE + 1 even points of every piece, in numpy
+    want = np.max(np.abs(ref.torques(q, qd, qdd)) / limit, axis=1).reshape(len(traj.coefficients), -1).max(axis=1)
+    fractions = np.arange(CHECKS_PER_PIECE + 1) / CHECKS_PER_PIECE
+    got = dyn.piece_torque_ratios(traj.coefficients, np.diff(traj.breaks), limit, fractions)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     # a ratio above 1 where the torque is above its limit: the check can fail
-    assert np.max(dyn.piece_torque_ratios(traj, limit * 1e-3, 2)) > 1.0
+    assert np.max(dyn.piece_torque_ratios(traj.coefficients, np.diff(traj.breaks), limit * 1e-3, fractions)) > 1.0

@@ -70,6 +70,11 @@ CHECK_MARGIN = 1e-3
 #: A failing grid interval is split into ⌈√(excess / (SPLIT_TARGET · margin))⌉ parts (2 to MAX_SPLIT).
 SPLIT_TARGET = 0.5
 MAX_SPLIT = 4
+#: The torque inside a piece is checked only where its ends come within this fraction of the effort
+#: below the checks' limit: on the benchmark paths (7×50 random walks and smooth paths, planner paths
+#: on the dev problems) the torque between a piece's ends (at 9 points) rose above the larger end by
+#: at most 3e-3 of the effort; 2e-2 covers that sevenfold and skips most midpoints.
+INNER_CHECK_SLACK = 0.02
 #: Slow-down rounds at most before giving up (each stretches by the factor its checks ask for).
 MAX_STRETCH_ROUNDS = 5
 
@@ -204,16 +209,14 @@ class _Dynamics:
         G = self.gravities(P)
         return G, self.torques(P, np.zeros_like(P), Ps) - G, self.torques(P, Ps, Pss) - G
 
-    def piece_torque_ratios(self, traj: TimedTrajectory, limit: np.ndarray, checks: int) -> np.ndarray:
-        """Per piece of ``traj`` (K,), the largest |τ| / limit at checks + 1 even points of the piece
-        (:func:`_piece_states`; compiled, :func:`piece_points`, for a serial chain)."""
-        if self.chain is not None:
-            c = np.ascontiguousarray(traj.coefficients)
-            q, qd, qdd = (np.empty((len(c) * (checks + 1), c.shape[2])) for _ in range(3))
-            piece_points(c, np.diff(traj.breaks), checks, q, qd, qdd)
-        else:
-            q, qd, qdd = _piece_states(traj, checks)
-        return np.max(np.abs(self.torques(q, qd, qdd)) / limit, axis=1).reshape(-1, checks + 1).max(axis=1)
+    def piece_torque_ratios(self, c: np.ndarray, h: np.ndarray, limit: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+        """Per piece (K,) of the piecewise cubic with coefficients c (K, 4, n) on pieces of durations
+        h (K,), the largest |τ| / limit at the times h · fractions into the piece (compiled,
+        :func:`piece_points`, for a serial chain)."""
+        c, fractions = np.ascontiguousarray(c), np.ascontiguousarray(fractions, dtype=float)
+        q, qd, qdd = (np.empty((len(c) * len(fractions), c.shape[2])) for _ in range(3))
+        piece_points(c, np.ascontiguousarray(h, dtype=float), fractions, q, qd, qdd)
+        return np.max(np.abs(self.torques(q, qd, qdd)) / limit, axis=1).reshape(-1, len(fractions)).max(axis=1)
 
 
 def inverse_dynamics(robot, trajectory: TimedTrajectory, times: object, payload: Payload | None = None) -> np.ndarray:
@@ -360,7 +363,8 @@ def _path_rows(dyn: _Dynamics, curve: TimedTrajectory, s: np.ndarray):
 
 def _piece_ratios(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """Per piece (K,), the largest ratio to its limit of the exact velocity and acceleration peaks
-    and of the torque at CHECKS_PER_PIECE + 1 points (over (1 − CHECK_MARGIN) effort): > 1 fails."""
+    and of the torque (over (1 − CHECK_MARGIN) effort) at both ends and, where the ends come within
+    INNER_CHECK_SLACK of it, at CHECKS_PER_PIECE − 1 even points between: > 1 fails."""
     c, h = traj.coefficients, np.diff(traj.breaks)[:, None]
     acc = np.maximum(np.abs(2 * c[:, 2]), np.abs(2 * c[:, 2] + 6 * c[:, 3] * h))
     vel = np.maximum(np.abs(c[:, 1]), np.abs(c[:, 1] + 2 * c[:, 2] * h + 3 * c[:, 3] * h * h))
@@ -369,14 +373,20 @@ def _piece_ratios(dyn: _Dynamics, traj: TimedTrajectory, v: np.ndarray, a: np.nd
     inside = (tau > 0) & (tau < h)
     vel = np.where(inside, np.maximum(vel, np.abs(c[:, 1] + 2 * c[:, 2] * tau + 3 * c[:, 3] * tau * tau)), vel)
     ratio = np.maximum(np.max(vel / v, axis=1), np.max(acc / a, axis=1))
-    return np.maximum(ratio, dyn.piece_torque_ratios(traj, limit, CHECKS_PER_PIECE) / (1.0 - CHECK_MARGIN))
+    c, h = traj.coefficients, np.diff(traj.breaks)
+    tau = dyn.piece_torque_ratios(c, h, limit, np.array([0.0, 1.0]))
+    near = tau > 1.0 - CHECK_MARGIN - INNER_CHECK_SLACK
+    if near.any():  # the points inside the pieces, where the ends come near the limits
+        inner = np.arange(1, CHECKS_PER_PIECE) / CHECKS_PER_PIECE
+        tau[near] = np.maximum(tau[near], dyn.piece_torque_ratios(c[near], h[near], limit, inner))
+    return np.maximum(ratio, tau / (1.0 - CHECK_MARGIN))
 
 
-def _piece_states(traj: TimedTrajectory, checks: int = CHECKS_PER_PIECE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(q, q̇, q̈), each (K·(checks + 1), n), at checks + 1 even points of every piece from each
-    piece's own polynomial: both sides of a break, where q̈ may jump."""
+def _piece_states(traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, q̇, q̈), each (K·(CHECKS_PER_PIECE + 1), n), at CHECKS_PER_PIECE + 1 even points of every
+    piece from each piece's own polynomial: both sides of a break, where q̈ may jump."""
     c = traj.coefficients
-    tau = (np.diff(traj.breaks)[:, None] * (np.arange(checks + 1) / checks))[:, :, None]  # (K, m, 1)
+    tau = (np.diff(traj.breaks)[:, None] * (np.arange(CHECKS_PER_PIECE + 1) / CHECKS_PER_PIECE))[:, :, None]  # (K, m, 1)
     c0, c1, c2, c3 = (c[:, None, i] for i in range(4))
     q = c0 + tau * (c1 + tau * (c2 + tau * c3))
     qd = c1 + tau * (2 * c2 + 3 * tau * c3)
@@ -699,14 +709,15 @@ def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
 
 
 @njit(**_JIT)
-def piece_points(c, h, checks, q, qd, qdd):
-    """(q, q̇, q̈) into (K·(checks + 1), n) at checks + 1 even points of every piece of the piecewise
-    cubic with coefficients c (K, 4, n) on pieces of durations h (K,): :func:`_piece_states`, compiled."""
-    K, n = c.shape[0], c.shape[2]
+def piece_points(c, h, fractions, q, qd, qdd):
+    """(q, q̇, q̈) into (K·F, n) at the times h · fractions (F,) into every piece of the piecewise cubic
+    with coefficients c (K, 4, n) on pieces of durations h (K,), each from its piece's own polynomial
+    (both sides of a break, where q̈ may jump)."""
+    K, n, F = c.shape[0], c.shape[2], fractions.shape[0]
     for k in range(K):
-        for j in range(checks + 1):
-            t = h[k] * j / checks
-            row = k * (checks + 1) + j
+        for j in range(F):
+            t = h[k] * fractions[j]
+            row = k * F + j
             for i in range(n):
                 c0, c1, c2, c3 = c[k, 0, i], c[k, 1, i], c[k, 2, i], c[k, 3, i]
                 q[row, i] = c0 + t * (c1 + t * (c2 + t * c3))
