@@ -232,3 +232,28 @@ def test_compiled_path_terms_and_piece_checks_equal_pinocchio(iiwa):
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     # a ratio above 1 where the torque is above its limit: the check can fail
     assert np.max(dyn.piece_torque_ratios(traj.coefficients, np.diff(traj.breaks), limit * 1e-3, fractions)) > 1.0
+
+
+def test_stage_interval_by_newton_equals_every_pair():
+    """TOPP-RA's stage interval of x = ṡ²: where max_l (pl + ql x) ≤ min_k (pk + qk x), found by Newton
+    from either end, against the intersection of every (lower, upper) pair's condition."""
+    from armopt.timing.torque import _gap_root
+
+    rng = np.random.default_rng(11)
+    feasible = 0
+    for _ in range(300):
+        n_lo, n_up = rng.integers(1, 30, size=2)
+        lines = np.zeros((4, 64))
+        lines[0, :n_lo], lines[1, :n_lo] = rng.normal(size=n_lo) - 1.0, rng.normal(size=n_lo)
+        lines[2, :n_up], lines[3, :n_up] = rng.normal(size=n_up) + 1.0, rng.normal(size=n_up)
+        dq = lines[1, :n_lo, None] - lines[3, None, :n_up]
+        dp = lines[2, None, :n_up] - lines[0, :n_lo, None]
+        hi = min(10.0, np.min(dp[dq > 0] / dq[dq > 0], initial=np.inf))
+        lo = max(-10.0, np.max(dp[dq < 0] / dq[dq < 0], initial=-np.inf))
+        top, bottom = _gap_root(lines, n_lo, n_up, 10.0, -1.0), _gap_root(lines, n_lo, n_up, -10.0, 1.0)
+        if hi >= lo:
+            feasible += 1
+            assert top == pytest.approx(hi, abs=1e-9) and bottom == pytest.approx(lo, abs=1e-9)
+        else:
+            assert np.isnan(top) or np.isnan(bottom) or top < bottom
+    assert 30 < feasible < 300  # both kinds of stage were tried

@@ -442,8 +442,11 @@ _JIT = dict(cache=True, nogil=True)
 def _gap_root(lines, n_lo, n_up, x, direction):
     """The first x' from x along ``direction`` (−1: down, +1: up) where the gap f(x') = max_l (pl +
     ql x') − min_k (pk + qk x') ≤ 0 (lines[0:2, :n_lo] = pl, ql; lines[2:4, :n_up] = pk, qk), x
-    itself if f(x) ≤ 0 there; NaN if f stays > 0 that way (f is convex: its slope there points away)."""
-    for _ in range(n_lo + n_up + 2):
+    itself if f(x) ≤ 0 there; NaN if f stays > 0 that way (f is convex: its slope there points away).
+    Each Newton step lands on the root of one (lower, upper) pair's lines; should they take more than
+    4 (n_lo + n_up) steps, every pair's bound is taken instead (the exact O(n_lo · n_up) answer)."""
+    x0 = x
+    for _ in range(4 * (n_lo + n_up)):
         f_lo, s_lo = -np.inf, 0.0
         for l in range(n_lo):
             val = lines[0, l] + lines[1, l] * x
@@ -465,7 +468,21 @@ def _gap_root(lines, n_lo, n_up, x, direction):
         if x_new == x:
             return x
         x = x_new
-    return x
+    lo, hi = -np.inf, np.inf  # every pair: ql x + pl ≤ qk x + pk
+    for l in range(n_lo):
+        for k in range(n_up):
+            dq, dp = lines[1, l] - lines[3, k], lines[2, k] - lines[0, l]
+            if dq > 0.0:
+                hi = min(hi, dp / dq)
+            elif dq < 0.0:
+                lo = max(lo, dp / dq)
+            elif dp < -1e-12:
+                return np.nan
+    if direction < 0.0:
+        hi = min(hi, x0)
+        return hi if hi >= lo - 1e-12 else np.nan
+    lo = max(lo, x0)
+    return lo if lo <= hi + 1e-12 else np.nan
 
 
 @njit(**_JIT)
