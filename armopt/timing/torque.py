@@ -187,12 +187,16 @@ class _Dynamics:
             return self._passes(Q, np.asarray(Qd)[None], np.asarray(Qdd)[None], (True,))[0]
         return np.array([self.rnea(q, v, a) for q, v, a in zip(Q, Qd, Qdd)])
 
-    def _passes(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, gravity: tuple[bool, ...]) -> np.ndarray:
-        """:func:`rnea_passes` on the chain: out[j] = RNEA(Q, V[j], A[j]), with gravity where gravity[j]."""
+    def _passes(
+        self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, gravity: tuple[bool, ...], moving: tuple[bool, ...] | None = None
+    ) -> np.ndarray:
+        """:func:`rnea_passes` on the chain: out[j] = RNEA(Q, V[j], A[j]), with gravity where gravity[j]
+        (``moving[j]`` False: V[j] is zero; ``None``: every pass may move)."""
         *arrays, g = self.chain
         base = np.array([-g if on else np.zeros(3) for on in gravity])
+        moves = np.ones(len(gravity), dtype=np.bool_) if moving is None else np.array(moving, dtype=np.bool_)
         out = np.empty(V.shape)
-        rnea_passes(np.ascontiguousarray(Q), np.ascontiguousarray(V), np.ascontiguousarray(A), base, *arrays, out)
+        rnea_passes(np.ascontiguousarray(Q), np.ascontiguousarray(V), np.ascontiguousarray(A), base, moves, *arrays, out)
         return out
 
     def gravities(self, Q: np.ndarray) -> np.ndarray:
@@ -204,7 +208,9 @@ class _Dynamics:
         (compiled: three passes of :func:`rnea_passes` on one set of joint placements, for a serial chain)."""
         if self.chain is not None:
             zero = np.zeros_like(P)
-            G, Mps, bias = self._passes(P, np.stack([zero, zero, Ps]), np.stack([zero, Ps, Pss]), (True, False, False))
+            G, Mps, bias = self._passes(
+                P, np.stack([zero, zero, Ps]), np.stack([zero, Ps, Pss]), (True, False, False), (False, False, True)
+            )
             return G, Mps, bias
         G = self.gravities(P)
         return G, self.torques(P, np.zeros_like(P), Ps) - G, self.torques(P, Ps, Pss) - G
@@ -629,10 +635,11 @@ def _mul_t(M, x, y, z):
 
 
 @njit(**_JIT)
-def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
+def rnea_passes(Q, V, A, base, moving, R0, p0, axis, prismatic, mass, com, Ic, out):
     """Joint torques out[j] (k, n) = RNEA(q, q̇[j], q̈[j]) for k positions Q (k, n) of a serial chain,
     each with passes j of velocities V[j] and accelerations A[j] (J, k, n), the base accelerating by
-    base[j] (J, 3): −gravity, or 0 for none (Featherstone's recursive Newton–Euler in each joint's
+    base[j] (J, 3): −gravity, or 0 for none; moving[j] (J,) False where V[j] is all zero (a shorter
+    recursion) (Featherstone's recursive Newton–Euler in each joint's
     frame, pinocchio's conventions: joint i sits at placement (R0[i], p0[i]) in joint i − 1's frame
     and turns (slides) about (along) ``axis[i]``; link i has ``mass``, centre of mass ``com`` and
     rotational inertia ``Ic`` about it, in joint i's frame). The joint placements are computed once
@@ -669,8 +676,27 @@ def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
                             R[r, 1] = a0 * J01 + a1 * J11 + a2 * J21
                             R[r, 2] = a0 * J02 + a1 * J12 + a2 * J22
                             p[r] = p0[i, r]
-                # parent motion carried to this frame: ω = Rᵀ ω_p, v = Rᵀ (v_p + ω_p × p) (and their rates)
                 px, py, pz = p[0], p[1], p[2]
+                sx, sy, sz = ax[0], ax[1], ax[2]
+                cx, cy, cz = com[i, 0], com[i, 1], com[i, 2]
+                m, I = mass[i], Ic[i]
+                if not moving[j]:  # at rest (V[j] = 0): no velocity terms, f = I a only
+                    t2x, t2y, t2z = _cross(dwx, dwy, dwz, px, py, pz)
+                    dwx, dwy, dwz = _mul_t(R, dwx, dwy, dwz)
+                    ax_, ay_, az_ = _mul_t(R, ax_ + t2x, ay_ + t2y, az_ + t2z)
+                    qdd = A[j, s, i]
+                    if prismatic[i]:
+                        ax_, ay_, az_ = ax_ + qdd * sx, ay_ + qdd * sy, az_ + qdd * sz
+                    else:
+                        dwx, dwy, dwz = dwx + qdd * sx, dwy + qdd * sy, dwz + qdd * sz
+                    t2x, t2y, t2z = _cross(dwx, dwy, dwz, cx, cy, cz)
+                    gx, gy, gz = m * (ax_ + t2x), m * (ay_ + t2y), m * (az_ + t2z)
+                    cgx, cgy, cgz = _cross(cx, cy, cz, gx, gy, gz)
+                    Idx, Idy, Idz = _mul(I, dwx, dwy, dwz)
+                    fl[i, 0], fl[i, 1], fl[i, 2] = gx, gy, gz
+                    fm[i, 0], fm[i, 1], fm[i, 2] = Idx + cgx, Idy + cgy, Idz + cgz
+                    continue
+                # parent motion carried to this frame: ω = Rᵀ ω_p, v = Rᵀ (v_p + ω_p × p) (and their rates)
                 t1x, t1y, t1z = _cross(wx, wy, wz, px, py, pz)
                 t2x, t2y, t2z = _cross(dwx, dwy, dwz, px, py, pz)
                 wx, wy, wz = _mul_t(R, wx, wy, wz)
@@ -678,7 +704,6 @@ def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
                 vx, vy, vz = _mul_t(R, vx + t1x, vy + t1y, vz + t1z)
                 ax_, ay_, az_ = _mul_t(R, ax_ + t2x, ay_ + t2y, az_ + t2z)
                 qd, qdd = V[j, s, i], A[j, s, i]
-                sx, sy, sz = ax[0], ax[1], ax[2]
                 ux, uy, uz = qd * sx, qd * sy, qd * sz  # S q̇
                 if prismatic[i]:
                     t1x, t1y, t1z = _cross(wx, wy, wz, ux, uy, uz)
@@ -691,8 +716,6 @@ def rnea_passes(Q, V, A, base, R0, p0, axis, prismatic, mass, com, Ic, out):
                     dwx, dwy, dwz = dwx + qdd * sx + t2x, dwy + qdd * sy + t2y, dwz + qdd * sz + t2z
                     wx, wy, wz = wx + ux, wy + uy, wz + uz
                 # f = I a + v ×* (I v): momentum h of the velocity, g of the acceleration
-                cx, cy, cz = com[i, 0], com[i, 1], com[i, 2]
-                m, I = mass[i], Ic[i]
                 t1x, t1y, t1z = _cross(wx, wy, wz, cx, cy, cz)
                 t2x, t2y, t2z = _cross(dwx, dwy, dwz, cx, cy, cz)
                 hx, hy, hz = m * (vx + t1x), m * (vy + t1y), m * (vz + t1z)
