@@ -5,7 +5,7 @@ import pytest
 import armopt
 from armopt.timing import Payload, dynamics_model, effort_limits, inverse_dynamics, torque_limited
 from armopt.timing.jerk import TimingError
-from armopt.timing.torque import _Dynamics
+from armopt.timing.torque import CHECKS_PER_PIECE, _Dynamics, _piece_states
 
 pytest.importorskip("toppra")
 
@@ -16,6 +16,22 @@ NO_INERTIA = """<?xml version="1.0"?>
     <limit lower="-3" upper="3" velocity="1" effort="10"/></joint>
   <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.5"/><axis xyz="0 1 0"/>
     <limit lower="-3" upper="3" velocity="1" effort="10"/></joint>
+</robot>
+"""
+
+
+SLIDER = """<?xml version="1.0"?>
+<robot name="slider">
+  <link name="base"/>
+  <link name="l1"><inertial><origin xyz="0.05 0 0.1"/><mass value="3"/><inertia ixx="0.02" iyy="0.03" izz="0.01" ixy="0.001" ixz="0" iyz="0.002"/></inertial></link>
+  <link name="l2"><inertial><origin xyz="0 0.02 0.2"/><mass value="2"/><inertia ixx="0.01" iyy="0.01" izz="0.005" ixy="0" ixz="0.001" iyz="0"/></inertial></link>
+  <link name="l3"><inertial><origin xyz="0.1 0 0"/><mass value="1"/><inertia ixx="0.004" iyy="0.002" izz="0.003" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="50"/></joint>
+  <joint name="j2" type="prismatic"><parent link="l1"/><child link="l2"/><origin xyz="0.1 0 0.3" rpy="0.3 0 0"/><axis xyz="0.6 0 0.8"/>
+    <limit lower="-0.5" upper="0.5" velocity="1" effort="100"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0 0 0.4"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="1" effort="20"/></joint>
 </robot>
 """
 
@@ -180,9 +196,64 @@ def _toppra_torque(W, dyn, vmax, amax, effort, grid=1000):
 
 def test_compiled_rnea_equals_pinocchio(iiwa, ur5e):
     rng = np.random.default_rng(5)
-    for robot in (iiwa, ur5e):  # iiwa joint 4 is a revolute about −y: pinocchio's RevoluteUnaligned
+    slider = armopt.Robot.from_urdf_string(SLIDER)  # a prismatic joint along an unaligned axis
+    for robot in (iiwa, ur5e, slider):  # iiwa joint 4 is a revolute about −y: pinocchio's RevoluteUnaligned
         dyn = _Dynamics(robot, dynamics_model(robot, Payload(1.5, (0.02, -0.01, 0.05))))
         assert dyn.chain is not None
         Q, V, A = (rng.normal(size=(20, robot.n)) for _ in range(3))
         ref = np.array([pin.rnea(dyn.model, dyn.data, q, v, a) for q, v, a in zip(Q, V, A)])
         np.testing.assert_allclose(dyn.torques(Q, V, A), ref, atol=1e-10)
+
+
+def test_compiled_path_terms_and_piece_checks_equal_pinocchio(iiwa):
+    """The fused kernels (three RNEAs on one set of joint placements; torques at the check points of
+    every piece) against the same quantities by pinocchio, state by state."""
+    from armopt.timing.torque import geometric_path
+
+    rng = np.random.default_rng(7)
+    dyn = _Dynamics(iiwa, dynamics_model(iiwa, Payload(2.0, (0.0, 0.01, 0.04))))
+    ref = _Dynamics(iiwa, dynamics_model(iiwa, Payload(2.0, (0.0, 0.01, 0.04))))
+    ref.chain = None  # pinocchio's RNEA, one state at a time
+    P, Ps, Pss = (rng.normal(size=(15, 7)) for _ in range(3))
+    for got, want in zip(dyn.path_terms(P, Ps, Pss), ref.path_terms(P, Ps, Pss)):
+        np.testing.assert_allclose(got, want, atol=1e-9)
+    g, Mps, _ = dyn.path_terms(P, Ps, Pss)
+    np.testing.assert_allclose(
+        Mps,
+        [pin.rnea(dyn.model, dyn.data, q, 0 * q, a) - pin.computeGeneralizedGravity(dyn.model, dyn.data, q) for q, a in zip(P, Ps)],
+        atol=1e-9,
+    )
+    traj = geometric_path(np.cumsum(rng.normal(scale=0.3, size=(6, 7)), axis=0))
+    limit = effort_limits(iiwa)
+    q, qd, qdd = _piece_states(traj)  # CHECKS_PER_PIECE + 1 even points of every piece, in numpy
+    want = np.max(np.abs(ref.torques(q, qd, qdd)) / limit, axis=1).reshape(len(traj.coefficients), -1).max(axis=1)
+    fractions = np.arange(CHECKS_PER_PIECE + 1) / CHECKS_PER_PIECE
+    got = dyn.piece_torque_ratios(traj.coefficients, np.diff(traj.breaks), limit, fractions)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    # a ratio above 1 where the torque is above its limit: the check can fail
+    assert np.max(dyn.piece_torque_ratios(traj.coefficients, np.diff(traj.breaks), limit * 1e-3, fractions)) > 1.0
+
+
+def test_stage_interval_by_newton_equals_every_pair():
+    """TOPP-RA's stage interval of x = ṡ²: where max_l (pl + ql x) ≤ min_k (pk + qk x), found by Newton
+    from either end, against the intersection of every (lower, upper) pair's condition."""
+    from armopt.timing.torque import _gap_root
+
+    rng = np.random.default_rng(11)
+    feasible = 0
+    for _ in range(300):
+        n_lo, n_up = rng.integers(1, 30, size=2)
+        lines = np.zeros((4, 64))
+        lines[0, :n_lo], lines[1, :n_lo] = rng.normal(size=n_lo) - 1.0, rng.normal(size=n_lo)
+        lines[2, :n_up], lines[3, :n_up] = rng.normal(size=n_up) + 1.0, rng.normal(size=n_up)
+        dq = lines[1, :n_lo, None] - lines[3, None, :n_up]
+        dp = lines[2, None, :n_up] - lines[0, :n_lo, None]
+        hi = min(10.0, np.min(dp[dq > 0] / dq[dq > 0], initial=np.inf))
+        lo = max(-10.0, np.max(dp[dq < 0] / dq[dq < 0], initial=-np.inf))
+        top, bottom = _gap_root(lines, n_lo, n_up, 10.0, -1.0), _gap_root(lines, n_lo, n_up, -10.0, 1.0)
+        if hi >= lo:
+            feasible += 1
+            assert top == pytest.approx(hi, abs=1e-9) and bottom == pytest.approx(lo, abs=1e-9)
+        else:
+            assert np.isnan(top) or np.isnan(bottom) or top < bottom
+    assert 30 < feasible < 300  # both kinds of stage were tried
