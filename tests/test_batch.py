@@ -31,8 +31,9 @@ SAMPLE = [
 
 
 def _files(names=SAMPLE):
+    """The problem files, as resolved paths (plan_many reports problems by their resolved path)."""
     need_bench()
-    return [str(DEV_PROBLEMS / f"{n}.json") for n in names]
+    return [str((DEV_PROBLEMS / f"{n}.json").resolve()) for n in names]
 
 
 def _bytes(record: dict) -> bytes:
@@ -46,7 +47,7 @@ def _bytes(record: dict) -> bytes:
 @pytest.fixture(scope="module")
 def reference() -> dict[str, bytes]:
     """Every sample problem planned once in this process, before anything else below."""
-    return {str(DEV_PROBLEMS / f"{n}.json"): _bytes(plan_one(f)) for n, f in zip(SAMPLE, _files())}
+    return {f: _bytes(plan_one(f)) for f in _files()}
 
 
 def test_same_problem_same_bytes_after_many_other_plans_and_queries(reference):
@@ -142,4 +143,4 @@ def test_cli_batch_resumes_after_an_interrupt_without_planning_a_problem_twice(t
             assert r["problem"].endswith("broken.json") and "goal" in r["message"]
         else:
             rel = os.path.relpath(r["problem"], folder).split(os.sep, 1)[1]
-            assert _bytes(r) == reference[str(DEV_PROBLEMS / rel)], rel
+            assert _bytes(r) == reference[str((DEV_PROBLEMS / rel).resolve())], rel
