@@ -138,7 +138,10 @@ class Robot:
                 if not has_srdf
                 else "the SRDF may lack disable_collisions entries for them"
             )
-            logger.warning("robot %s self-collides at its %s configuration (%s): %s", self.name, state, shown, hint)
+            # Without an SRDF this is what a user must act on; with one, the SRDF's authors chose
+            # these states (MoveIt's Panda SRDF keeps a 'transport' pose in contact): say it once, quietly.
+            log = logger.warning if not has_srdf else logger.info
+            log("robot %s self-collides at its %s configuration (%s): %s", self.name, state, shown, hint)
 
     # ------------------------------------------------------------------ construction
     @classmethod
