@@ -30,13 +30,17 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 
 import numpy as np
-from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
+from _common import DEV_PROBLEMS, REPO, pin_to_one_core, problem_files
 
 import armopt
 from armopt.timing import cubic_spline, point_to_point
+
+sys.path.insert(0, str(REPO))  # the toppra reference lives beside the tests that use it
+from tests.toppra_reference import toppra_torque  # noqa: E402
 
 VMAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # Franka's published limits [rad/s]
 AMAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # [rad/s²]
@@ -196,60 +200,6 @@ def _torque_samples(traj_fn, duration, dyn) -> np.ndarray:
     return np.abs(dyn.torques(q, qd, qdd))
 
 
-class _CurvePath:
-    """A piecewise cubic p(s) (armopt.timing.torque.geometric_path) as a toppra geometric path."""
-
-    def __init__(self, traj):
-        self.traj = traj
-
-    def __call__(self, s, order=0):
-        return self.traj.sample(s)[order]
-
-    @property
-    def dof(self):
-        return self.traj.n_joints
-
-    @property
-    def path_interval(self):
-        return np.array([0.0, self.traj.duration])
-
-
-def _toppra_torque(W, dyn, vmax, amax, effort, grid=1000):
-    """Plain TOPP-RA (the toppra package) on armopt's geometric path: |τ| ≤ effort by the same RNEA."""
-    import toppra.algorithm as algo
-    import toppra.constraint as constraint
-    from toppra.constraint import DiscretizationType, LinearConstraint
-    from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
-
-    from armopt.timing.torque import geometric_path
-
-    n = len(effort)
-
-    class Torque(LinearConstraint):
-        def __init__(self):
-            super().__init__()
-            self.set_discretization_type(DiscretizationType.Interpolation)
-            self.identical = True
-
-        def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-            P, Ps, Pss = path.traj.sample(gridpoints)
-            zero = np.zeros(n)
-            c = np.array([dyn.gravity(q) for q in P])
-            a = np.array([dyn.rnea(q, zero, qs) for q, qs in zip(P, Ps)]) - c
-            b = np.array([dyn.rnea(q, qs, qss) for q, qs, qss in zip(P, Ps, Pss)]) - c
-            F = np.vstack([np.eye(n), -np.eye(n)])
-            return canlinear_colloc_to_interpolate(a, b, c, F, np.concatenate([effort, effort]), None, None, gridpoints, identical=True)
-
-    curve = geometric_path(W)
-    cons = [
-        constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1)),
-        constraint.JointAccelerationConstraint(np.stack([-amax, amax], axis=1)),
-        Torque(),
-    ]
-    inst = algo.TOPPRA(cons, _CurvePath(curve), gridpoints=np.linspace(0, curve.duration, grid), parametrizer="ParametrizeConstAccel")
-    return inst.compute_trajectory(0, 0)
-
-
 def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
     from armopt.control import simulate, tracking_gains
     from armopt.timing import default_jerk_limits, effort_limits, jerk_limited, point_to_point_jerk, torque_limited
@@ -303,7 +253,7 @@ def _exec_section(cases, robot, have_toppra, have_ruckig, sims) -> None:
         s["tms"].append(_median_ms(lambda W=W: torque_limited(robot, W, VMAX, AMAX), repeats=3))
         tau = _torque_samples(tl.sample, tl.duration, dyn)
         s["tv"].append(int(np.sum(np.any(tau > effort * (1 + 1e-9), axis=1))) + int(tl.max_violation(VMAX, AMAX) > 1e-9))
-        ref = _toppra_torque(W, dyn, VMAX, AMAX, effort)
+        ref = toppra_torque(W, dyn, VMAX, AMAX, effort)
         if ref is not None:
             s["t_ratio"].append(tl.duration / ref.duration)
             tau_ref = _torque_samples(lambda ts, ref=ref: (ref(ts), ref(ts, 1), ref(ts, 2)), ref.duration, dyn)
