@@ -43,7 +43,7 @@ def as_float_list(value: object, name: str, n: int) -> list[float]:
 def as_positive_vector(value: object, name: str, n: int) -> np.ndarray:
     """A length-``n`` vector of finite, strictly positive numbers (a scalar is broadcast)."""
     arr = np.asarray(value, dtype=float) if np.isscalar(value) else value
-    if np.ndim(arr) == 0:
+    if isinstance(arr, np.ndarray) and arr.ndim == 0:
         arr = np.full(n, float(arr))
     out = as_float_array(arr, name, (n,))
     if np.any(out <= 0):

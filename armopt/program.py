@@ -28,7 +28,7 @@ class Segment:
         options: :class:`armopt.PlanOptions` of this move (None: the program's).
     """
 
-    goal: object
+    goal: JointGoal | PoseGoal | list[PoseGoal]
     constraints: tuple = ()
     options: PlanOptions | None = None
 
@@ -79,7 +79,7 @@ def plan_program(robot, scene, start, segments, options: PlanOptions | None = No
     segs = []
     for i, s in enumerate(segments):
         if isinstance(s, (JointGoal, PoseGoal)) or (isinstance(s, (list, tuple)) and s and all(isinstance(g, PoseGoal) for g in s)):
-            s = Segment(s)
+            s = Segment(s if isinstance(s, (JointGoal, PoseGoal)) else list(s))
         if not isinstance(s, Segment):
             raise InvalidInputError(f"segments[{i}] must be an armopt.Segment, a JointGoal or a PoseGoal; got {type(s).__name__}")
         segs.append(s)
@@ -92,11 +92,11 @@ def plan_program(robot, scene, start, segments, options: PlanOptions | None = No
     for i, s in enumerate(segs):
         r = plan(robot, scene, q, s.goal, s.options or options, checker=checker, constraints=list(s.constraints) or None, **plan_args)
         results.append(r)
-        if not r.success:
+        if not r.success or r.waypoints is None:
             return ProgramResult(False, r.status, f"segment {i} failed: {r.message}", results, None, i)
         q = r.waypoints[-1]
-    trajs = [r.trajectory for r in results]
-    if any(t is None for t in trajs):
+    trajs = [r.trajectory for r in results if r.trajectory is not None]
+    if len(trajs) < len(results):
         return ProgramResult(True, PlanStatus.SUCCESS, f"{len(segs)} segments planned (not timed)", results)
     traj, stops = concatenate(trajs)
     traj.joint_names = list(robot.joint_names)

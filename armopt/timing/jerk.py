@@ -25,6 +25,7 @@ the spline leaves the joint limits or the validated corridor.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -47,7 +48,7 @@ DEFAULT_CORNER_ANGLE = math.pi / 2
 DEFAULT_ITERATIONS = 20
 DEFAULT_SUBDIVISIONS = 3
 _DAMPING = 0.6
-_JIT = dict(cache=True, nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, nogil=True)
 
 
 class TimingError(ArmoptError):

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -441,7 +442,7 @@ def _stretch(traj: TimedTrajectory, factor: float) -> TimedTrajectory:
 
 
 # ----------------------------------------------------------------------------- compiled TOPP-RA
-_JIT = dict(cache=True, nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, nogil=True)
 
 
 @njit(**_JIT)
