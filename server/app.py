@@ -39,7 +39,7 @@ from armopt_server.models import (
     TimingRequest,
     ViewerState,
 )
-from armopt_server.pool import CallFailed, ProcessPool, SolveTimeout, WorkerDied
+from armopt_server.pool import CallFailed, ProcessPool, ShuttingDown, SolveTimeout, WorkerDied
 from armopt_server.registry import RobotExists, RobotRegistry, robot_info
 from armopt_server.store import PlanStore, open_store
 from fastapi import FastAPI, HTTPException, Query, Request
@@ -61,7 +61,7 @@ _ERRORS = {
     409: "a robot with this id exists already",
     413: f"the request body exceeds {MAX_BODY} bytes",
     422: "the request is invalid: detail says which field and why",
-    503: "the solver process died during the request (it was replaced; retry) or the viewer is not answering",
+    503: "the solver process died during the request (it was replaced; retry), the service is shutting down, or the viewer is not answering",
     504: "the solve overran its time limit (its process was replaced)",
 }
 
@@ -283,6 +283,8 @@ class Service:
                 504,
                 f"the solve did not finish within {timeout:.0f} s (its process was restarted); lower options.time_limit or simplify the request",
             ) from None
+        except ShuttingDown as exc:
+            raise HTTPException(503, str(exc), headers={"Retry-After": "5"}) from None
         except WorkerDied:
             raise HTTPException(
                 503, "the solver process died during this request; it has been restarted, so the request can be retried"
@@ -513,6 +515,16 @@ def serve(
     # exit handlers run (multiprocessing's unlink the viewer queue's semaphores; killed by the signal,
     # the process would leave that to its resource tracker, which warns of a leak).
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
-    # Requests still running at a SIGTERM get this long [s]; then they are cancelled (their solver
-    # processes are stopped with the pool), so a stop never waits on a long solve.
-    uvicorn.run(app, host=host, port=port, log_level=log_level, timeout_graceful_shutdown=5)
+
+    # At a SIGTERM the solver pool closes at once: a solve in flight is answered 503 "shutting down"
+    # and no solver is started again, so the stop does not wait on a long solve (uvicorn alone would
+    # wait its graceful timeout, then cancel the request into a plain-text 500).
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig, frame) -> None:
+            super().handle_exit(sig, frame)
+            pool = app.state.service.pool
+            if pool is not None:
+                pool.close_soon()
+
+    config = uvicorn.Config(app, host=host, port=port, log_level=log_level, timeout_graceful_shutdown=5)
+    Server(config).run()

@@ -8,7 +8,10 @@ measured ~1.4 ms a call on this 2-core machine, against ~0.9 ms here, on a plan'
 A call that overruns its time limit gets :class:`SolveTimeout` and its process is replaced (the
 solve is abandoned, not left occupying a worker); a process that dies mid-call is replaced too and
 the call gets :class:`WorkerDied`; a call whose arguments or reply cannot be pickled gets
-:class:`CallFailed` and its process serves on. Whatever a call does, the pool keeps its size.
+:class:`CallFailed` and its process serves on. Whatever a call does, the pool keeps its size,
+until :meth:`ProcessPool.close`: then every call in flight or waiting gets :class:`ShuttingDown` at
+once, and no process is started again (a SIGTERM answers the requests in flight and exits promptly,
+instead of waiting out a long solve and then respawning a solver only to stop it).
 """
 
 from __future__ import annotations
@@ -23,6 +26,14 @@ from multiprocessing.connection import Connection
 
 class WorkerDied(RuntimeError):
     """The solver process ended (crashed or was killed) before it replied."""
+
+
+class ShuttingDown(WorkerDied):
+    """The pool is closing (the service is stopping): the call was abandoned, or never started."""
+
+
+#: What a call in flight or waiting gets when the pool closes.
+SHUTTING_DOWN = "the service is shutting down; the request was not finished (retry it once the service is back, or on another instance)"
 
 
 class SolveTimeout(TimeoutError):
@@ -179,10 +190,11 @@ class ProcessPool:
 
         Raises:
             SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the process ended first;
-            CallFailed: the arguments or the reply could not be pickled.
+            CallFailed: the arguments or the reply could not be pickled; ShuttingDown: the pool
+            closed first.
         """
         if self._closed:
-            raise WorkerDied("the solver pool is shutting down")
+            raise ShuttingDown(SHUTTING_DOWN)
         try:  # pickled here, before a process is taken: a failure costs nothing
             data = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:
@@ -190,7 +202,9 @@ class ProcessPool:
         self.waiting += 1
         try:
             proc = await self._idle.get()
-            while proc.retired or not proc.process.is_alive():  # replaced while it sat in the queue, or died there
+            while self._closed or proc.retired or not proc.process.is_alive():  # replaced while it sat in the queue, or died there
+                if self._closed:
+                    raise ShuttingDown(SHUTTING_DOWN)
                 if not proc.retired:
                     self._replace(proc)
                 proc = await self._idle.get()
@@ -214,7 +228,7 @@ class ProcessPool:
         except asyncio.TimeoutError:
             self._replace(proc)
             raise SolveTimeout(f"not finished within {timeout} s") from None
-        except BaseException:  # died, or cancelled while the process may still compute: start afresh
+        except BaseException:  # died, closed, or cancelled while the process may still compute: start afresh
             self._replace(proc)
             raise
         self._idle.put_nowait(proc)
@@ -229,9 +243,12 @@ class ProcessPool:
 
     def _replace(self, proc: _Process) -> None:
         """Kill ``proc`` and start a fresh process in its place; it joins the idle queue once it
-        has run its initializers (a call never waits on a process still warming up)."""
+        has run its initializers (a call never waits on a process still warming up). Once the
+        pool is closed nothing is started."""
         proc.retired = True
         proc.kill()
+        if self._closed:
+            return
         self.replaced += 1
         fresh = _Process(self._ctx, self._initializers, self._loop, self._on_ready, self._on_exit)
         self._all[self._all.index(proc)] = fresh
@@ -246,6 +263,29 @@ class ProcessPool:
         so the pool (and /v1/health) is whole again before the next call."""
         if not self._closed and not proc.retired and proc in self._all:
             self._replace(proc)
+
+    def close(self) -> None:
+        """Stop at once (call it on the pool's event loop): every call in flight or waiting for a
+        process gets :class:`ShuttingDown`, every process is killed, none is started again."""
+        if self._closed:
+            return
+        self._closed = True
+        for p in self._all:
+            p.retired = True
+            if p.pending is not None and not p.pending.done():
+                p.pending.set_exception(ShuttingDown(SHUTTING_DOWN))
+            p.process.kill()
+        for _ in range(self.waiting):  # wake the calls waiting for a process: they see the pool closed
+            self._idle.put_nowait(self._all[0])
+        for p in self._all:
+            p.process.join(1.0)
+
+    def close_soon(self) -> None:
+        """:meth:`close` from any thread or a signal handler (the service's SIGTERM)."""
+        try:
+            self._loop.call_soon_threadsafe(self.close)
+        except RuntimeError:  # the loop is closed already
+            pass
 
     def shutdown(self) -> None:
         """Stop every process (a running call is given 2 s, then killed)."""

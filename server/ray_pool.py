@@ -9,7 +9,8 @@ once per robot) and written to a folder on the actor's node the first time that 
 
 A call that overruns its time limit gets :class:`~armopt_server.pool.SolveTimeout` and its actor is
 replaced; an actor that dies mid-call (killed, node lost) is replaced and the call gets
-:class:`~armopt_server.pool.WorkerDied`. Either way the pool keeps its size.
+:class:`~armopt_server.pool.WorkerDied`. Either way the pool keeps its size, until :meth:`RayPool.close`:
+then the calls in flight or waiting get :class:`~armopt_server.pool.ShuttingDown` at once.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from armopt_server.pool import SolveTimeout, WorkerDied
+from armopt_server.pool import SHUTTING_DOWN, ShuttingDown, SolveTimeout, WorkerDied
 from armopt_server.registry import RobotSpec
 
 from armopt.batch import planner_actor, ray_connect
@@ -98,6 +99,9 @@ class RayPool:
         self._shipped: dict[str, ShippedRobot] = {}
         self.replaced = 0  # actors replaced so far
         self.waiting = 0  # calls waiting for an idle actor
+        self._loop = asyncio.get_running_loop()
+        self._calls: set[asyncio.Future] = set()  # the calls in flight
+        self._closed = False
 
     def state(self) -> dict:
         """As :meth:`ProcessPool.state`: actors, those that are busy, calls waiting, replacements.
@@ -131,17 +135,29 @@ class RayPool:
         """``fn(*args)`` on an idle actor; its exception is re-raised here.
 
         Raises:
-            SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the actor died first.
+            SolveTimeout: not done within ``timeout`` [s]; WorkerDied: the actor died first;
+            ShuttingDown: the pool closed first.
         """
+        if self._closed:
+            raise ShuttingDown(SHUTTING_DOWN)
         self.waiting += 1
         try:
             actor = await self._idle.get()
         finally:
             self.waiting -= 1
+        if self._closed:
+            raise ShuttingDown(SHUTTING_DOWN)
         shipped = tuple(self._ship(a) for a in args)
         ref = actor.call.remote(run_localized, (fn, *shipped))
+        fut = asyncio.wrap_future(ref.future())
+        self._calls.add(fut)
         try:
-            value = await asyncio.wait_for(asyncio.wrap_future(ref.future()), timeout)
+            value = await asyncio.wait_for(fut, timeout)
+        except asyncio.CancelledError:
+            if self._closed and fut.cancelled():  # closed under it, not the caller cancelling
+                raise ShuttingDown(SHUTTING_DOWN) from None
+            self._replace(actor)
+            raise
         except asyncio.TimeoutError:
             self._replace(actor)
             raise SolveTimeout(f"not finished within {timeout} s") from None
@@ -154,6 +170,8 @@ class RayPool:
         except BaseException:
             self._replace(actor)
             raise
+        finally:
+            self._calls.discard(fut)
         self._idle.put_nowait(actor)
         return value
 
@@ -162,13 +180,36 @@ class RayPool:
         return await asyncio.gather(*(self.call(fn, *args, timeout=timeout) for _ in range(self.workers)))
 
     def _replace(self, actor) -> None:
-        self.replaced += 1
         self._ray.kill(actor)
+        if self._closed:
+            return
+        self.replaced += 1
         fresh = self._actor_class.remote()
         self._all[self._all.index(actor)] = fresh
         self._idle.put_nowait(fresh)
 
+    def close(self) -> None:
+        """As :meth:`ProcessPool.close`: the calls in flight or waiting get ShuttingDown now, the
+        actors are killed and none is started again (call it on the pool's event loop)."""
+        if self._closed:
+            return
+        self._closed = True
+        for fut in list(self._calls):
+            fut.cancel()
+        for _ in range(self.waiting):
+            self._idle.put_nowait(self._all[0])
+        for a in self._all:
+            self._ray.kill(a)
+
+    def close_soon(self) -> None:
+        """:meth:`close` from any thread or a signal handler."""
+        try:
+            self._loop.call_soon_threadsafe(self.close)
+        except RuntimeError:
+            pass
+
     def shutdown(self) -> None:
+        self._closed = True
         for a in self._all:
             self._ray.kill(a)
         if self._started:
