@@ -37,8 +37,11 @@ from pathlib import Path
 
 from armopt.errors import ArmoptError, InvalidInputError
 
-#: Problems handed to each worker ahead of its current one, hiding the dispatch round trip.
-AHEAD = 2
+#: Problems handed to each worker ahead of its current one, hiding the dispatch round trip (one
+#: is enough: the parent answers within a problem's time). Only while more problems are left than
+#: there are workers: near the end a problem queued behind a long one would wait while another
+#: worker sits idle (``benchmarks/batch.py`` prints that tail).
+AHEAD = 1
 #: A pool that breaks this many times in a row without answering a problem gives up.
 MAX_BREAKS = 3
 
@@ -283,7 +286,7 @@ def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchRe
                 t0 = time.perf_counter()  # every process warm: dispatch starts
             if t0 is not None:
                 for w in pool:
-                    while w.ready and todo and len(w.held) < 1 + AHEAD:
+                    while w.ready and todo and len(w.held) < (1 + AHEAD if len(todo) > workers else 1):
                         item = todo.popleft()
                         item[3] += 1
                         w.send(item)
@@ -395,7 +398,7 @@ def _run_ray(items, workers: int | None, goal, options, root, address) -> Iterat
         t0 = time.perf_counter()
         while todo or running:
             for actor in actors:
-                while todo and load[id(actor)] < 1 + AHEAD:
+                while todo and load[id(actor)] < (1 + AHEAD if len(todo) > len(actors) else 1):
                     item = todo.popleft()
                     item[3] += 1
                     running[actor.plan.remote(item[2], goal, options, root)] = (item, actor)

@@ -4,10 +4,13 @@ two services sharing one PostgreSQL store.
     python benchmarks/batch.py [--problems DIR] [--repeat R] [--rounds K] [--skip-store]
 
 1. ``armopt.plan_many`` over the dev problems (each ``--repeat`` times) with 1 worker process,
-   2 worker processes, and 2 Ray actors on a local 2-CPU cluster (``ray.init(num_cpus=2)``), in turn,
-   ``--rounds`` times (the machine is shared: medians over rounds). Throughput is problems / seconds from dispatch (all workers warm) to the last result;
-   start-up (spawning, importing, warming) is printed apart. The results of all three must be
-   identical bit for bit (waypoints and timed trajectory of every problem).
+   2 worker processes, and 2 Ray actors on a local 2-CPU cluster (started by ``plan_many`` for that
+   run and shut down after it, so that the process runs do not share the 2 cores with an idle Ray
+   cluster: measured 3.6 % of a core), in turn, ``--rounds`` times (the machine is shared: medians
+   over rounds, and the speed-up of each round, whose runs are minutes apart at most). Throughput
+   is problems / seconds from dispatch (all workers warm) to the last result; start-up (spawning,
+   importing, warming) is printed apart. The results of all three must be identical bit for bit
+   (waypoints and timed trajectory of every problem).
 2. The same Ray batch with one actor killed (SIGKILL) after the first results: every problem must
    still come back exactly once, identical.
 3. Two ``armopt serve`` instances on one PostgreSQL store (a throwaway server: initdb + pg_ctl): a
@@ -17,7 +20,10 @@ The machine is shared: the load average (``os.getloadavg``) is printed beside ev
 so is the share of time the workers were runnable but waiting for a CPU (``/proc/PID/schedstat``).
 A second worker can only be faster by the CPU the machine has free: the workers' CPU time per
 problem shows whether they slow each other (they should not), the wait whether the machine had
-the second core to give.
+the second core to give. What else a 2-worker run loses against 2x is printed beside it: the
+parent's CPU time per problem (``plan_many`` and this loop: it competes with the workers for the
+2 cores), the workers' idle time (neither running nor waiting for a CPU: starved of work), and the
+tail (from the first worker's last result to the last result).
 """
 
 from __future__ import annotations
@@ -67,70 +73,99 @@ def _run(label: str, files: list[str], **kw) -> tuple[dict, float]:
     last = 0.0
     ok = 0
     times = []
-    first: dict[int, tuple] = {}
-    latest: dict[int, tuple] = {}
+    first: dict[int, tuple] = {}  # pid -> (elapsed, schedstat) at its first result
+    latest: dict[int, tuple] = {}  # pid -> (elapsed, schedstat) at its latest result
+    cpu0 = None
     for r in plan_many(files, **kw):
+        if cpu0 is None:
+            cpu0 = time.process_time()
         pid = r.record["worker"]["pid"]
         stat = _schedstat(pid)
         if stat is not None:
-            first.setdefault(pid, stat)
-            latest[pid] = stat
+            first.setdefault(pid, (r.elapsed, stat))
+            latest[pid] = (r.elapsed, stat)
         out.setdefault(r.problem, set()).add(_bytes(r.record))
         last = max(last, r.elapsed)
         ok += r.success
         times.append(r.record["diagnostics"]["times"].get("total", np.nan) if r.record.get("diagnostics") else np.nan)
+    parent = (time.process_time() - cpu0) / max(len(files) - 1, 1)
     wall = time.perf_counter() - t0
     rate = len(files) / last
+    cpu = _cpu_per_problem(first, latest, len(files))
+    idle = _idle(first, latest, last)
+    tail = last - min(e for e, _ in latest.values())
     print(
-        f"{label:28} {len(files)} problems, {ok} succeeded: {rate:6.1f} problems/s  (planning {last:5.2f} s, start-up {wall - last:4.1f} s, "
-        f"median plan {np.nanmedian(times) * 1e3:.0f} ms; {_cpu_per_problem(first, latest, len(files)) * 1e3:.0f} ms on a CPU per problem, workers waited for one {_waited(first, latest):.0%} of the time)  [{load0} -> {_load()}]",
+        f"{label:30} {len(files)} problems, {ok} succeeded: {rate:6.1f} problems/s  (planning {last:5.2f} s, start-up {wall - last:4.1f} s, "
+        f"median plan {np.nanmedian(times) * 1e3:.0f} ms; workers: {cpu * 1e3:.0f} ms on a CPU per problem, waited for one {_waited(first, latest):.0%} "
+        f"of the time, idle {idle:.2f} s, tail {tail:.2f} s; parent {parent * 1e3:.2f} ms CPU per problem)  [{load0} -> {_load()}]",
         flush=True,
     )
     return out, rate
 
 
+def _idle(first: dict, latest: dict, last: float) -> float:
+    """Seconds the workers were neither on a CPU nor waiting for one between their first result and
+    the last result of the run (waiting for work: the dispatch, or the tail), summed over workers."""
+    total = 0.0
+    for pid, (e0, s0) in first.items():
+        _, s1 = latest[pid]
+        total += (last - e0) - ((s1[0] - s0[0]) + (s1[1] - s0[1]))
+    return total
+
+
 def _waited(first: dict, latest: dict) -> float:
     """Share of the workers' runnable time spent waiting for a CPU (the machine's other load)."""
-    run = sum(latest[p][0] - first[p][0] for p in first)
-    wait = sum(latest[p][1] - first[p][1] for p in first)
+    run = sum(latest[p][1][0] - first[p][1][0] for p in first)
+    wait = sum(latest[p][1][1] - first[p][1][1] for p in first)
     return wait / (run + wait) if run + wait > 0 else float("nan")
 
 
 def _cpu_per_problem(first: dict, latest: dict, n: int) -> float:
     """Workers' CPU time per problem [s] (the same for 1 and 2 workers: they do not slow each other)."""
-    return sum(latest[p][0] - first[p][0] for p in first) / max(n - len(first), 1)
+    return sum(latest[p][1][0] - first[p][1][0] for p in first) / max(n - len(first), 1)
 
 
 def _throughput(files: list[str], rounds: int) -> None:
     print(f"== batch throughput over {len(files)} problems, {rounds} rounds (the three configurations in turn) ==")
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     configs = {
         "processes, 1 worker": dict(workers=1, backend="processes"),
         "processes, 2 workers": dict(workers=2, backend="processes"),
-        "ray (local, 2 CPUs), 2 actors": dict(workers=2, backend="ray"),
+        "ray (local, 2 CPUs), 2 actors": dict(workers=2, backend="ray"),  # its own cluster, shut down after
     }
     rates: dict[str, list[float]] = {k: [] for k in configs}
     results: dict[str, list[dict]] = {k: [] for k in configs}
-    try:
-        for _ in range(rounds):
-            for label, kw in configs.items():
-                out, rate = _run(label, files, **kw)
-                rates[label].append(rate)
-                results[label].append(out)
-    finally:
-        ray.shutdown()
+    for _ in range(rounds):
+        for label, kw in configs.items():
+            _settle()
+            out, rate = _run(label, files, **kw)
+            rates[label].append(rate)
+            results[label].append(out)
     base = results["processes, 1 worker"][0]
     same = all(len(v) == 1 for v in base.values()) and all(out == base for outs in results.values() for out in outs)
     med = {k: float(np.median(v)) for k, v in rates.items()}
     for k, v in rates.items():
         print(f"{k:30} median {med[k]:5.1f} problems/s over {rounds} rounds ({', '.join(f'{x:.1f}' for x in v)})")
-    one = med["processes, 1 worker"]
+    one = rates["processes, 1 worker"]
+    per_round = {k: [x / o for x, o in zip(rates[k], one)] for k in ("processes, 2 workers", "ray (local, 2 CPUs), 2 actors")}
     print(
-        f"speed-up (medians): 2 processes {med['processes, 2 workers'] / one:.2f}x, ray {med['ray (local, 2 CPUs), 2 actors'] / one:.2f}x "
-        f"the single worker; every result identical across all runs and configurations: {same}"
+        f"speed-up (medians): 2 processes {med['processes, 2 workers'] / med['processes, 1 worker']:.2f}x, "
+        f"ray {med['ray (local, 2 CPUs), 2 actors'] / med['processes, 1 worker']:.2f}x the single worker; "
+        + "; ".join(f"{k} round by round {', '.join(f'{x:.2f}' for x in v)} (median {np.median(v):.2f}x)" for k, v in per_round.items())
+        + f"; every result identical across all runs and configurations: {same}  [{_load()}]"
     )
+
+
+def _settle(timeout: float = 10.0) -> None:
+    """Wait until the previous run's processes (workers, a Ray cluster's daemons) have exited."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            children = open(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read().split()
+        except OSError:
+            return
+        if not children:
+            return
+        time.sleep(0.1)
 
 
 def _kill(files: list[str]) -> None:
