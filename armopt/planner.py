@@ -79,8 +79,9 @@ class PoseGoalMode(str, Enum):
     CONSTRAINT = "constraint"  # the last waypoint is free; the pose error is an ℓ1 constraint with tolerance
 
 
-#: IK seeds a pose goal may use to find a collision-free solution (in 630 MotionBenchMaker problems
-#: outside the dev set, three goals needed 61–141: their arm sits in a narrow pocket of the scene).
+#: IK seeds a pose goal may use to find a collision-free solution. Chosen on the MotionBenchMaker
+#: Panda problems 11-100 (630, outside the dev set, so no longer held out for the Panda: README
+#: "Problem sets"): three goals there needed 61–141 (their arm sits in a narrow pocket of the scene).
 IK_ATTEMPTS = 250
 #: How far [rad or m] a start may sit outside its joint limits and still be planned from (as given:
 #: the motion must begin exactly there), and how far any waypoint or the timed motion may stray:
@@ -106,26 +107,27 @@ class PlanOptions:
 
     Attributes:
         n_waypoints: T, waypoints including start and goal (TrajOpt used 11 for 7-DOF arms). 8:
-            measured against 10 on the MotionBenchMaker problems (dev and 630 held out, joint and
-            pose goals), the same or higher success (held-out joint goals 99.8 → 100 %), 1 % shorter
-            paths, up to 9 % fewer QP solves and smaller QPs; contact repairs add waypoints where needed.
+            measured against 10 on the MotionBenchMaker Panda problems (the dev set and problems
+            11-100, joint and pose goals; the 630 are therefore not held out for the Panda), the
+            same or higher success (problems 11-100, joint goals 99.8 → 100 %), 1 % shorter paths, up to 9 % fewer QP solves and smaller QPs; contact repairs add waypoints where needed.
         d_safe: clearance the optimizer asks for [m]; d_check: pairs closer than this are linearized [m].
         collision_coeff: collision penalty coefficient [1/m].
         swept_substeps: swept hulls per segment in the optimizer's continuous term (2: measured on
-            630 MotionBenchMaker problems outside the dev set, 99.0 % → 99.8 % success; a hull of a
-            segment's two end poses misses the arc of a rotating link).
+            the MotionBenchMaker Panda problems 11-100, outside the dev set and chosen on them, so
+            not held out: 99.0 % → 99.8 % success; a hull of a segment's two end poses misses the
+            arc of a rotating link).
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
         max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
         ik_solutions: distinct IK solutions used as goals for a pose goal: the first (LM from the
             start) at once, the others only once the straight line to it has failed.
-        pose_goal: a :class:`PoseGoalMode`: ``"fixed_ik"`` (default; measured on the dev problems,
+        pose_goal: a :class:`PoseGoalMode`: ``"fixed_ik"`` (default; measured on the Panda dev problems,
             99 %+ vs 89 % with ``"constraint"``, whose free last waypoint loses to the collision terms
             in tight cages) or ``"constraint"``.
         sqp: the optimizer's :class:`SQPParameters` (TrajOpt's defaults, except that it stops once
-            the model promises less than 1 % improvement: measured on the dev problems, same success
-            and path length within 2 %, a third fewer QP solves; and it stops raising μ once a level
-            cut the largest violation by less than 1 %: on 630 held-out problems, 21 % fewer QP
-            solves, the same success and path length; typically a goal closer than d_safe to an
+            the model promises less than 1 % improvement: measured on the Panda dev problems, same
+            success and path length within 2 %, a third fewer QP solves; and it stops raising μ once
+            a level cut the largest violation by less than 1 %: chosen on the Panda problems 11-100
+            (630, so not held out for the Panda), 21 % fewer QP solves, the same success and path length; typically a goal closer than d_safe to an
             obstacle, whose violation no μ can remove).
         time_parameterization: a :class:`TimeParameterization`.
         velocity_scaling, acceleration_scaling: fractions (0, 1] of the robot's limits for timing.

@@ -11,8 +11,10 @@ Peer: Tesseract's TrajOpt via ``tesseract-robotics-nanobind`` when it imports. O
 not: its libraries need GLIBCXX_3.4.31 (GCC 13's libstdc++; Debian 12 ships GCC 12's, and Debian 13's
 needs glibc 2.38, this system has 2.36). The script says so and runs armopt alone.
 
-Problems armopt was never tuned on: ``benchmarks/mbm_import.py`` writes MotionBenchMaker problems
-11-100 of each scene (630) to ``/tmp/armopt_mbm_holdout``; pass that as ``--problems``.
+Problems outside the dev sets: ``benchmarks/mbm_import.py`` writes MotionBenchMaker problems 11-100
+of each scene (Baxter 11-600) to ``/tmp/armopt_mbm/<robot>_11-<last>``; pass one as ``--problems``.
+The Panda's 630 informed several defaults, so they are not held out; the UR5's, Fetch's and Baxter's
+are (README "Problem sets"): run them once, to report a figure.
 """
 
 from __future__ import annotations

@@ -20,13 +20,14 @@ from armopt.errors import InvalidInputError
 from armopt.sco.terms import Penalty, Quadratic, Rows, penalty_value
 
 #: OSQP settings: Tesseract's trajopt_sqp uses eps_abs 1e-4 / eps_rel 1e-6 with polish, adaptive
-#: rho and warm start; here both tolerances are 1e-3 — on the dev problems that halved plan time
-#: with the same success. ADMM needs ~900 iterations on these LP-like QPs (a tail to 8000); at most
+#: rho and warm start; here both tolerances are 1e-3 — on the Panda dev problems that halved plan
+#: time with the same success. ADMM needs ~900 iterations on these LP-like QPs (a tail to 8000); at most
 #: 400 are run, and the last iterate is used when they run out. That is safe by construction: the
 #: SQP judges a step by the true merit against the convex model evaluated at the returned x (not
 #: by OSQP's objective or slacks), and a poor step shrinks the trust region. Measured against 8000
-#: (benchmarks/mbm.py, 8 waypoints): OSQP iterations −63 %, dev joint goals 100 % both, paths
-#: +2 %; 630 held out: joint goals 100 → 99.7 %, pose goals 100 % both.
+#: (benchmarks/mbm.py, 8 waypoints): OSQP iterations −63 %, Panda dev joint goals 100 % both, paths
+#: +2 %; Panda problems 11-100 (630, looked at for this choice, so no longer held out for the
+#: Panda: README "Problem sets"): joint goals 100 → 99.7 %, pose goals 100 % both.
 OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=True, warm_starting=True, verbose=False, max_iter=400)
 #: QP backends: "osqp" (its own API, factorization reused across the trust-region loop) or any
 #: solver ``qpsolvers`` has installed (e.g. "proxqp", "piqp", "clarabel", "daqp", "highs").

@@ -210,7 +210,8 @@ class CollisionTerm:
         swept: include the continuous (segment) rows.
         substeps: swept hulls per segment, between its configurations at u = i / substeps: the hull
             of a segment's two end poses misses the arc a rotating link bulges out by (measured:
-            fingers 25 mm past it on MotionBenchMaker shelves); two halves quarter that bulge.
+            fingers 25 mm past it on a MotionBenchMaker Panda shelf problem; whether a dev one or
+            one of 11-100 was not recorded); two halves quarter that bulge.
             A hull's gradient goes to both waypoints by where its poses are on the segment.
     """
 
