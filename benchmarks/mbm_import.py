@@ -123,8 +123,9 @@ DECIMALS = 9
 def _problems_tar(cache: Path, robot: str) -> tarfile.TarFile:
     sdists = sorted(cache.glob("vamp_planner-*.tar.gz"))
     if not sdists:
-        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary", ":all:", "--no-build-isolation", VAMP, "-d", str(cache)]
-        subprocess.run(cmd, capture_output=True)  # the sdist is kept even when pip then fails to read its metadata
+        # Only vamp from source: its build requirements (cmake, nanobind) as wheels, or pip builds cmake.
+        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary", "vamp-planner", VAMP, "-d", str(cache)]
+        subprocess.run(cmd, capture_output=True)
         sdists = sorted(cache.glob("vamp_planner-*.tar.gz"))
         if not sdists:
             raise SystemExit(f"could not download {VAMP}'s source distribution into {cache}")
