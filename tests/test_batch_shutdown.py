@@ -96,3 +96,34 @@ def test_sigterm_during_a_long_solve_answers_503_json_and_exits_within_5_s(tmp_p
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_closed_ray_pool_fails_its_calls_at_once_and_starts_no_actor():
+    ray = pytest.importorskip("ray", reason="Ray is in the test extra: pip install -e '.[test]'")
+    from armopt_server.ray_pool import RayPool
+
+    if ray.is_initialized():
+        ray.shutdown()
+
+    async def main():
+        pool = RayPool(1, "local")  # starts a local 1-CPU cluster, stopped by shutdown()
+        try:
+            assert await pool.call(abs, -3) == 3
+            running = asyncio.ensure_future(pool.call(time.sleep, 60.0))
+            waiting = asyncio.ensure_future(pool.call(time.sleep, 60.0))
+            while pool.state()["busy"] < 1 or pool.waiting < 1:
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.5)  # the sleep has reached the actor
+            t0 = time.monotonic()
+            pool.close()
+            for fut in (running, waiting):
+                with pytest.raises(ShuttingDown, match="shutting down"):
+                    await fut
+            assert time.monotonic() - t0 < 3.0
+            with pytest.raises(ShuttingDown):
+                await pool.call(abs, -1)
+            assert pool.replaced == 0
+        finally:
+            pool.shutdown()
+
+    asyncio.run(main())
