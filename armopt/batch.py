@@ -40,7 +40,8 @@ from armopt.errors import ArmoptError, InvalidInputError
 #: Problems handed to each worker ahead of its current one, hiding the dispatch round trip (one
 #: is enough: the parent answers within a problem's time). Only while more problems are left than
 #: there are workers: near the end a problem queued behind a long one would wait while another
-#: worker sits idle (``benchmarks/batch.py`` prints that tail).
+#: worker sits idle. Simulated on the Panda dev problems' measured CPU times (twice each, 2 workers):
+#: 2 ahead to the end lost 1.4 % to that tail, this 0.5 % (``benchmarks/batch.py`` prints the tail).
 AHEAD = 1
 #: A pool that breaks this many times in a row without answering a problem gives up.
 MAX_BREAKS = 3
