@@ -40,8 +40,9 @@ from armopt.errors import ArmoptError, InvalidInputError
 #: Problems handed to each worker ahead of its current one, hiding the dispatch round trip (one
 #: is enough: the parent answers within a problem's time). Only while more problems are left than
 #: there are workers: near the end a problem queued behind a long one would wait while another
-#: worker sits idle. Simulated on the Panda dev problems' measured CPU times (twice each, 2 workers):
-#: 2 ahead to the end lost 1.4 % to that tail, this 0.5 % (``benchmarks/batch.py`` prints the tail).
+#: worker sits idle. Simulated on the Panda dev problems' measured CPU times (twice each, 2 workers;
+#: ``benchmarks/batch.py``), two measurements: 2 ahead to the end left 1.973x and 1.990x of 2x, this
+#: 1.989x and 1.991x (the tail depends on how long the last problems happen to take).
 AHEAD = 1
 #: A pool that breaks this many times in a row without answering a problem gives up.
 MAX_BREAKS = 3

@@ -11,6 +11,8 @@ two services sharing one PostgreSQL store.
    is problems / seconds from dispatch (all workers warm) to the last result; start-up (spawning,
    importing, warming) is printed apart. The results of all three must be identical bit for bit
    (waypoints and timed trajectory of every problem).
+   The end of the batch is simulated apart from the machine: each problem's CPU time measured in
+   one process, the dispatch of 2 workers replayed on those times (the tail it leaves).
 2. The same Ray batch with one actor killed (SIGKILL) after the first results: every problem must
    still come back exactly once, identical.
 3. Two ``armopt serve`` instances on one PostgreSQL store (a throwaway server: initdb + pg_ctl): a
@@ -40,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from _common import DEV_PROBLEMS, REPO, problem_files
 
-from armopt.batch import plan_many
+from armopt.batch import AHEAD, plan_many, plan_one, warm_up
 
 sys.path.insert(0, str(REPO))
 
@@ -168,6 +170,57 @@ def _settle(timeout: float = 10.0) -> None:
         time.sleep(0.1)
 
 
+def _simulate(costs: list[float], workers: int, held_limit) -> float:
+    """Makespan [s] of problems of the given costs [s], in order, on ``workers`` workers that each
+    hold at most ``held_limit(problems left)`` (running + queued), refilled as each finishes."""
+    todo = list(range(len(costs)))
+    held: list[list[int]] = [[] for _ in range(workers)]
+    end = [0.0] * workers
+
+    def fill(now: float) -> None:
+        for w in range(workers):
+            while todo and len(held[w]) < held_limit(len(todo)):
+                i = todo.pop(0)
+                if not held[w]:
+                    end[w] = now + costs[i]
+                held[w].append(i)
+
+    fill(0.0)
+    last = 0.0
+    while any(held):
+        w = min((w for w in range(workers) if held[w]), key=lambda k: end[k])
+        now = end[w]
+        held[w].pop(0)
+        last = max(last, now)
+        if held[w]:
+            end[w] = now + costs[held[w][0]]
+        fill(now)
+    return last
+
+
+def _tail(files: list[str], repeat: int) -> None:
+    """The end-of-batch loss of the dispatch, apart from the machine: each problem's CPU time
+    measured in one warmed process, then 2 workers simulated (no parent, no round trip)."""
+    print("== the tail of a 2-worker batch, simulated on measured CPU times ==")
+    warm_up(files[0])
+    costs = []
+    for f in files:
+        c = time.process_time()
+        plan_one(f)
+        costs.append(time.process_time() - c)
+    costs = costs * repeat
+    ideal = sum(costs) / 2
+    policies = {
+        f"{AHEAD + 1} held to the end": lambda left: AHEAD + 1,
+        f"plan_many: {AHEAD + 1} held, 1 in the last stretch": lambda left: AHEAD + 1 if left > 2 else 1,
+        "3 held to the end (before)": lambda left: 3,
+    }
+    for name, limit in policies.items():
+        m = _simulate(costs, 2, limit)
+        print(f"{name:45} {sum(costs) / m:.3f}x the single worker (tail {m - ideal:.3f} s of {m:.2f} s; ideal 2x)")
+    print(f"per-problem CPU: median {np.median(costs) * 1e3:.0f} ms, max {max(costs) * 1e3:.0f} ms  [{_load()}]")
+
+
 def _kill(files: list[str]) -> None:
     print("== kill -9 of a Ray actor mid-batch ==")
     import ray
@@ -247,6 +300,7 @@ def main() -> None:
     args = parser.parse_args()
     files = [str(f) for f in problem_files(Path(args.problems))] * args.repeat
     print(f"machine: {os.cpu_count()} cores, shared; {_load()}")
+    _tail(files[: len(files) // args.repeat], args.repeat)
     _throughput(files, args.rounds)
     _kill(files[: len(files) // args.repeat])
     if not args.skip_store:
