@@ -12,6 +12,9 @@ follows the order the user gave.
 
 from __future__ import annotations
 
+import functools
+import logging
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
@@ -20,7 +23,20 @@ import pinocchio as pin
 
 from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
 
+logger = logging.getLogger("armopt")
+
 MOVABLE = ("revolute", "continuous", "prismatic")
+
+#: Words in a joint's or link's name that mark a gripper joint (a finger, a jaw), not an arm joint.
+GRIPPER_WORDS = re.compile(r"finger|gripper|jaw|claw|grasp|thumb|knuckle|pinch|tong", re.IGNORECASE)
+#: The largest stroke [m] of a prismatic joint taken for a gripper finger: a Panda finger moves
+#: 0.04 m, Baxter's 0.02 m, Tiago's 0.045 m; no arm in example-robot-data or pybullet_data has a
+#: prismatic joint this short except in its hand (measured by tests/test_groups.py's robots).
+GRIPPER_STROKE = 0.1
+#: The largest range [rad] of a revolute joint named like a gripper that is taken for one: jaws
+#: open less than half a turn (SO-101 1.9 rad, z1 1.6 rad), wrist rolls on links named "gripper"
+#: turn more (SO-101 5.6 rad, SO-100 6.3 rad).
+GRIPPER_ANGLE = np.pi
 
 
 class JointOrderError(InvalidInputError):
@@ -39,6 +55,55 @@ class Srdf:
     disabled_pairs: list[tuple[str, str]] = field(default_factory=list)
     group_states: list[tuple[str, str | None, dict[str, str]]] = field(default_factory=list)
 
+    robot_name: str = ""
+
+    def names(self) -> tuple[set[str], set[str]]:
+        """Every link and every joint name the SRDF refers to: (links, joints)."""
+        links, joints = set(), set()
+        for el in self.groups.values():
+            for child in el:
+                if child.tag == "chain":
+                    links.update(n for n in (child.get("base_link"), child.get("tip_link")) if n)
+                elif child.tag == "joint" and child.get("name"):
+                    joints.add(child.get("name"))
+                elif child.tag == "link" and child.get("name"):
+                    links.add(child.get("name"))
+        for a, b in self.disabled_pairs:
+            links.update((a, b))
+        for _name, _group, values in self.group_states:
+            joints.update(n for n in values if n)
+        links.update(self.end_effector_links)
+        return links, joints
+
+    end_effector_links: list[str] = field(default_factory=list)
+
+    def check_names(self, tree: Tree) -> None:
+        """Raise if this SRDF names no link or joint of ``tree``'s URDF (another robot's SRDF), or
+        most of them are unknown and the robot names differ; warn with the unknown names if a few
+        do not match (many shipped SRDFs have a stray entry: those entries are then ignored).
+
+        Raises:
+            RobotModelError: the SRDF does not describe this URDF.
+        """
+        links, joints = self.names()
+        bad_links, bad_joints = sorted(links - set(tree.links)), sorted(joints - set(tree.joints))
+        unknown = len(bad_links) + len(bad_joints)
+        if not unknown:
+            return
+        known = len(links) + len(joints) - unknown
+        about = f"robot {tree.name!r}" + (f" (the SRDF is for robot {self.robot_name!r})" if self.robot_name != tree.name else "")
+        listing = "; ".join(
+            f"{len(bad)} unknown {kind}s: {', '.join(map(repr, bad[:10]))}{' ...' if len(bad) > 10 else ''}"
+            for kind, bad in (("link", bad_links), ("joint", bad_joints))
+            if bad
+        )
+        if known == 0 or (known < unknown and self.robot_name != tree.name):
+            raise RobotModelError(
+                f"the SRDF does not fit the URDF of {about}: {listing}; {known} of its {known + unknown} names match. "
+                "Give the SRDF written for this URDF (or none: armopt then picks the arm's chain and derives collision pairs)"
+            )
+        logger.warning("the SRDF of %s names what its URDF does not have, ignored: %s", about, listing)
+
     @staticmethod
     def parse(text: str) -> Srdf:
         if not isinstance(text, str):
@@ -49,7 +114,8 @@ class Srdf:
             raise RobotModelError(f"SRDF is not valid XML: {exc}") from exc
         if root.tag != "robot":
             raise RobotModelError(f"SRDF must have <robot> as its root element; found <{root.tag}>")
-        out = Srdf()
+        out = Srdf(robot_name=root.get("name") or "")
+        out.end_effector_links = [el.get("parent_link") for el in root.iter("end_effector") if el.get("parent_link")]
         for el in root.findall("group"):
             name = el.get("name")
             if name:
@@ -73,6 +139,7 @@ class Tree:
     parent_joint: dict  # child link -> yourdfpy joint
     children: dict  # link -> [yourdfpy joint]
     root: str
+    name: str = ""  # the URDF's robot name
 
     @staticmethod
     def of(urdf) -> Tree:
@@ -85,7 +152,7 @@ class Tree:
         roots = [name for name in links if name not in parent_joint]
         if len(roots) != 1:
             raise RobotModelError(f"URDF must have exactly one root link; found {roots}")
-        return Tree(links, joints, parent_joint, children, roots[0])
+        return Tree(links, joints, parent_joint, children, roots[0], str(getattr(urdf, "name", "") or ""))
 
     @property
     def movable(self) -> list[str]:
@@ -113,8 +180,46 @@ class Tree:
             link = j.parent
         return out
 
-    def has_movable_below(self, link: str) -> bool:
-        return any(j.type in MOVABLE or self.has_movable_below(j.child) for j in self.children.get(link, []))
+    def has_movable_below(self, link: str, ignore: frozenset | set = frozenset()) -> bool:
+        """Whether a movable joint not in ``ignore`` hangs below ``link``."""
+        return any(
+            (j.type in MOVABLE and j.name not in ignore) or self.has_movable_below(j.child, ignore) for j in self.children.get(link, [])
+        )
+
+    def below(self, link: str) -> list:
+        """Every joint below ``link`` (every type)."""
+        out = []
+        for j in self.children.get(link, []):
+            out += [j, *self.below(j.child)]
+        return out
+
+    @functools.cached_property
+    def gripper_joints(self) -> dict[str, str]:
+        """The movable joints of the robot's hands (fingers, jaws), each with the reason it counts as one.
+
+        A joint is gripper-like when it is mimicked or mimics another (finger pairs); when its
+        name or its child link's name has a word of :data:`GRIPPER_WORDS` and it moves less than
+        :data:`GRIPPER_ANGLE` rad or :data:`GRIPPER_STROKE` m; or when it is prismatic with a stroke
+        under :data:`GRIPPER_STROKE` m and hangs from a revolute joint. It is a gripper joint when it
+        and every movable joint below it are gripper-like, and it hangs from at least one movable
+        joint that is not (an arm carries it). A default planning group never holds these
+        joints: its tip is the link the hand hangs from.
+        """
+        mimicked = {j.mimic.joint for j in self.joints.values() if getattr(j, "mimic", None) is not None}
+        like = {}
+        for n, j in self.joints.items():
+            if j.type in MOVABLE:
+                reason = _gripper_like(self, j, mimicked)
+                if reason:
+                    like[n] = reason
+        out = {}
+        for n, reason in like.items():
+            j = self.joints[n]
+            if any(b.type in MOVABLE and b.name not in like for b in self.below(j.child)):
+                continue
+            if any(a not in like for a in self.movable_ancestors(j)):
+                out[n] = reason
+        return out
 
     def flange(self, link: str) -> str:
         """``link`` extended along fixed joints while there is exactly one child (a flange, a tool frame)."""
@@ -155,6 +260,8 @@ def resolve_group(
     branches (a hand with two fingers, a torso with two arms) or ends, extended along fixed
     joints to the flange: never a finger chosen for being on the longest chain.
     """
+    if srdf is not None:
+        srdf.check_names(tree)
     given = [k for k, v in (("joints", joints), ("group", group)) if v is not None]
     if len(given) > 1 or (given and (base_link or tip_link)):
         raise InvalidInputError("give one of joints=, group= or base_link/tip_link to choose the planning group, not several")
@@ -170,7 +277,9 @@ def resolve_group(
             raise UnknownNameError("SRDF group", group, srdf.groups)
         names, tips = _srdf_group(tree, srdf, group, ())
         if not names:
-            raise RobotModelError(f"SRDF group {group!r} has no movable joint")
+            raise RobotModelError(
+                f"SRDF group {group!r} has no movable joint of robot {tree.name!r} (names it refers to that the URDF lacks are ignored)"
+            )
         return _group_of(tree, names, tips, group)
     if base_link is not None or tip_link is not None:
         base = base_link or tree.root
@@ -291,12 +400,14 @@ def _srdf_group(tree: Tree, srdf: Srdf, name: str, stack: tuple) -> tuple[list[s
             base, tip = el.get("base_link"), el.get("tip_link")
             if base is None or tip is None:
                 raise RobotModelError(f"SRDF group {name!r}: <chain> needs base_link and tip_link")
+            if not {base, tip} <= set(tree.links):
+                continue  # a stray entry, reported by Srdf.check_names
             add(j.name for j in tree.chain(base, tip) if j.type in MOVABLE)
             tips.append(tip)
         elif el.tag == "joint":
             n = el.get("name")
             if n not in tree.joints:
-                raise RobotModelError(f"SRDF group {name!r} names the joint {n!r}, which is not in the URDF")
+                continue  # a stray entry, reported by Srdf.check_names
             if tree.joints[n].type in MOVABLE and getattr(tree.joints[n], "mimic", None) is None:
                 add([n])
         elif el.tag == "link":
@@ -307,6 +418,7 @@ def _srdf_group(tree: Tree, srdf: Srdf, name: str, stack: tuple) -> tuple[list[s
             sub, sub_tips = _srdf_group(tree, srdf, el.get("name"), (*stack, name))
             add(sub)
             tips.extend(t for t in sub_tips if t not in tips)
+    names = _tree_order(tree, names)  # as MoveIt orders a group's joints: along the tree
     if not tips and names:
         tips = _group_of(tree, names, None, name).tip_links
     return names, tips
@@ -327,22 +439,26 @@ def _default_srdf_group(tree: Tree, srdf: Srdf) -> str | None:
 
 
 def _flange_tip(tree: Tree, start: str) -> str:
-    """From ``start``, down the only branch that has movable joints: to the link where the tree
-    branches (a hand with fingers), or past the last movable joint along fixed joints to the flange.
+    """From ``start``, down the only branch that has arm joints (movable joints that are not
+    :attr:`Tree.gripper_joints`): to the link where the tree branches, or past the last arm joint
+    along fixed joints to the flange, stopping at the link a hand's joints hang from.
 
     Raises:
         RobotModelError: the tree branches into two or more arms (2+ independent joints each).
     """
+    hand = tree.gripper_joints
     link, last = start, None
     while True:
-        branches = [j for j in tree.children.get(link, []) if j.type in MOVABLE or tree.has_movable_below(j.child)]
+        branches = [
+            j for j in tree.children.get(link, []) if (j.type in MOVABLE and j.name not in hand) or tree.has_movable_below(j.child, hand)
+        ]
         if len(branches) != 1:
             break
         j = branches[0]
         link = j.child
         if j.type in MOVABLE:
             last = link
-    arms = [j.name for j in branches if _independent_joints(tree, j) >= 2]
+    arms = [j.name for j in branches if _independent_joints(tree, j, hand) >= 2]
     if len(arms) >= 2:
         raise RobotModelError(
             f"the robot branches at {link!r} into {len(arms)} arms (through {arms}); choose the planning group "
@@ -353,10 +469,29 @@ def _flange_tip(tree: Tree, start: str) -> str:
     return tree.flange(last)
 
 
-def _independent_joints(tree: Tree, joint) -> int:
-    """Movable joints that mimic none, in ``joint`` and below it."""
-    own = int(joint.type in MOVABLE and getattr(joint, "mimic", None) is None)
-    return own + sum(_independent_joints(tree, j) for j in tree.children.get(joint.child, []))
+def _independent_joints(tree: Tree, joint, ignore=frozenset()) -> int:
+    """Movable joints that mimic none and are not in ``ignore``, in ``joint`` and below it."""
+    own = int(joint.type in MOVABLE and getattr(joint, "mimic", None) is None and joint.name not in ignore)
+    return own + sum(_independent_joints(tree, j, ignore) for j in tree.children.get(joint.child, []))
+
+
+def _gripper_like(tree: Tree, j, mimicked: set[str]) -> str | None:
+    """Why joint ``j`` looks like a finger or a jaw (see :attr:`Tree.gripper_joints`), or None."""
+    if getattr(j, "mimic", None) is not None:
+        return f"mimics {j.mimic.joint}"
+    if j.name in mimicked:
+        return "mimicked by a finger"
+    lim = j.limit
+    span = None
+    if j.type != "continuous" and lim is not None and lim.lower is not None and lim.upper is not None:
+        span = float(lim.upper) - float(lim.lower)
+    small = span is not None and span <= (GRIPPER_STROKE if j.type == "prismatic" else GRIPPER_ANGLE)
+    word = GRIPPER_WORDS.search(j.name) or GRIPPER_WORDS.search(j.child)
+    if word and small:
+        return f"named {word.group(0)!r}, range {span:.3g}"
+    if j.type == "prismatic" and small and any(tree.joints[a].type != "prismatic" for a in tree.movable_ancestors(j)):
+        return f"prismatic stroke {span:.3g} m after a revolute joint"
+    return None
 
 
 # ---------------------------------------------------------------------------------- pinocchio

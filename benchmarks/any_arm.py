@@ -2,6 +2,7 @@
 
     pip install example-robot-data pybullet     # the robots (not dependencies of armopt)
     python benchmarks/any_arm.py [--motions 20] [--only NAME]
+    python benchmarks/any_arm.py --groups      # the default-group rule against the robots' own SRDFs
 
 For each robot: load time (cold, then again in a fresh process with the geometry cache warm, if the
 library caches it), the planning group armopt chose (or the one named here, for robots whose default
@@ -14,6 +15,7 @@ trajectory. Nothing here was tuned on: the robots are run once to report.
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from pathlib import Path
 
@@ -92,6 +94,96 @@ def robots() -> list[dict]:
     return out
 
 
+#: Every robot in example-robot-data with an arm and an SRDF: (URDF, SRDF) relative to its robots folder.
+SRDF_ARMS = [
+    ("panda_description/urdf/panda.urdf", "panda_description/srdf/panda.srdf"),
+    ("ur_description/urdf/ur5_robot.urdf", "ur_description/srdf/ur5.srdf"),
+    ("ur_description/urdf/ur5_gripper.urdf", "ur_description/srdf/ur5_gripper.srdf"),
+    ("ur_description/urdf/ur3_gripper.urdf", "ur_description/srdf/ur3_gripper.srdf"),
+    ("ur_description/urdf/ur5_joint_limited_robot.urdf", "ur_description/srdf/ur5_joint_limited_robot.srdf"),
+    ("kinova_description/robots/kinova.urdf", "kinova_description/srdf/kinova.srdf"),
+    ("xarm_description/urdf/xarm7.urdf", "xarm_description/srdf/xarm7.srdf"),
+    ("z1_description/urdf/z1.urdf", "z1_description/srdf/z1.srdf"),
+    ("b1_description/urdf/b1-z1.urdf", "b1_description/srdf/b1-z1.srdf"),
+    ("anymal_b_simple_description/robots/anymal-kinova.urdf", "anymal_b_simple_description/srdf/anymal-kinova.srdf"),
+    ("baxter_description/urdf/baxter.urdf", "baxter_description/srdf/baxter_manipulation.srdf"),
+    ("pr2_description/urdf/pr2.urdf", "pr2_description/srdf/pr2.srdf"),
+    ("talos_data/robots/talos_reduced.urdf", "talos_data/srdf/talos.srdf"),
+    ("romeo_description/urdf/romeo.urdf", "romeo_description/srdf/romeo.srdf"),
+    ("hextilt_description/urdf/hextilt_flying_arm_5.urdf", "hextilt_description/srdf/hextilt_flying_arm_5.srdf"),
+    ("borinot_description/urdf/borinot_flying_arm_2.urdf", "borinot_description/srdf/borinot_flying_arm_2.srdf"),
+]
+
+
+def _body(tree, link: str) -> str:
+    """The link at the top of ``link``'s rigid body (up along fixed joints)."""
+    while link in tree.parent_joint and tree.parent_joint[link].type == "fixed":
+        link = tree.parent_joint[link].parent
+    return link
+
+
+def compare_groups() -> None:
+    """For each arm group of each SRDF (a group with "arm" in its name, or the only group): the
+    group armopt picks without the SRDF from that group's base link, against the SRDF's joints
+    and tip (a tip on the same rigid body, e.g. a flange bolted to the hand, counts as the same)."""
+    import warnings
+
+    from armopt.groups import Group, Srdf, Tree, _flange_tip, _srdf_group, resolve_group
+
+    def _flange(tree, link, below):
+        return resolve_group(tree, None, base_link=link).tip_links[0] if below else _flange_tip(tree, link)
+
+    from armopt.robot import _parse_urdf
+
+    erd = _erd()
+    if erd is None:
+        print("example-robot-data is not installed")
+        return
+    same_joints = same_tip = total = 0
+    print(f"{'robot':34} {'SRDF group':22} {'joints':>8} {'tip (SRDF -> rule)':48} verdict")
+    for urdf, srdf in SRDF_ARMS:
+        tree = Tree.of(_parse_urdf((erd / urdf).read_bytes().decode("utf-8")))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            doc = Srdf.parse((erd / srdf).read_bytes().decode("utf-8"))
+        arm_groups = [
+            g for g in doc.groups if re.search("arm", g, re.I) and not re.search("hand|gripper|torso|arms|all|both|whole", g, re.I)
+        ]
+        arm_groups = arm_groups or list(doc.groups)[:1]
+        if not arm_groups:
+            rule = resolve_group(tree, None)
+            print(f"{Path(urdf).stem:34} {'(no groups)':22} {len(rule.joints):8d} {'- -> ' + rule.tip_links[0]:48} -")
+            continue
+        for name in arm_groups:
+            try:
+                joints, tips = _srdf_group(tree, doc, name, ())
+            except armopt.ArmoptError as exc:
+                print(f"{Path(urdf).stem:34} {name:22} {'':8} SRDF group unusable: {exc}"[:160])
+                continue
+            if not joints:
+                print(f"{Path(urdf).stem:34} {name:22} {'':8} SRDF group has no movable joint of this URDF")
+                continue
+            # The rule from the group's first joint down (on a robot with several limbs the
+            # rule from the root asks which one to plan).
+            first = tree.joints[joints[0]]
+            total += 1
+            try:
+                below = resolve_group(tree, None, base_link=first.child).joints if tree.has_movable_below(first.child) else []
+                rule = Group([first.name, *below], first.parent, [_flange(tree, first.child, below)])
+            except armopt.ArmoptError as exc:
+                print(f"{Path(urdf).stem:34} {name:22} {len(joints):8d} rule fails: {exc}"[:160])
+                continue
+            j_ok = set(rule.joints) == set(joints)
+            t_ok = len(tips) == 1 and _body(tree, tips[0]) == _body(tree, rule.tip_links[0])
+            same_joints += j_ok
+            same_tip += t_ok
+            extra = sorted(set(rule.joints) ^ set(joints))
+            verdict = "agree" if j_ok and t_ok else f"differ {extra}"
+            tip = f"{','.join(tips)} -> {rule.tip_links[0]}"
+            print(f"{Path(urdf).stem:34} {name:22} {len(joints):3d}/{len(rule.joints):<4d} {tip:48} {verdict}")
+    print(f"agreement: joints {same_joints}/{total}, tip body {same_tip}/{total}")
+
+
 def load(spec: dict) -> armopt.Robot:
     kw = {k: spec[k] for k in ("joints", "group", "base_link", "tip_link") if k in spec}
     base, tip = kw.pop("base_link", None), kw.pop("tip_link", None)
@@ -167,7 +259,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--motions", type=int, default=20)
     parser.add_argument("--only", default="")
+    parser.add_argument("--groups", action="store_true", help="compare the default-group rule with the SRDFs' groups, then stop")
     args = parser.parse_args()
+    if args.groups:
+        compare_groups()
+        return
     pin_to_one_core()
     specs = [s for s in robots() if args.only in s["name"]]
     if not specs:

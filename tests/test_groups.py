@@ -1,0 +1,111 @@
+"""The default planning group on arms nobody here wrote, and SRDFs that do not fit their URDF."""
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import armopt
+from armopt.groups import Srdf, Tree, resolve_group
+from armopt.robot import _parse_urdf
+
+
+def _erd() -> Path:
+    import cmeel
+
+    root = Path(cmeel.__file__).resolve().parent.parent / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    assert root.is_dir(), "example-robot-data is in the test extra: pip install -e '.[test]'"
+    return root
+
+
+def _tree(rel: str) -> Tree:
+    return Tree.of(_parse_urdf((_erd() / rel).read_bytes().decode("utf-8")))
+
+
+def test_z1_default_group_stops_at_the_gripper_stator():
+    # z1: six arm joints, then a fixed gripper stator and one revolute jaw (no branch, no mimic).
+    tree = _tree("z1_description/urdf/z1.urdf")
+    assert set(tree.gripper_joints) == {"jointGripper"}
+    g = resolve_group(tree, None)
+    assert g.joints == [f"joint{i}" for i in range(1, 7)]
+    assert g.tip_links == ["gripperStator"]
+
+
+def test_so101_default_group_ends_at_the_wrist_not_the_jaw():
+    # SO-101: the wrist roll's child is named "gripper_link" (it turns 5.6 rad: an arm joint);
+    # the jaw below it is the single gripper joint.
+    tree = _tree("so_arm_description/urdf/so101.urdf")
+    assert set(tree.gripper_joints) == {"gripper"}
+    g = resolve_group(tree, None)
+    assert g.joints == ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll"]
+    assert g.tip_links == ["gripper_link"]
+    robot = armopt.Robot.from_urdf(_erd() / "so_arm_description/urdf/so101.urdf", package_dirs=_erd())
+    assert robot.n == 5 and robot.tip_link == "gripper_link"
+    # The jaw is held (at 0) and its link still collides.
+    assert robot.fixed_joints == {"gripper": 0.0}
+    assert "moving_jaw_so101_v1_link" in armopt.CollisionChecker(robot, armopt.Scene()).link_names
+
+
+def test_gripper_rule_keeps_arm_joints_and_finds_fingers():
+    # Panda: a mimicked finger pair; UR5, xarm7: no gripper; SO-100's wrist roll on a link named "gripper".
+    assert set(_tree("panda_description/urdf/panda.urdf").gripper_joints) == {"panda_finger_joint1", "panda_finger_joint2"}
+    assert _tree("ur_description/urdf/ur5_robot.urdf").gripper_joints == {}
+    assert _tree("xarm_description/urdf/xarm7.urdf").gripper_joints == {}
+    so100 = _tree("so_arm_description/urdf/so100.urdf")
+    assert set(so100.gripper_joints) == {"gripper"}
+    assert resolve_group(so100, None).joints[-1] == "wrist_roll"
+
+
+SHORT_PRISMATIC = """<robot name="slider_hand">
+  <link name="base"/><link name="upper"/><link name="tool"/><link name="pad"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="upper"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="upper"/><child link="tool"/><origin xyz="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="slide" type="prismatic"><parent link="tool"/><child link="pad"/><axis xyz="1 0 0"/>
+    <limit lower="0" upper="{stroke}" velocity="0.1" effort="1"/></joint>
+</robot>"""
+
+
+def test_a_short_prismatic_end_joint_is_a_finger_a_long_one_is_an_axis():
+    finger = Tree.of(_parse_urdf(SHORT_PRISMATIC.format(stroke=0.04)))
+    assert resolve_group(finger, None).joints == ["j1", "j2"]
+    axis = Tree.of(_parse_urdf(SHORT_PRISMATIC.format(stroke=0.5)))
+    assert resolve_group(axis, None).joints == ["j1", "j2", "slide"]
+
+
+def test_srdf_of_another_robot_is_refused_naming_the_unknown_names():
+    panda_srdf = (_erd() / "panda_description/srdf/panda.srdf").read_text()
+    with pytest.raises(armopt.RobotModelError, match=r"does not fit the URDF of robot 'ur5'.*unknown links: .*panda_link") as err:
+        armopt.Robot.from_urdf(_erd() / "ur_description/urdf/ur5_robot.urdf", panda_srdf, _erd())
+    assert "0 of its" in str(err.value)
+    # On the tree alone, without building the robot: the same check.
+    tree = _tree("kinova_description/robots/kinova.urdf")
+    with pytest.raises(armopt.RobotModelError, match="kinova"):
+        resolve_group(tree, Srdf.parse(panda_srdf))
+
+
+def test_srdf_with_a_stray_entry_warns_and_ignores_it(caplog):
+    # z1's own SRDF: its group's <chain> starts at link "base", which z1.urdf does not have.
+    tree = _tree("z1_description/urdf/z1.urdf")
+    srdf = Srdf.parse((_erd() / "z1_description/srdf/z1.srdf").read_text())
+    with caplog.at_level(logging.WARNING, logger="armopt"):
+        g = resolve_group(tree, srdf)
+    assert "1 unknown links: 'base'" in caplog.text and "z1" in caplog.text
+    assert g.name == "end_effector" and g.joints == [f"joint{i}" for i in range(1, 7)]
+    # A group named explicitly that has nothing this URDF knows: a clear error.
+    bad = Srdf.parse(
+        '<robot name="z1"><group name="legs"><joint name="FL_hip"/></group><group name="arm"><joint name="joint1"/></group></robot>'
+    )
+    with pytest.raises(armopt.RobotModelError, match="'legs' has no movable joint of robot 'z1_description'"):
+        resolve_group(tree, bad, group="legs")
+
+
+def test_srdf_group_joints_are_put_in_tree_order():
+    # Talos's SRDF lists arm joints before the torso joint that carries them (as MoveIt allows).
+    tree = _tree("talos_data/robots/talos_reduced.urdf")
+    srdf = Srdf.parse((_erd() / "talos_data/srdf/talos.srdf").read_text())
+    g = resolve_group(tree, srdf, group="l_arm_torso")
+    assert g.joints.index("torso_2_joint") < g.joints.index("arm_left_1_joint")
+    assert np.all([tree.joints[j].type in ("revolute", "continuous", "prismatic") for j in g.joints])
