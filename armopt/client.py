@@ -12,7 +12,9 @@ import base64
 import dataclasses
 import enum
 import json as _json
+import logging
 import math
+import time
 from pathlib import Path
 from urllib.parse import urlencode
 
@@ -24,6 +26,8 @@ from armopt.errors import ArmoptError, InvalidInputError
 from armopt.ik import IKResult
 from armopt.planner import JointGoal, PlanOptions, PlanResult, PoseGoal
 from armopt.timing import TimedTrajectory
+
+logger = logging.getLogger("armopt.client")
 
 
 class ServerError(ArmoptError):
@@ -141,6 +145,35 @@ class Client:
         """Robots on the server: ``id``, ``joint_names``, ``lower``, ``upper``, limits, frames."""
         return self._request("GET", "/v1/robots")
 
+    def robot(self, robot_id: str) -> dict:
+        """One robot, with ``geometry``: "building" (after registration), "ready" or "failed"."""
+        return self._request("GET", f"/v1/robots/{robot_id}")
+
+    def wait_for_robot(self, robot_id: str, timeout: float | None = None, poll: float = 0.5) -> dict:
+        """Wait until the robot's collision geometry is built, logging the progress (logger
+        ``armopt.client``); returns :meth:`robot`.
+
+        Raises:
+            BadRequestError: the build failed (the message says why).
+            ConnectionFailed: not ready within ``timeout`` s.
+        """
+        t0, said = time.monotonic(), 0.0
+        while True:
+            info = self.robot(robot_id)
+            state = info.get("geometry", "ready")
+            if state == "ready":
+                logger.info("robot %s: collision geometry ready (%.1f s)", robot_id, info.get("geometry_seconds") or 0.0)
+                return info
+            if state == "failed":
+                raise BadRequestError(422, f"robot {robot_id!r}: building its collision geometry failed: {info.get('geometry_error')}")
+            waited = time.monotonic() - t0
+            if timeout is not None and waited > timeout:
+                raise ConnectionFailed(f"robot {robot_id!r} still building its collision geometry after {waited:.0f} s")
+            if waited - said >= 5.0 or said == 0.0:
+                logger.info("robot %s: building collision geometry (%.0f s)", robot_id, info.get("geometry_seconds") or waited)
+                said = max(waited, 1e-9)
+            time.sleep(poll)
+
     def register_robot(
         self,
         robot_id: str,
@@ -149,6 +182,8 @@ class Client:
         package_dirs: str | Path | list[str | Path] | None = None,
         *,
         package_dir: str | Path | None = None,
+        wait: bool = True,
+        wait_timeout: float | None = None,
         **kw,
     ) -> dict:
         """Upload a URDF (and SRDF) with exactly the files it references.
@@ -159,6 +194,9 @@ class Client:
             srdf: the SRDF file.
             package_dirs: where its ``package://`` names are found, as for :meth:`armopt.Robot.from_urdf`.
             package_dir: one such folder (older spelling of ``package_dirs``).
+            wait: wait until the server has built the robot's collision geometry (see
+                :meth:`wait_for_robot`); False returns at once with ``"geometry": "building"``.
+            wait_timeout: give up waiting after this many seconds (None: no limit).
             **kw: further registration fields (``base_link``, ``tip_link``).
 
         Raises:
@@ -176,7 +214,10 @@ class Client:
             )
         files = {key: base64.b64encode(path.read_bytes()).decode() for key, path in found.files.items()}
         body = {"id": robot_id, "urdf": found.urdf, "srdf": Path(srdf).read_text() if srdf else None, "files": files, **kw}
-        return self._request("POST", "/v1/robots", json=body)
+        info = self._request("POST", "/v1/robots", json=body)
+        if wait and info.get("geometry", "ready") != "ready":
+            return self.wait_for_robot(robot_id, wait_timeout)
+        return info
 
     def plan(
         self,

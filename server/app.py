@@ -40,7 +40,7 @@ from armopt_server.models import (
     ViewerState,
 )
 from armopt_server.pool import CallFailed, ProcessPool, SolveTimeout, WorkerDied
-from armopt_server.registry import RobotExists, RobotRegistry, robot_info
+from armopt_server.registry import RobotBuilding, RobotExists, RobotRegistry
 from armopt_server.store import PlanStore, open_store
 from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
@@ -58,7 +58,7 @@ _ERRORS = {
     400: "the body is not JSON the service can read",
     401: "missing or wrong bearer token (when the service has ARMOPT_TOKEN)",
     404: "no such robot or plan",
-    409: "a robot with this id exists already",
+    409: "a robot with this id exists already, or its collision geometry is still building",
     413: f"the request body exceeds {MAX_BODY} bytes",
     422: "the request is invalid: detail says which field and why",
     503: "the solver process died during the request (it was replaced; retry) or the viewer is not answering",
@@ -311,7 +311,7 @@ class Service:
         reply is sent, so every plan whose reply arrived can be fetched, also after a restart.
         """
         t0, arrived = time.perf_counter(), time.monotonic()
-        spec = self.registry.get(req.robot)
+        spec = await self.registry.ready(req.robot, req.options.time_limit)  # a robot still building: waited for
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + limits.TIME_LIMIT_MARGIN
         # The solver sends its iterates to the viewer (from local processes only, not from Ray actors).
@@ -400,7 +400,8 @@ def create_app(
         return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(RobotExists)
-    async def exists(request: Request, exc: RobotExists):
+    @app.exception_handler(RobotBuilding)
+    async def exists(request: Request, exc: RobotExists | RobotBuilding):
         return JSONResponse({"detail": str(exc)}, status_code=409)
 
     @app.exception_handler(UnknownNameError)
@@ -423,16 +424,24 @@ def create_app(
     @app.get("/v1/robots", response_model=list[RobotInfo], responses=_responses(*_ALL))
     async def robots():
         """Bundled and registered robots with their joint names and limits."""
-        return await off_loop(lambda: [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()])
+        return await off_loop(lambda: [svc.registry.describe(i, svc.robot) for i in svc.registry.ids()])
+
+    @app.get("/v1/robots/{robot_id}", response_model=RobotInfo, responses=_responses(*_ALL))
+    async def robot(robot_id: Annotated[str, PathParam(max_length=128, description="a robot id")]):
+        """One robot; ``geometry`` is "building" while its collision geometry is built after
+        registration, then "ready", or "failed" with ``geometry_error``."""
+        return await off_loop(svc.registry.describe, robot_id, svc.robot)
 
     @app.post("/v1/robots", status_code=201, response_model=RobotInfo, responses=_responses(*_ALL, 409))
     async def register(reg: RobotRegistration):
-        """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
+        """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir.
+        Answered once the robot is checked, with ``"geometry": "building"``: its collision geometry
+        is built in the background (``GET /v1/robots/{id}`` reports it; plans wait for it)."""
         spec, robot = await off_loop(
             lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link, reg.derive_srdf)
         )
-        svc.remember(spec.id, robot)
-        return robot_info(spec, robot)
+        svc.remember(spec.id, robot)  # joints, limits and frames (without collision geometry: GET /v1/robots reads these only)
+        return svc.registry.describe(spec.id, svc.robot)
 
     @app.post("/v1/plan", response_model=PlanReply, responses=_responses(*_ALL))
     async def plan(req: PlanRequest):

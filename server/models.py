@@ -543,6 +543,9 @@ class RobotInfo(BaseModel):
     tip_link: str
     frames: list[str]
     named_states: dict[str, list[float]]
+    geometry: typing.Literal["building", "ready", "failed"] = Field("ready", description="the collision geometry: built after registration")
+    geometry_error: str | None = Field(None, description="why the build failed (geometry 'failed')")
+    geometry_seconds: float | None = Field(None, description="the build's time so far [s] (robots registered by this service)")
 
 
 class Trajectory(BaseModel):

@@ -1,17 +1,31 @@
-"""Robots the service knows: the bundled ones and those registered over the API (kept on disk)."""
+"""Robots the service knows: the bundled ones and those registered over the API (kept on disk).
+
+A registration is checked at once (the URDF and SRDF parse, the planning group resolves, every
+mesh the URDF names was sent) and answered; the collision geometry (convex decomposition of each
+link's meshes, minutes for a mesh-heavy robot) is then built in a process of its own, so neither
+the event loop nor the solver pool waits for it. Until it is done the robot's ``geometry`` is
+"building" (a plan waits for it within its time limit, other requests get a 409); then "ready",
+and its files are in place under ``robots/<id>/``; or "failed" with the reason, and nothing is kept.
+"""
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import binascii
 import functools
 import json
+import logging
+import multiprocessing
+import os
 import re
 import shutil
 import tempfile
 import threading
+import time
 import uuid
-from dataclasses import dataclass
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
 from armopt_server.limits import FILE_PATH_PATTERN, MAX_JOINTS, MAX_LINKS, MAX_ROBOT_BYTES, ROBOT_ID_PATTERN
@@ -29,8 +43,45 @@ _LINK = re.compile(r"<link[\s/>]")
 _JOINT = re.compile(r"<joint[\s/>]")
 
 
+logger = logging.getLogger("armopt.server")
+
+
 class RobotExists(InvalidInputError):
     """A robot with this id is registered already (HTTP 409)."""
+
+
+class RobotBuilding(ArmoptError):
+    """The robot's collision geometry is still being built (HTTP 409): retry once ``GET
+    /v1/robots/{id}`` says ``"geometry": "ready"``."""
+
+    def __init__(self, robot_id: str, seconds: float):
+        super().__init__(
+            f"robot {robot_id!r} is still building its collision geometry ({seconds:.0f} s so far); "
+            f"GET /v1/robots/{robot_id} says when it is ready (Client.register_robot(..., wait=True) waits for it)"
+        )
+        self.robot_id = robot_id
+
+
+class RobotBuildFailed(InvalidInputError):
+    """The robot's collision geometry could not be built; the id is free to register again (HTTP 422)."""
+
+
+@dataclass
+class Build:
+    """The state of one robot's collision-geometry build."""
+
+    status: str  # "building", "ready" or "failed"
+    started: float = field(default_factory=time.monotonic)
+    finished: float | None = None
+    message: str | None = None
+    robot: armopt.Robot | None = None  # the robot without collision geometry (joints, limits, frames)
+    spec: RobotSpec | None = None
+
+    def report(self) -> dict:
+        out = {"geometry": self.status, "geometry_seconds": round((self.finished or time.monotonic()) - self.started, 2)}
+        if self.message:
+            out["geometry_error"] = self.message
+        return out
 
 
 def check_robot_id(robot_id: str) -> str:
@@ -81,6 +132,8 @@ class RobotRegistry:
         self._lock = threading.Lock()
         self._id_locks: dict[str, threading.Lock] = {}  # one registration of an id at a time
         self._specs: dict[str, RobotSpec] = {}
+        self._builds: dict[str, Build] = {}  # robots registered by this process: their geometry builds
+        self._build_slot = threading.Semaphore(1)  # one build at a time (each uses a core fully)
         for name in bundled_robots():
             urdf, srdf = robot_paths(name)
             self._specs[name] = RobotSpec(name, str(urdf), str(srdf) if srdf.is_file() else None, (str(urdf.parent),), bundled=True)
@@ -90,8 +143,23 @@ class RobotRegistry:
                 self._specs.setdefault(spec.id, spec)
 
     def get(self, robot_id: str) -> RobotSpec:
+        """The robot's spec.
+
+        Raises:
+            RobotBuilding: its collision geometry is still being built.
+            RobotBuildFailed: its build failed (the id is free again).
+            UnknownNameError: no such robot.
+        """
         with self._lock:
+            build = self._builds.get(robot_id)
+            if build is not None and build.status == "building":
+                raise RobotBuilding(robot_id, time.monotonic() - build.started)
             spec = self._specs.get(robot_id)
+            if spec is None and build is not None and build.status == "failed":
+                raise RobotBuildFailed(
+                    f"robot {robot_id!r} was not registered: building its collision geometry failed: {build.message}; "
+                    "correct the robot and register it again"
+                )
             if spec is None:  # registered since (by another process sharing the data dir, e.g. the viewer's)
                 spec = self._from_disk(robot_id)
             if spec is None and self.shared is not None:  # registered by another instance sharing the store
@@ -136,6 +204,28 @@ class RobotRegistry:
         self._specs[robot_id] = spec
         return spec
 
+    async def ready(self, robot_id: str, timeout: float) -> RobotSpec:
+        """The robot's spec once its geometry is built, waiting at most ``timeout`` s (then RobotBuilding)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return self.get(robot_id)
+            except RobotBuilding:
+                if time.monotonic() >= deadline:
+                    raise
+                await asyncio.sleep(0.1)
+
+    def describe(self, robot_id: str, load) -> dict:
+        """:func:`robot_info` with the geometry's state: ``geometry`` "building", "ready" or "failed"
+        (then ``geometry_error`` says why), ``geometry_seconds`` the build's time so far.
+        ``load(robot_id)`` gives the robot once it is ready."""
+        with self._lock:
+            build = self._builds.get(robot_id)
+        if build is not None and build.status != "ready":
+            return {**robot_info(build.spec, build.robot), **build.report()}
+        spec = self.get(robot_id)
+        return {**robot_info(spec, load(robot_id)), **(build.report() if build is not None else {"geometry": "ready"})}
+
     def add(self, spec: RobotSpec) -> None:
         """Know a robot whose files already exist (no copy is made; not kept across restarts)."""
         with self._lock:
@@ -151,11 +241,14 @@ class RobotRegistry:
     def register(
         self, robot_id: str, urdf: str, srdf: str | None, files: dict[str, str], base_link=None, tip_link=None, derive_srdf: bool = False
     ) -> tuple[RobotSpec, armopt.Robot]:
-        """Write the robot's files under ``robots/<id>/`` and load it; nothing is kept if it fails.
+        """Check the robot and start building its collision geometry; returns at once with the
+        robot without collision geometry (its joints, limits and frames).
 
-        Atomic per id: the files go to a fresh staging folder (``.staging-*``, a name no id can
-        have) that is renamed into place once the robot loads, under a lock of its own for the id,
-        so concurrent registrations of one id give one robot and "exists already" for the others.
+        The files go to a fresh staging folder (``.staging-*``, a name no id can have), renamed to
+        ``robots/<id>/`` once the geometry is built; nothing is kept if a check or the build fails.
+        Registrations of one id are serialized by a lock of their own and the id is reserved from
+        the check on, so concurrent registrations of one id give one robot and "exists already"
+        for the others.
         """
         check_robot_id(robot_id)
         n_links, n_joints = len(_LINK.findall(urdf)), len(_JOINT.findall(urdf))
@@ -164,10 +257,17 @@ class RobotRegistry:
         with self._lock:
             id_lock = self._id_locks.setdefault(robot_id, threading.Lock())
         with id_lock:
-            spec = self._register(robot_id, urdf, srdf, files, base_link, tip_link, derive_srdf)
-        return spec, spec.load()
+            spec, robot, staging = self._stage(robot_id, urdf, srdf, files, base_link, tip_link)
+            with self._lock:
+                self._specs[robot_id] = spec
+                self._builds[robot_id] = Build("building", robot=robot, spec=spec)
+        threading.Thread(
+            target=self._build, args=(robot_id, staging, spec, srdf is None and derive_srdf), name=f"armopt-build-{robot_id}", daemon=True
+        ).start()
+        return spec, robot
 
-    def _register(self, robot_id, urdf, srdf, files, base_link, tip_link, derive_srdf=False) -> RobotSpec:
+    def _stage(self, robot_id, urdf, srdf, files, base_link, tip_link) -> tuple[RobotSpec, armopt.Robot, Path]:
+        """Write the files to a staging folder and check the robot without building its geometry."""
         folder = self.root / robot_id
         with self._lock:
             if robot_id in self._specs or folder.exists() or (self.shared is not None and robot_id in self.shared.robot_ids()):
@@ -194,8 +294,16 @@ class RobotRegistry:
             (staging / "robot.urdf").write_text(urdf)
             if srdf is not None:
                 (staging / "robot.srdf").write_text(srdf)
-            # Load from the staging folder first: a broken robot never reaches the registry.
-            robot = armopt.Robot.from_urdf(staging / "robot.urdf", staging / "robot.srdf" if srdf else None, [staging], base_link, tip_link)
+            # Everything but the collision geometry, from the staging folder: a broken robot never reaches the registry.
+            robot = armopt.Robot(
+                _without_collision(urdf),
+                srdf_xml=srdf,
+                urdf_dir=staging,
+                package_dirs=(staging,),
+                base_link=base_link,
+                tip_link=tip_link,
+                warn_self_collision=False,
+            )
             if robot.n > MAX_JOINTS:
                 raise InvalidInputError(f"the robot has {robot.n} movable joints; at most {MAX_JOINTS} are allowed")
             missing = referenced_files(staging / "robot.urdf", [staging]).missing  # visual meshes too: the viewer draws them
@@ -204,36 +312,139 @@ class RobotRegistry:
                     f"{len(missing)} mesh file(s) the URDF names were not uploaded: {missing[:5]}; send each under the "
                     "key the URDF names it by (armopt.client.Client.register_robot collects them)"
                 )
-            if srdf is None and derive_srdf:
-                write_srdf(robot, derive_disabled_pairs(robot), staging / "robot.srdf")
-                srdf = (staging / "robot.srdf").read_text()
-            spec = RobotSpec(
-                robot_id, str(folder / "robot.urdf"), str(folder / "robot.srdf") if srdf else None, (str(folder),), base_link, tip_link
-            )
-            (staging / "robot.json").write_text(json.dumps(spec.__dict__))
-            if self.shared is not None:
-                meta = {"urdf": "robot.urdf", "srdf": "robot.srdf" if srdf else None, "base_link": base_link, "tip_link": tip_link}
-                blobs = {
-                    p.relative_to(staging).as_posix(): p.read_bytes() for p in staging.rglob("*") if p.is_file() and p.name != "robot.json"
-                }
-                if not self.shared.put_robot(robot_id, meta, blobs):
-                    raise RobotExists(f"a robot with id {robot_id!r} exists already; choose another id")
-            staging.rename(folder)  # atomic; fails if the folder exists (then nothing is replaced)
         except UnknownNameError:
             shutil.rmtree(staging, ignore_errors=True)
             raise
         except ArmoptError as exc:
             shutil.rmtree(staging, ignore_errors=True)
-            message = str(exc).replace(str(staging), "<robot files>").replace(str(self.root), "<robots>")
+            message = self._scrub(str(exc), staging)
             if message == str(exc):
                 raise
             raise type(exc)(message) from None  # no server-internal path reaches the client
         except (OSError, ValueError, UnicodeError) as exc:
             shutil.rmtree(staging, ignore_errors=True)
             raise InvalidInputError(f"cannot store the robot's files: {exc}") from exc
+        spec = RobotSpec(
+            robot_id,
+            str(folder / "robot.urdf"),
+            str(folder / "robot.srdf") if srdf is not None else None,
+            (str(folder),),
+            base_link,
+            tip_link,
+        )
+        return spec, robot, staging
+
+    def _scrub(self, message: str, staging: Path) -> str:
+        return message.replace(str(staging), "<robot files>").replace(str(self.root), "<robots>")
+
+    def _build(self, robot_id: str, staging: Path, spec: RobotSpec, derive_srdf: bool) -> None:
+        """Build the geometry in a process of its own (it fills the shared geometry cache, from
+        which every solver process then loads the robot), then move the files into place."""
+        with self._build_slot:
+            status, message = _run_build(staging, spec.base_link, spec.tip_link, derive_srdf, robot_id)
+        if status == "ready":
+            try:
+                self._commit(robot_id, staging, spec)
+            except RobotExists as exc:
+                status, message = "failed", str(exc)
+            except (OSError, ArmoptError) as exc:
+                status, message = "failed", f"cannot store the robot's files: {type(exc).__name__}: {exc}"
+        with self._lock:
+            build = self._builds[robot_id]
+            build.finished = time.monotonic()
+            if status == "ready":
+                build.status, build.spec = "ready", self._specs[robot_id]
+            else:
+                shutil.rmtree(staging, ignore_errors=True)
+                build.status, build.message = "failed", self._scrub(message, staging)
+                self._specs.pop(robot_id, None)
+        log = logger.info if status == "ready" else logger.warning
+        log(
+            "robot %s: collision geometry %s after %.1f s%s",
+            robot_id,
+            status,
+            build.finished - build.started,
+            f": {build.message}" if build.message else "",
+        )
+
+    def _commit(self, robot_id: str, staging: Path, spec: RobotSpec) -> None:
+        folder = self.root / robot_id
+        srdf = staging / "robot.srdf"
+        if srdf.is_file() and spec.srdf is None:  # derived by the build
+            spec = RobotSpec(spec.id, spec.urdf, str(folder / "robot.srdf"), spec.package_dirs, spec.base_link, spec.tip_link)
+        (staging / "robot.json").write_text(json.dumps(spec.__dict__))
+        if self.shared is not None:
+            meta = {
+                "urdf": "robot.urdf",
+                "srdf": "robot.srdf" if spec.srdf else None,
+                "base_link": spec.base_link,
+                "tip_link": spec.tip_link,
+            }
+            blobs = {
+                p.relative_to(staging).as_posix(): p.read_bytes() for p in staging.rglob("*") if p.is_file() and p.name != "robot.json"
+            }
+            if not self.shared.put_robot(robot_id, meta, blobs):
+                raise RobotExists(f"a robot with id {robot_id!r} was registered meanwhile by another instance; choose another id")
+        staging.rename(folder)  # atomic; fails if the folder exists (then nothing is replaced)
         with self._lock:
             self._specs[robot_id] = spec
-        return spec
+
+
+def _without_collision(urdf: str) -> str:
+    """The URDF with its <collision> elements taken out: a robot that loads in milliseconds, with
+    the same joints, limits and frames."""
+    try:
+        root = ET.fromstring(urdf.encode("utf-8"))
+    except ET.ParseError:
+        return urdf  # the robot's own loading reports it
+    for link in root.iter("link"):
+        for col in link.findall("collision"):
+            link.remove(col)
+    return ET.tostring(root, encoding="unicode")
+
+
+def _run_build(staging: Path, base_link, tip_link, derive_srdf: bool, robot_id: str) -> tuple[str, str | None]:
+    """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
+    SRDF is derived, if asked), else ("failed", why), from a spawned process."""
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(
+        target=_build_geometry,
+        args=(str(staging), base_link, tip_link, derive_srdf, os.getpid(), send),
+        name=f"armopt-build-{robot_id}",
+        daemon=True,  # ended with the service
+    )
+    proc.start()
+    send.close()
+    try:
+        out = receive.recv()
+    except EOFError:
+        proc.join()
+        return "failed", f"the process building the collision geometry died (exit code {proc.exitcode})"
+    finally:
+        receive.close()
+    proc.join()
+    return out
+
+
+def _build_geometry(folder: str, base_link, tip_link, derive_srdf: bool, parent_pid: int, conn) -> None:
+    """The build process: load the robot with its collision geometry (filling the disk cache)."""
+    from armopt_server.worker import exit_with_parent
+
+    exit_with_parent(parent_pid)
+    root = Path(folder)
+    srdf = root / "robot.srdf"
+    try:
+        robot = armopt.Robot.from_urdf(root / "robot.urdf", srdf if srdf.is_file() else None, [root], base_link, tip_link)
+        if derive_srdf:
+            write_srdf(robot, derive_disabled_pairs(robot), srdf)
+        conn.send(("ready", None))
+    except ArmoptError as exc:
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+    except Exception as exc:  # a mesh library's own error: reported as the build's failure
+        conn.send(("failed", f"{type(exc).__name__} while building the collision geometry: {exc}"))
+    finally:
+        conn.close()
 
 
 def _spec_in(folder: Path, robot_id: str, meta: dict) -> RobotSpec:

@@ -1,0 +1,118 @@
+"""Registration over HTTP answers at once; the collision geometry is built in the background.
+
+Each test runs a real server with an empty geometry cache (``ARMOPT_CACHE_DIR`` in a temporary
+folder), so the build really happens.
+"""
+
+import base64
+import logging
+import time
+
+import httpx
+import pytest
+import trimesh
+
+from armopt.client import BadRequestError, Client
+from tests.test_service import running_server
+
+ARM = """<?xml version="1.0"?>
+<robot name="mesh_arm">
+  <link name="base"><collision><geometry><box size="0.2 0.2 0.1"/></geometry></collision></link>
+  <link name="upper">
+    <visual><geometry><mesh filename="meshes/upper.stl"/></geometry></visual>
+    <collision><origin xyz="0.15 0 0"/><geometry><mesh filename="meshes/upper.stl"/></geometry></collision>
+  </link>
+  <link name="fore">
+    <collision><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.05 0.05"/></geometry></collision>
+  </link>
+  <link name="tool"/>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/><origin xyz="0.3 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="2" effort="1"/></joint>
+  <joint name="flange" type="fixed"><parent link="fore"/><child link="tool"/><origin xyz="0.3 0 0"/></joint>
+</robot>
+"""
+
+
+def _stl() -> bytes:
+    return trimesh.creation.box(extents=[0.3, 0.06, 0.06]).export(file_type="stl")
+
+
+def _body(robot_id: str, mesh: bytes) -> dict:
+    return {"id": robot_id, "urdf": ARM, "files": {"meshes/upper.stl": base64.b64encode(mesh).decode()}}
+
+
+@pytest.fixture(scope="module")
+def cold_server(tmp_path_factory):
+    root = tmp_path_factory.mktemp("registry")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("ARMOPT_CACHE_DIR", str(root / "cache"))  # the server inherits it: nothing is cached
+    try:
+        with running_server(root / "data", workers=1) as (base, _):
+            yield base, root / "cache"
+    finally:
+        mp.undo()
+
+
+def test_registration_answers_before_the_geometry_is_built_and_plans_wait_for_it(cold_server):
+    base, cache = cold_server
+    t0 = time.monotonic()
+    r = httpx.post(base + "/v1/robots", json=_body("cold_arm", _stl()), timeout=60)
+    assert r.status_code == 201, r.text
+    info = r.json()
+    # The reply comes from the checks alone: the build's process has not even started its imports.
+    assert info["geometry"] == "building" and info["joint_names"] == ["shoulder", "elbow"] and info["tip_link"] == "tool"
+    # The service answers meanwhile, and says what is going on.
+    assert httpx.get(base + "/v1/health", timeout=10).status_code == 200
+    listed = {x["id"]: x for x in httpx.get(base + "/v1/robots", timeout=30).json()}
+    assert listed["cold_arm"]["geometry"] in ("building", "ready")
+    # A request that does not wait is told the robot is building (409), unless it has finished.
+    ik = httpx.post(base + "/v1/ik", json={"robot": "cold_arm", "position": [0.4, 0.0, 0.3]}, timeout=30)
+    if httpx.get(base + "/v1/robots/cold_arm", timeout=10).json()["geometry"] == "building" and ik.status_code == 409:
+        assert "still building its collision geometry" in ik.json()["detail"]
+    # A plan waits for the build (within its time limit) and then plans with the built geometry.
+    plan = httpx.post(
+        base + "/v1/plan",
+        json={"robot": "cold_arm", "start": [0.0, 0.0], "goal": {"joints": [1.0, 0.5]}, "obstacles": [], "options": {"time_limit": 120}},
+        timeout=200,
+    )
+    assert plan.status_code == 200, plan.text
+    assert plan.json()["success"], plan.json().get("message")
+    ready = httpx.get(base + "/v1/robots/cold_arm", timeout=10).json()
+    assert ready["geometry"] == "ready" and 0 < ready["geometry_seconds"] < time.monotonic() - t0
+    assert list(cache.rglob("*.bin")), "the build filled the (empty) geometry cache"
+
+
+def test_a_failed_build_is_reported_and_frees_the_id(cold_server):
+    base, _ = cold_server
+    # The mesh file is there (the checks pass) but is not a mesh: the build fails.
+    r = httpx.post(base + "/v1/robots", json=_body("broken_arm", b"solid nothing\nthis is not an stl\n"), timeout=60)
+    assert r.status_code == 201, r.text
+    deadline = time.monotonic() + 120
+    while (info := httpx.get(base + "/v1/robots/broken_arm", timeout=10).json())["geometry"] == "building":
+        assert time.monotonic() < deadline, "the build never finished"
+        time.sleep(0.2)
+    assert info["geometry"] == "failed" and "upper.stl" in info["geometry_error"], info
+    assert "staging" not in info["geometry_error"]  # no server-internal path
+    plan = httpx.post(base + "/v1/plan", json={"robot": "broken_arm", "start": [0, 0], "goal": {"joints": [1, 0]}}, timeout=30)
+    assert plan.status_code == 422 and "building its collision geometry failed" in plan.json()["detail"]
+    assert "broken_arm" not in [x["id"] for x in httpx.get(base + "/v1/robots", timeout=30).json()]
+    # The id is free again: the corrected robot registers.
+    r = httpx.post(base + "/v1/robots", json=_body("broken_arm", _stl()), timeout=60)
+    assert r.status_code == 201, r.text
+
+
+def test_client_waits_for_the_build_with_a_progress_log(cold_server, caplog):
+    base, _ = cold_server
+    arm = trimesh.creation.box(extents=[0.31, 0.06, 0.06]).export(file_type="stl")  # not cached yet either
+    with Client(base, timeout=30) as client, caplog.at_level(logging.INFO, logger="armopt.client"):
+        r = client._request("POST", "/v1/robots", json=_body("waited_arm", arm))
+        assert r["geometry"] == "building"
+        info = client.wait_for_robot("waited_arm", timeout=120)
+        assert info["geometry"] == "ready"
+        assert "building collision geometry" in caplog.text and "collision geometry ready" in caplog.text
+        with pytest.raises(BadRequestError, match="exists already"):
+            client._request("POST", "/v1/robots", json=_body("waited_arm", arm))
+        r = client.plan("waited_arm", [0.0, 0.0], {"joints": [0.5, -0.5]})
+        assert r.success
