@@ -405,8 +405,11 @@ def _without_collision(urdf: str) -> str:
 
 def _run_build(staging: Path, base_link, tip_link, derive_srdf: bool, robot_id: str) -> tuple[str, str | None]:
     """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
-    SRDF is derived, if asked), else ("failed", why), from a spawned process."""
-    ctx = multiprocessing.get_context("spawn")
+    SRDF is derived, if asked), else ("failed", why), from a process of its own."""
+    # A fork server with armopt imported (once per service, when the first robot is registered)
+    # forks each build: a clean process that starts in milliseconds, not the seconds of a spawn.
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["armopt_server.registry"])
     receive, send = ctx.Pipe(duplex=False)
     proc = ctx.Process(
         target=_build_geometry,

@@ -65,8 +65,8 @@ def test_registration_answers_before_the_geometry_is_built_and_plans_wait_for_it
     assert info["geometry"] == "building" and info["joint_names"] == ["shoulder", "elbow"] and info["tip_link"] == "tool"
     # The service answers meanwhile, and says what is going on.
     assert httpx.get(base + "/v1/health", timeout=10).status_code == 200
-    listed = {x["id"]: x for x in httpx.get(base + "/v1/robots", timeout=30).json()}
-    assert listed["cold_arm"]["geometry"] in ("building", "ready")
+    state = httpx.get(base + "/v1/robots/cold_arm", timeout=10).json()
+    assert state["geometry"] in ("building", "ready"), state
     # A request that does not wait is told the robot is building (409), unless it has finished.
     ik = httpx.post(base + "/v1/ik", json={"robot": "cold_arm", "position": [0.4, 0.0, 0.3]}, timeout=30)
     if httpx.get(base + "/v1/robots/cold_arm", timeout=10).json()["geometry"] == "building" and ik.status_code == 409:
@@ -96,8 +96,8 @@ def test_a_failed_build_is_reported_and_frees_the_id(cold_server):
     assert info["geometry"] == "failed" and "upper.stl" in info["geometry_error"], info
     assert "staging" not in info["geometry_error"]  # no server-internal path
     plan = httpx.post(base + "/v1/plan", json={"robot": "broken_arm", "start": [0, 0], "goal": {"joints": [1, 0]}}, timeout=30)
-    assert plan.status_code == 422 and "building its collision geometry failed" in plan.json()["detail"]
-    assert "broken_arm" not in [x["id"] for x in httpx.get(base + "/v1/robots", timeout=30).json()]
+    assert plan.status_code == 422 and "building its collision geometry failed" in plan.json()["detail"], plan.text
+    assert "correct the robot and register it again" in plan.json()["detail"]
     # The id is free again: the corrected robot registers.
     r = httpx.post(base + "/v1/robots", json=_body("broken_arm", _stl()), timeout=60)
     assert r.status_code == 201, r.text
