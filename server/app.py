@@ -471,18 +471,20 @@ def create_app(
     @app.post("/v1/ik", response_model=IKReply, responses=_responses(*_ALL))
     async def ik(req: IKRequest):
         """Inverse kinematics for a pose of a frame (default: the tip link)."""
-        return _json(await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
+        spec = await svc.registry.ready(req.robot, limits.ROUTE_TIME_LIMIT)  # (a robot still building: waited for)
+        return _json(await svc.run(worker.ik, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
     @app.post("/v1/timing", response_model=TimingReply, responses=_responses(*_ALL))
     async def timing(req: TimingRequest):
         """Time-parameterize a joint path within velocity and acceleration limits."""
-        spec = svc.registry.get(req.robot) if req.robot is not None else None
+        spec = await svc.registry.ready(req.robot, limits.ROUTE_TIME_LIMIT) if req.robot is not None else None
         return _json(await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
     @app.post("/v1/check", response_model=CheckReply, responses=_responses(*_ALL))
     async def check(req: CheckRequest):
         """Collision check of a configuration (distances, contacts) or of a path (continuous)."""
-        return _json(await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
+        spec = await svc.registry.ready(req.robot, limits.ROUTE_TIME_LIMIT)
+        return _json(await svc.run(worker.check, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
     @app.get("/v1/viewer", response_model=ViewerState, responses=_responses(*_ALL))
     async def viewer_state():

@@ -406,10 +406,9 @@ def _without_collision(urdf: str) -> str:
 def _run_build(staging: Path, base_link, tip_link, derive_srdf: bool, robot_id: str) -> tuple[str, str | None]:
     """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
     SRDF is derived, if asked), else ("failed", why), from a process of its own."""
-    # A fork server with armopt imported (once per service, when the first robot is registered)
-    # forks each build: a clean process that starts in milliseconds, not the seconds of a spawn.
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["armopt_server.registry"])
+    # Spawned, not forked (the service has threads) nor from a fork server (which could outlive a
+    # stopped service by seconds): a daemon child of the service, ended with it.
+    ctx = multiprocessing.get_context("spawn")
     receive, send = ctx.Pipe(duplex=False)
     proc = ctx.Process(
         target=_build_geometry,

@@ -234,7 +234,7 @@ def test_schemathesis_finds_no_server_error_and_no_reply_off_the_schema(tmp_path
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)  # (its cache goes there)
         report = json.loads(next((tmp_path / "report").glob("json-*.json")).read_text())
         assert out.returncode == 0 and report["failures"] == [] and report["errors"] == [], out.stdout[-5000:]
-        assert report["operations"]["tested"] == report["operations"]["total"] == 11
+        assert report["operations"]["tested"] == report["operations"]["total"] == 12
         assert report["test_cases"]["generated"] >= 500
         health = httpx.get(base + "/v1/health").json()
         assert health["status"] == "ok"

@@ -61,16 +61,20 @@ def test_registration_answers_before_the_geometry_is_built_and_plans_wait_for_it
     r = httpx.post(base + "/v1/robots", json=_body("cold_arm", _stl()), timeout=60)
     assert r.status_code == 201, r.text
     info = r.json()
-    # The reply comes from the checks alone: the build's process has not even started its imports.
+    # The reply comes from the checks alone, before the build's process has imported armopt.
     assert info["geometry"] == "building" and info["joint_names"] == ["shoulder", "elbow"] and info["tip_link"] == "tool"
     # The service answers meanwhile, and says what is going on.
     assert httpx.get(base + "/v1/health", timeout=10).status_code == 200
     state = httpx.get(base + "/v1/robots/cold_arm", timeout=10).json()
     assert state["geometry"] in ("building", "ready"), state
-    # A request that does not wait is told the robot is building (409), unless it has finished.
-    ik = httpx.post(base + "/v1/ik", json={"robot": "cold_arm", "position": [0.4, 0.0, 0.3]}, timeout=30)
-    if httpx.get(base + "/v1/robots/cold_arm", timeout=10).json()["geometry"] == "building" and ik.status_code == 409:
-        assert "still building its collision geometry" in ik.json()["detail"]
+    # A plan whose time limit ends before the build is told the robot is building (409); the
+    # build runs in a spawned process that imports armopt first, seconds against this 0.1 s.
+    quick = {"robot": "cold_arm", "start": [0.0, 0.0], "goal": {"joints": [1.0, 0.5]}, "obstacles": [], "options": {"time_limit": 0.1}}
+    r = httpx.post(base + "/v1/plan", json=quick, timeout=30)
+    assert r.status_code == 409 and "still building its collision geometry" in r.json()["detail"], r.text
+    # Time parameterization waits for the build within its route's time limit.
+    r = httpx.post(base + "/v1/timing", json={"waypoints": [[0, 0], [0.5, 0.5]], "robot": "cold_arm"}, timeout=60)
+    assert r.status_code == 200 and r.json()["duration"] > 0, r.text
     # A plan waits for the build (within its time limit) and then plans with the built geometry.
     plan = httpx.post(
         base + "/v1/plan",
