@@ -119,6 +119,26 @@ def _plan(args: argparse.Namespace) -> int:
     return 0 if result.success else 1
 
 
+def _register(args: argparse.Namespace) -> int:
+    """Upload a robot to a server; by default wait until its collision geometry is built (progress on stderr)."""
+    from armopt.client import Client
+
+    if not args.verbose:
+        logging.getLogger("armopt.client").setLevel(logging.INFO)  # the build's progress
+    extra = {k: v for k, v in (("base_link", args.base_link), ("tip_link", args.tip_link)) if v}
+    if args.derive_srdf:
+        extra["derive_srdf"] = True
+    with Client(args.server, token=os.environ.get("ARMOPT_TOKEN")) as client:
+        info = client.register_robot(
+            args.id, args.urdf, args.srdf, args.package_dir or [], wait=not args.no_wait, wait_timeout=args.timeout, **extra
+        )
+    print(
+        f"robot {info['id']}: {len(info['joint_names'])} joints {info['joint_names']}, tip {info['tip_link']}, "
+        f"geometry {info.get('geometry', 'ready')}"
+    )
+    return 0
+
+
 def _batch_files(paths: list[str]) -> list[str]:
     from pathlib import Path
 
@@ -311,6 +331,20 @@ def main(argv: list[str] | None = None) -> int:
     plan.add_argument("--robot", help="robot id on the server (default: the URDF file's name)")
     plan.add_argument("--goal", choices=["joints", "pose"], default="joints")
     plan.set_defaults(func=_plan)
+    register = sub.add_parser("register", help="upload a robot (URDF, SRDF and the meshes they name) to a server")
+    register.add_argument("id", help="the id to register it under")
+    register.add_argument("urdf", help="the URDF file (in its ROS package tree, or with --package-dir)")
+    register.add_argument("--srdf", help="its SRDF file")
+    register.add_argument("--package-dir", action="append", help="a folder where package:// names are found (repeatable)")
+    register.add_argument("--base-link")
+    register.add_argument("--tip-link")
+    register.add_argument("--derive-srdf", action="store_true", help="without --srdf: derive the disabled collision pairs on the server")
+    register.add_argument("--server", default="http://127.0.0.1:8000", help="(token from $ARMOPT_TOKEN)")
+    register.add_argument(
+        "--no-wait", action="store_true", help="return once the server has checked the robot, before its geometry is built"
+    )
+    register.add_argument("--timeout", type=float, default=None, help="give up waiting for the geometry after this many seconds")
+    register.set_defaults(func=_register)
     batch = sub.add_parser(
         "batch",
         help="plan many problem files in parallel, one JSON line per problem (resumes an interrupted run)",

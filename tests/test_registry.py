@@ -120,3 +120,22 @@ def test_client_waits_for_the_build_with_a_progress_log(cold_server, caplog):
             client._request("POST", "/v1/robots", json=_body("waited_arm", arm))
         r = client.plan("waited_arm", [0.0, 0.0], {"joints": [0.5, -0.5]})
         assert r.success
+
+
+def test_cli_registers_and_waits(cold_server, tmp_path):
+    import subprocess
+    import sys
+
+    base, _ = cold_server
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "upper.stl").write_bytes(trimesh.creation.box(extents=[0.29, 0.06, 0.06]).export(file_type="stl"))
+    (tmp_path / "arm.urdf").write_text(ARM)
+    out = subprocess.run(
+        [sys.executable, "-m", "armopt.cli", "register", "cli_arm", str(tmp_path / "arm.urdf"), "--server", base, "--timeout", "120"],
+        capture_output=True,
+        text=True,
+        timeout=200,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "geometry ready" in out.stdout and "['shoulder', 'elbow']" in out.stdout
+    assert "collision geometry ready" in out.stderr  # the progress log
