@@ -90,6 +90,7 @@ def robots() -> list[dict]:
             dict(name="pybullet/kuka_iiwa", urdf=pb / "kuka_iiwa/model.urdf", package_dirs=[pb]),
             dict(name="pybullet/franka_panda", urdf=pb / "franka_panda/panda.urdf", package_dirs=[pb]),
             dict(name="pybullet/xarm6", urdf=pb / "xarm/xarm6_robot.urdf", package_dirs=[pb]),
+            dict(name="pybullet/xarm6_gripper", urdf=pb / "xarm/xarm6_with_gripper.urdf", package_dirs=[pb]),
         ]
     return out
 
