@@ -498,14 +498,15 @@ def _gripper_like(tree: Tree, j, mimicked: set[str]) -> str | None:
 def group_model(urdf_xml: str, tree: Tree, planned: list[str], held: dict[str, float]) -> pin.Model:
     """pinocchio's model of the group: every joint but ``planned`` locked (at ``held`` values, or at
     0 clamped into the joint's limits), the remaining joints in the order of ``planned``."""
+    xml, renamed = _distinct_frame_names(urdf_xml, tree, planned)
     try:
-        full = pin.buildModelFromXML(_distinct_frame_names(urdf_xml, tree))
+        full = pin.buildModelFromXML(xml)
     except Exception as exc:
         raise RobotModelError(f"pinocchio cannot build a model from this URDF: {exc}") from exc
     q_ref = pin.neutral(full)
     lock = []
     for jid in range(1, full.njoints):
-        jname = full.names[jid]
+        jname = renamed.get(full.names[jid], full.names[jid])
         if jname in planned:
             continue
         lock.append(jid)
@@ -518,26 +519,33 @@ def group_model(urdf_xml: str, tree: Tree, planned: list[str], held: dict[str, f
             q_ref[jm.idx_q], q_ref[jm.idx_q + 1] = np.cos(value), np.sin(value)
         elif jm.nq == 1:
             q_ref[jm.idx_q] = value
-    model = pin.buildReducedModel(full, lock, q_ref) if lock else full
+    try:
+        model = pin.buildReducedModel(full, lock, q_ref) if lock else full
+    except ValueError as exc:  # (pinocchio's: e.g. a frame name it finds twice)
+        raise RobotModelError(f"pinocchio cannot hold the joints outside the group {planned}: {exc}") from exc
     order = list(model.names)[1:]
     if sorted(order) != sorted(planned):
         raise RobotModelError(f"pinocchio's group joints {order} differ from the group {planned}")
     return model if order == planned else _reordered(model, planned)
 
 
-def _distinct_frame_names(urdf_xml: str, tree: Tree) -> str:
-    """The URDF with each fixed joint that shares its name with a link renamed ``<name>__joint``:
-    pinocchio makes a frame of both, and its model reduction then refuses the ambiguous name
-    (Baxter's ``left_hand``). Only fixed joints are renamed; armopt never refers to them."""
+def _distinct_frame_names(urdf_xml: str, tree: Tree, planned: list[str]) -> tuple[str, dict[str, str]]:
+    """The URDF with each joint that shares its name with a link and is locked (fixed, or movable
+    but held) renamed ``<name>__joint``, and those new names -> the URDF's: pinocchio makes a frame
+    of both the joint and the link, and its model reduction then refuses the ambiguous name
+    (Baxter's fixed ``left_hand``; SO-100's jaw joint ``gripper`` on the link ``gripper``, held)."""
     links = set(tree.links)
-    clash = {n for n, j in tree.joints.items() if j.type == "fixed" and n in links}
+    clash = {n for n, j in tree.joints.items() if n in links and (j.type == "fixed" or n not in planned)}
     if not clash:
-        return urdf_xml
+        return urdf_xml, {}
     root = ET.fromstring(urdf_xml.encode("utf-8"))
     for el in root.iter("joint"):
-        if el.get("name") in clash and el.get("type") == "fixed":
+        if el.get("name") in clash and el.find("parent") is not None:
             el.set("name", el.get("name") + "__joint")
-    return ET.tostring(root, encoding="unicode")
+        mimic = el.find("mimic")
+        if mimic is not None and mimic.get("joint") in clash:
+            mimic.set("joint", mimic.get("joint") + "__joint")
+    return ET.tostring(root, encoding="unicode"), {n + "__joint": n for n in clash}
 
 
 def _reordered(model: pin.Model, names: list[str]) -> pin.Model:

@@ -109,3 +109,14 @@ def test_srdf_group_joints_are_put_in_tree_order():
     g = resolve_group(tree, srdf, group="l_arm_torso")
     assert g.joints.index("torso_2_joint") < g.joints.index("arm_left_1_joint")
     assert np.all([tree.joints[j].type in ("revolute", "continuous", "prismatic") for j in g.joints])
+
+
+def test_a_held_jaw_named_like_its_link_is_held_at_its_value():
+    # SO-100: the jaw joint and the link it hangs from are both called "gripper"; held (not
+    # planned), pinocchio would see the name twice. It is held at the value given.
+    path = _erd() / "so_arm_description/urdf/so100.urdf"
+    rest = armopt.Robot.from_urdf(path, package_dirs=_erd())
+    assert rest.tip_link == "gripper" and rest.fixed_joints == {"gripper": 0.0}
+    opened = armopt.Robot.from_urdf(path, package_dirs=_erd(), fixed_joints={"gripper": 0.5})
+    A, B = rest.fk(np.zeros(5), "jaw")[:3, :3], opened.fk(np.zeros(5), "jaw")[:3, :3]
+    assert np.isclose(np.arccos((np.trace(A.T @ B) - 1) / 2), 0.5, atol=1e-9)
