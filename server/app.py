@@ -443,7 +443,7 @@ def create_app(
         svc.remember(spec.id, robot)  # joints, limits and frames (without collision geometry: GET /v1/robots reads these only)
         return svc.registry.describe(spec.id, svc.robot)
 
-    @app.post("/v1/plan", response_model=PlanReply, responses=_responses(*_ALL))
+    @app.post("/v1/plan", response_model=PlanReply, responses=_responses(*_ALL, 409))
     async def plan(req: PlanRequest):
         """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``).
         The reply comes once the plan is stored."""
@@ -468,19 +468,19 @@ def create_app(
         items, total = svc.store.list(limit, offset)
         return {"items": items, "total": total, "limit": limit, "offset": offset}
 
-    @app.post("/v1/ik", response_model=IKReply, responses=_responses(*_ALL))
+    @app.post("/v1/ik", response_model=IKReply, responses=_responses(*_ALL, 409))
     async def ik(req: IKRequest):
         """Inverse kinematics for a pose of a frame (default: the tip link)."""
         spec = await svc.registry.ready(req.robot, limits.ROUTE_TIME_LIMIT)  # (a robot still building: waited for)
         return _json(await svc.run(worker.ik, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
-    @app.post("/v1/timing", response_model=TimingReply, responses=_responses(*_ALL))
+    @app.post("/v1/timing", response_model=TimingReply, responses=_responses(*_ALL, 409))
     async def timing(req: TimingRequest):
         """Time-parameterize a joint path within velocity and acceleration limits."""
         spec = await svc.registry.ready(req.robot, limits.ROUTE_TIME_LIMIT) if req.robot is not None else None
         return _json(await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
 
-    @app.post("/v1/check", response_model=CheckReply, responses=_responses(*_ALL))
+    @app.post("/v1/check", response_model=CheckReply, responses=_responses(*_ALL, 409))
     async def check(req: CheckRequest):
         """Collision check of a configuration (distances, contacts) or of a path (continuous)."""
         spec = await svc.registry.ready(req.robot, limits.ROUTE_TIME_LIMIT)
