@@ -2,7 +2,7 @@
 
 An :class:`AttachedObject` is given with the keywords of ``Scene.add_*`` (its pose in the link's
 frame). :func:`robot_with` returns a *view* of the robot whose collision bodies include the
-attached objects (and padded links), so that everything that reads ``robot.collision_links`` — the
+attached objects (and padded links), so that everything that reads the robot's collision bodies (``armopt.collision.robot_geometry.collision_bodies``) — the
 optimizer's discrete and swept collision terms, the exact validation of the path and the timed
 trajectory, start/goal checks, IK's collision rejection — treats an attached object like a link
 piece: against the scene and against the robot's links, except its own link, its ``touch_links``
@@ -24,7 +24,7 @@ import trimesh
 
 from armopt._validate import positive_float
 from armopt.collision.geometry import ConvexGeometry, primitive_points
-from armopt.collision.robot_geometry import ExactGeometry, LinkCollision
+from armopt.collision.robot_geometry import ExactGeometry, LinkCollision, collision_bodies, use_bodies
 from armopt.errors import InvalidInputError, UnknownNameError
 
 _SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
@@ -134,7 +134,8 @@ def robot_with(robot, attached=None, link_padding=None, allowed_contacts=None):
     pairs = list(allowed_contacts or ())
     if not attached and not any(pads.values()) and not pairs:
         return robot
-    body_names = {c.link for c in robot.collision_links}
+    own = collision_bodies(robot)
+    body_names = {c.link for c in own}
     bodies = []
     for link, p in pads.items():
         if link not in body_names:
@@ -142,7 +143,7 @@ def robot_with(robot, attached=None, link_padding=None, allowed_contacts=None):
         p = positive_float(p, f"link_padding[{link!r}]", allow_zero=True)
         if p > 1.0:
             raise InvalidInputError(f"link_padding[{link!r}] must be at most 1 m; got {p}")
-    for c in robot.collision_links:
+    for c in own:
         p = float(pads.get(c.link, 0.0))
         bodies.append(c if p == 0.0 else LinkCollision(c.link, _grown(c.geometry, p), c.frame_id, c.joint, c.piece, None))
     disabled = set(robot.disabled_collision_pairs)
@@ -163,7 +164,7 @@ def robot_with(robot, attached=None, link_padding=None, allowed_contacts=None):
                 raise UnknownNameError("link or attached object", x, sorted(names))
         disabled.add(tuple(sorted(pair)))
     view = copy.copy(robot)  # shares the model, kinematics and IK seed tables
-    view.collision_links = bodies
+    use_bodies(view, bodies)
     view.disabled_collision_pairs = disabled
     view.attached = tuple(attached)
     return view

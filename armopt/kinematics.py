@@ -1,8 +1,9 @@
-"""Batched forward kinematics and Jacobians for the planning group, vectorized over configurations.
+"""Forward kinematics and Jacobians of the planning group, for one or many configurations.
 
 The chain is read off pinocchio's reduced model (every joint outside the group locked), so it is
-exactly pinocchio's kinematics; this module only evaluates it for many configurations at once in
-numpy, which is what IK batches and trajectory-wide collision checks need.
+exactly pinocchio's kinematics (tests/test_kinematics.py holds poses and Jacobians to pinocchio's).
+Poses come from the one compiled FK, :mod:`armopt.kernels.kinematics`, which the IK and collision
+kernels share; the Jacobian of points on a link is assembled here from those joint poses.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import numpy as np
 import pinocchio as pin
 
 from armopt.errors import RobotModelError
+from armopt.kernels import kinematics as fk_kernels
+from armopt.kernels.kinematics import ChainArrays
 
 
 @dataclass(frozen=True)
@@ -68,7 +71,7 @@ class KinematicChain:
         self._A, self._B, self._C = (np.array(m).reshape(-1, 3, 3) for m in (self._A, self._B, self._C))
         self._t, self._slide = np.array(self._t).reshape(-1, 3), np.array(self._slide).reshape(-1, 3)
         self.frame_names = [f.name for f in model.frames]
-        self.frame_joint = np.array([f.parentJoint - 1 for f in model.frames])
+        self.frame_joint = np.array([f.parentJoint - 1 for f in model.frames], dtype=np.int64)
         self.frame_placement = np.array([np.asarray(f.placement.homogeneous) for f in model.frames])
         # ancestors[j, i]: joint i moves joint j's frame (i == j included).
         anc = np.zeros((self.n, self.n), dtype=bool)
@@ -77,8 +80,8 @@ class KinematicChain:
             if jt.parent >= 0:
                 anc[j] |= anc[jt.parent]
         self.ancestors = anc
-        #: The chain as contiguous arrays, for the compiled IK kernels (:mod:`armopt.kernels`).
-        self.kernel_arrays = (
+        #: The chain as contiguous arrays, for the compiled kernels (:mod:`armopt.kernels`).
+        self.kernel_arrays = ChainArrays(
             np.array([jt.parent for jt in joints], dtype=np.int64),
             np.ascontiguousarray(self._A),
             np.ascontiguousarray(self._B),
@@ -92,40 +95,27 @@ class KinematicChain:
 
     def joint_poses(self, Q: np.ndarray) -> np.ndarray:
         """World poses of every joint frame, (k, n, 4, 4), for configurations Q (k, n)."""
-        k = Q.shape[0]
-        # Every joint's local motion at once, then one product per joint along the chain.
-        local_R = self._A + np.sin(Q)[:, :, None, None] * self._B + (1.0 - np.cos(Q))[:, :, None, None] * self._C
-        local_t = self._t + Q[:, :, None] * self._slide  # (k, n, 3); the slide is 0 for revolute joints
-        out = np.zeros((k, self.n, 4, 4))
-        out[..., 3, 3] = 1.0
-        R, t = out[..., :3, :3], out[..., :3, 3]
-        for j, jt in enumerate(self.joints):
-            p = jt.parent
-            if p < 0:
-                R[:, j], t[:, j] = local_R[:, j], local_t[:, j]
-            else:
-                np.matmul(R[:, p], local_R[:, j], out=R[:, j])
-                t[:, j] = (R[:, p] @ local_t[:, j, :, None])[..., 0] + t[:, p]
+        Q = np.ascontiguousarray(Q, dtype=float)
+        out = np.empty((Q.shape[0], self.n, 4, 4))
+        fk_kernels.joint_poses(Q, self.kernel_arrays, out)
         return out
 
-    def frame_poses(self, Q: np.ndarray, frame_ids: np.ndarray, joint_poses: np.ndarray | None = None) -> np.ndarray:
-        """World poses (k, F, 4, 4) of the frames ``frame_ids``."""
-        Tj = self.joint_poses(Q) if joint_poses is None else joint_poses
-        fj = self.frame_joint[frame_ids]
-        placements = self.frame_placement[frame_ids]
-        k = Q.shape[0]
-        out = np.empty((k, len(frame_ids), 4, 4))
-        world = fj < 0
-        out[:, world] = placements[world]
-        if np.any(~world):
-            out[:, ~world] = Tj[:, fj[~world]] @ placements[~world]
+    def frame_poses(self, Q: np.ndarray, frame_ids: np.ndarray) -> np.ndarray:
+        """World poses (k, F, 4, 4) of the frames ``frame_ids`` for configurations Q (k, n)."""
+        Q = np.ascontiguousarray(Q, dtype=float)
+        ids = np.asarray(frame_ids, dtype=np.int64)
+        out = np.empty((Q.shape[0], len(ids), 4, 4))
+        fk_kernels.frame_poses(
+            Q, self.kernel_arrays, np.ascontiguousarray(self.frame_joint[ids]), np.ascontiguousarray(self.frame_placement[ids]), out
+        )
         return out
 
     def jacobian(self, Q: np.ndarray, frame_id: int, joint_poses: np.ndarray | None = None) -> np.ndarray:
         """World-aligned Jacobian (k, 6, n) of a frame's origin: rows are [v; ω]."""
         Tj = self.joint_poses(Q) if joint_poses is None else joint_poses
-        T = self.frame_poses(Q, np.array([frame_id]), Tj)[:, 0]
-        return self.point_jacobian(Tj, self.frame_joint[frame_id], T[:, :3, 3])
+        fj, P = self.frame_joint[frame_id], self.frame_placement[frame_id]
+        origin = np.broadcast_to(P[:3, 3], (len(Tj), 3)) if fj < 0 else Tj[:, fj, :3, :3] @ P[:3, 3] + Tj[:, fj, :3, 3]
+        return self.point_jacobian(Tj, fj, origin)
 
     def point_jacobian(self, joint_poses: np.ndarray, joint: int, points: np.ndarray) -> np.ndarray:
         """Jacobian (k, 6, n) of world points (k, 3) rigidly attached to ``joint``'s frame."""

@@ -12,11 +12,10 @@ import pinocchio as pin
 import yourdfpy
 
 from armopt._validate import as_float_array, as_positive_vector
-from armopt.collision.geometry import MeshResolver
-from armopt.collision.robot_geometry import collision_bodies, robot_link_geometry
 from armopt.errors import InvalidInputError, RobotModelError, UnknownNameError
 from armopt.groups import MOVABLE, Srdf, Tree, group_model, resolve_group
 from armopt.kinematics import KinematicChain
+from armopt.robot_files import MeshResolver
 
 logger = logging.getLogger(__name__)
 
@@ -48,9 +47,10 @@ class Robot:
             first of them, is the default frame.
         named_states: the SRDF's ``group_state`` entries that cover the group, name → joint vector.
         disabled_collision_pairs: link pairs never checked (SRDF ``disable_collisions``), as sorted tuples.
-        collision_links: the convex collision bodies, one :class:`LinkCollision` per piece of every
-            link with collision geometry (read from the disk cache once built).
-        link_geometry: each such link's pieces, excess and exact mesh (:class:`LinkGeometry`).
+
+    The robot holds no collision geometry: :mod:`armopt.collision` builds it from the robot's URDF
+    (``armopt.collision.robot_geometry.link_geometry(robot)``, ``collision_bodies(robot)``) and
+    keeps it with the robot.
     """
 
     def __init__(
@@ -123,8 +123,6 @@ class Robot:
         self.disabled_collision_pairs: set[tuple[str, str]] = set()
         if srdf is not None:
             self._read_srdf(srdf)
-        self.link_geometry = robot_link_geometry(self)  # from the disk cache once built (armopt.collision.robot_geometry)
-        self.collision_links = collision_bodies(self, self.link_geometry)
         if warn_self_collision:
             self._warn_self_collisions(srdf is not None)
 
@@ -253,6 +251,11 @@ class Robot:
                     raise RobotModelError(f"SRDF group_state {name!r} has a non-numeric value") from exc
                 self.named_states[name] = q
 
+    @property
+    def urdf(self) -> yourdfpy.Robot:
+        """The parsed URDF (links with their collision and visual elements, joints), as yourdfpy reads it."""
+        return self._urdf
+
     # ------------------------------------------------------------------ limits and checks
     @property
     def acceleration_limits(self) -> np.ndarray:
@@ -304,26 +307,17 @@ class Robot:
         """
         Q = self.check_configuration(q)
         fid = self.frame_id(frame)
-        if Q.ndim == 1:
-            pin.framesForwardKinematics(self.model, self.data, self._pin_q(Q))
-            return np.asarray(self.data.oMf[fid].homogeneous).copy()
-        return self.chain.frame_poses(Q, np.array([fid]))[:, 0]
+        T = self.chain.frame_poses(np.atleast_2d(Q), np.array([fid]))[:, 0]
+        return T[0] if Q.ndim == 1 else T
 
     def jacobian(self, q: object, frame: str | None = None) -> np.ndarray:
         """World-aligned Jacobian of ``frame``'s origin: (6, n) [v; ω], or (k, 6, n) for a batch."""
         Q = self.check_configuration(q)
-        fid = self.frame_id(frame)
-        if Q.ndim == 1:
-            J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(Q), fid, pin.LOCAL_WORLD_ALIGNED)
-            return np.asarray(J).copy()
-        return self.chain.jacobian(Q, fid)
-
-    def link_poses(self, Q: np.ndarray) -> np.ndarray:
-        """World poses (k, L, 4, 4) of :attr:`collision_links` for configurations (k, n)."""
-        ids = np.array([c.frame_id for c in self.collision_links], dtype=np.int64)
-        return self.chain.frame_poses(Q, ids)
+        J = self.chain.jacobian(np.atleast_2d(Q), self.frame_id(frame))
+        return J[0] if Q.ndim == 1 else J
 
     def _pin_q(self, q: np.ndarray) -> np.ndarray:
+        """q as pinocchio's configuration vector ((cos, sin) for a continuous joint), for its dynamics."""
         out = np.empty(self.model.nq)
         for j, jt in enumerate(self.chain.joints):
             idx = self.model.joints[j + 1].idx_q

@@ -87,10 +87,11 @@ def load(spec: dict, mode: str) -> armopt.Robot:
     rg.DECOMPOSE_EXCESS = np.inf if mode == "hull" else old
     try:
         robot = armopt.Robot.from_urdf(**spec)
+        rg.collision_bodies(robot)  # built here, with this mode's threshold
     finally:
         rg.DECOMPOSE_EXCESS = old
     if mode != "armopt":
-        robot.collision_links = [replace(c, exact=None) for c in robot.collision_links]
+        rg.use_bodies(robot, [replace(c, exact=None) for c in rg.collision_bodies(robot)])
     return robot
 
 
@@ -150,8 +151,9 @@ def _load_seconds(spec: dict, cache: str) -> tuple[float, str]:
     code = (
         "import time, armopt, json, sys; from pathlib import Path; spec = json.loads(sys.argv[1]);"
         "spec = {k: (v if k in ('base_link', 'tip_link') else ([Path(x) for x in v] if isinstance(v, list) else Path(v))) for k, v in spec.items()};"
-        "t = time.perf_counter(); r = armopt.Robot.from_urdf(**spec); dt = time.perf_counter() - t;"
-        "from armopt.collision import robot_geometry as rg; print(dt, len(r.link_geometry), len(r.collision_links), rg.stats['decompositions'])"
+        "from armopt.collision import robot_geometry as rg;"
+        "t = time.perf_counter(); r = armopt.Robot.from_urdf(**spec); b = rg.collision_bodies(r); dt = time.perf_counter() - t;"
+        "print(dt, len(rg.link_geometry(r)), len(b), rg.stats['decompositions'])"
     )
     arg = json.dumps({k: ([str(x) for x in v] if isinstance(v, list) else str(v)) for k, v in spec.items()})
     env = {**os.environ, "ARMOPT_CACHE_DIR": cache}
@@ -164,11 +166,12 @@ def _geometry_only_seconds(spec: dict, cache: str) -> float:
     kinematic model does not load yet)."""
     code = (
         "import io, sys, time; from pathlib import Path; from types import SimpleNamespace; import yourdfpy;"
-        "from armopt.collision import robot_geometry as rg; from armopt.collision.geometry import MeshResolver;"
+        "from armopt.collision import robot_geometry as rg; from armopt.robot_files import MeshResolver;"
         "u = Path(sys.argv[1]); t = time.perf_counter();"
         "urdf = yourdfpy.URDF.load(io.StringIO(u.read_text()), build_scene_graph=False, build_collision_scene_graph=False,"
         " load_meshes=False, load_collision_meshes=False);"
-        "rg.robot_link_geometry(SimpleNamespace(_urdf=urdf.robot, mesh_resolver=MeshResolver(u.parent, tuple(map(Path, sys.argv[2:])))));"
+        "ns = SimpleNamespace(urdf=urdf.robot, mesh_resolver=MeshResolver(u.parent, tuple(map(Path, sys.argv[2:]))));"
+        "[rg.build_link_geometry(ns, link) for link in urdf.robot.links];"
         "print(time.perf_counter() - t)"
     )
     env = {**os.environ, "ARMOPT_CACHE_DIR": cache}
@@ -191,10 +194,10 @@ def load_times(specs: dict, cold: bool) -> None:
             seconds = [_geometry_only_seconds(spec, str(rg.cache_dir())) for _ in range(3)]
             print(f"   {name:7} Robot does not load yet; its link geometry alone, cached: {np.median(seconds):5.3f} s")
             continue
-        built = sum(g.build_time for g in robot.link_geometry)
+        built = sum(g.build_time for g in rg.link_geometry(robot))
         label = f"cold {first:6.2f} s" if cold else f"built in {built:6.1f} s (when cached)"
         print(f"   {name:7} {label}  cached {cached:5.3f} s  ({what})")
-        for g in robot.link_geometry:
+        for g in rg.link_geometry(robot):
             if g.hull_excess > rg.DECOMPOSE_EXCESS:
                 print(
                     f"      {g.link:32} {len(g.pieces):2d} pieces, excess {1e3 * g.excess:5.1f} mm (one hull {1e3 * g.hull_excess:5.1f} mm)"

@@ -36,8 +36,8 @@ from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
 
 import armopt
 import armopt.attached
-from armopt.collision.checker import _coal_shape
 from armopt.collision.geometry import load_mesh
+from armopt.collision.obstacles import coal_shape
 from armopt.constraints import quaternion_of
 from armopt.ik.target import pose_errors
 
@@ -87,7 +87,7 @@ class ExactMeshes:
             fid = robot.frame_id(a.link)
             T_link_obj = armopt.pose_to_matrix(a.position, a.quaternion_wxyz)
             self.attached.append((a, fid, T_link_obj, coal.Box(*map(float, a.size)), float(np.linalg.norm(a.size) / 2)))
-        self.obstacles = [(ob.name, _coal_shape(ob), ob.T_world_obstacle) for ob in scene]
+        self.obstacles = [(ob.name, coal_shape(ob), ob.T_world_obstacle) for ob in scene]
         self.ob_radius = [_bounding_radius(ob) for ob in scene]
         self.self_pairs = [(a, b) for a, b in self.checker.self_pairs]
 

@@ -6,7 +6,9 @@ import pytest
 from scipy.spatial import ConvexHull
 
 import armopt
+from armopt.collision.broad_phase import point_distances
 from armopt.collision.geometry import coal_convex
+from armopt.collision.obstacles import coal_shape
 from tests.conftest import slider
 
 
@@ -67,10 +69,10 @@ def test_obstacle_broad_phase_is_exact_for_every_primitive(rng):
     scene.add_capsule("cap", 0.05, 0.3, (-0.2, -0.3, 0.4), (0.7, 0.0, 0.7, 0.14))
     checker = armopt.CollisionChecker(robot, scene)
     P = rng.uniform(-1, 1, size=(200, 3))
-    sd = checker._obstacle_sd(P)
+    sd = point_distances(checker.obstacles, P)
     req, res = coal.DistanceRequest(), coal.DistanceResult()
     for j, ob in enumerate(scene):
-        shape = armopt.collision.checker._coal_shape(ob)
+        shape = coal_shape(ob)
         tf = coal.Transform3s(ob.T_world_obstacle[:3, :3], ob.T_world_obstacle[:3, 3])
         for i, p in enumerate(P[:50]):
             res.clear()
@@ -128,17 +130,17 @@ def test_swept_hull_distance_is_conservative_and_close(panda, rng):
     for _ in range(10):
         q0 = panda.random_configurations(1, rng)[0]
         q1 = np.clip(q0 + rng.normal(scale=0.2, size=7), panda.lower, panda.upper)
-        T = panda.link_poses(np.vstack([q0, q1]))
+        T = checker.link_poses(np.vstack([q0, q1]))
         td = checker.trajectory_distances(np.vstack([q0, q1]))
         assert len(td.swept) > 0
         for k in range(len(td.swept)):
             l = td.swept.link[k]
-            V = panda.collision_links[l].geometry.vertices
+            V = checker.model.vertices[l]
             pts = np.vstack([V @ T[i, l, :3, :3].T + T[i, l, :3, 3] for i in (0, 1)])
             hull = ConvexHull(pts)
             res.clear()
             exact = coal.distance(coal_convex(pts[hull.vertices], _remap(hull)), coal.Transform3s(), box, tf, req, res)
-            margin = panda.collision_links[l].geometry.reduced_margin
+            margin = checker.model.reduced_margin[l]
             assert td.swept.distance[k] <= exact + 1e-6
             assert td.swept.distance[k] >= exact - margin - 1e-6
 
@@ -158,7 +160,7 @@ def test_stationary_segment_swept_equals_discrete_up_to_margin(panda, rng):
     for k in range(len(td.swept)):
         l = td.swept.link[k]
         disc = td.discrete.distance[(td.discrete.waypoint == 0) & (td.discrete.link == l)][0]
-        assert disc - panda.collision_links[l].geometry.reduced_margin - 1e-6 <= td.swept.distance[k] <= disc + 1e-6
+        assert disc - checker.model.reduced_margin[l] - 1e-6 <= td.swept.distance[k] <= disc + 1e-6
 
 
 def test_continuous_check_never_misses_a_collision_found_at_1mm_steps(dev_problem_files, rng):
@@ -198,16 +200,16 @@ def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):
         q0 = rng.uniform(panda.lower, panda.upper)
         dq = np.clip(q0 + rng.normal(scale=0.8, size=panda.n), panda.lower, panda.upper) - q0
         qp = q0 + rng.uniform() * dq
-        _, _, _, lin, quad = (x[0] for x in checker._probe(qp[None], np.abs(dq)[None]))  # what the check uses
+        _, _, _, lin, quad = (x[0] for x in _probe(checker, qp[None], np.abs(dq)[None]))  # what the check uses
         offsets = np.linspace(-1.0, 1.0, 401)
-        poses = panda.link_poses(qp + offsets[:, None] * dq)
-        for l, V in enumerate(checker._link_vertices):
+        poses = checker.link_poses(qp + offsets[:, None] * dq)
+        for l, V in enumerate(checker.model.vertices):
             world = poses[:, l, None, :3, :3] @ V[..., None]
             world = world[..., 0] + poses[:, l, None, :3, 3]
             moved = np.linalg.norm(world - world[200], axis=-1).max(axis=1)
             bound = lin[l] * np.abs(offsets) + quad[l] * offsets**2 / 2
             assert np.all(moved <= bound + 1e-12), checker.link_names[l]
-        lever = np.abs(dq) @ checker._motion_lever.T
+        lever = np.abs(dq) @ checker.model.motion_lever.T
         moving = lever > 0
         tighter.append(np.median(lin[moving] / lever[moving]))
     assert np.median(tighter) < 0.9
@@ -217,9 +219,9 @@ def test_advancement_motion_bound_holds_for_every_hull_vertex(panda, rng):
 def test_continuous_check_reports_the_first_contact_with_any_look_ahead(dev_problem_files, rng, monkeypatch, look_ahead):
     """Far look-ahead probes land past contacts; the check must still report the first contact on
     the segment (no later than the first dense sample in collision), never one beyond it."""
-    import armopt.collision.checker as checker_module
+    import armopt.collision.path_check as path_check
 
-    monkeypatch.setattr(checker_module, "_LOOK_AHEAD", look_ahead)
+    monkeypatch.setattr(path_check, "LOOK_AHEAD", look_ahead)
     problem = armopt.load_problem(next(f for f in dev_problem_files if "cage/0003" in str(f)))
     robot, checker = problem.robot, armopt.CollisionChecker(problem.robot, problem.scene)
     found = 0
@@ -291,7 +293,7 @@ def test_checkers_share_the_robot_data_until_what_it_depends_on_changes(iiwa, rn
     """The robot-only data is computed once per robot; a change to the disabled pairs or the limits
     (prismatic levers depend on them) is picked up by the next checker."""
     first, second = armopt.CollisionChecker(iiwa, armopt.Scene()), armopt.CollisionChecker(iiwa, armopt.Scene())
-    assert second._motion_lever is first._motion_lever and second._swept_hulls[0] is not first._swept_hulls[0]
+    assert second.model is first.model
     Q = rng.uniform(iiwa.lower, iiwa.upper, (20, iiwa.n))
     assert [first.min_distance(q) for q in Q] == [second.min_distance(q) for q in Q]
     pair = first.self_pairs[0]
@@ -303,10 +305,15 @@ def test_checkers_share_the_robot_data_until_what_it_depends_on_changes(iiwa, rn
         iiwa.disabled_collision_pairs.discard(tuple(sorted(pair)))
     assert armopt.CollisionChecker(iiwa, armopt.Scene()).self_pairs == first.self_pairs
     robot = slider()
-    before = armopt.CollisionChecker(robot, armopt.Scene())._motion_lever
-    assert armopt.CollisionChecker(robot, armopt.Scene())._motion_lever is before
+    before = armopt.CollisionChecker(robot, armopt.Scene()).model
+    assert armopt.CollisionChecker(robot, armopt.Scene()).model is before
     robot.upper = robot.upper * 2.0
-    assert armopt.CollisionChecker(robot, armopt.Scene())._motion_lever is not before  # recomputed for the new limits
+    after = armopt.CollisionChecker(robot, armopt.Scene()).model
+    assert after is not before  # recomputed for the new limits
+    prismatic = ~robot.chain.kernel_arrays.revolute
+    assert np.all(after.motion_lever[:, prismatic] == before.motion_lever[:, prismatic])  # a slide's lever is 1 m/m
+    revolute_after = after.motion_lever[:, ~prismatic]
+    assert revolute_after.size == 0 or np.all(revolute_after >= before.motion_lever[:, ~prismatic])
 
 
 def test_scene_changes_are_picked_up():
@@ -347,9 +354,56 @@ def test_all_dev_problems_load_with_collision_free_starts_and_goals(dev_problem_
             assert checker.min_distance(q) > 0
 
 
-def test_compiled_probe_geometry_equals_the_numpy_reference(panda, rng):
-    """The continuous check's compiled per-probe pass (link poses, sphere bounds to every obstacle
-    shape and between self pairs, motion coefficients) equals the numpy methods it replaces."""
+def _probe(checker, Q, speed):
+    """The continuous check's compiled per-probe pass at configurations Q with joint speeds."""
+    from armopt.kernels.collision import ProbeOutput, probe_bounds
+
+    A, L = len(Q), checker.model.n_bodies
+    out = ProbeOutput(
+        np.empty((A, L, 4, 4)),
+        np.empty((A, L, len(checker.obstacles))),
+        np.empty((A, len(checker.model.self_pairs))),
+        np.empty((A, L)),
+        np.empty((A, L)),
+    )
+    probe_bounds(
+        np.ascontiguousarray(Q), np.ascontiguousarray(speed), checker.model.links, checker.obstacles.arrays, checker.model.motion, out
+    )
+    return out
+
+
+def _numpy_point_distances(obstacles, P):
+    """numpy reference of the closed-form point–obstacle signed distances (N, 3) -> (N, O)."""
+    arr = obstacles.arrays
+    local = np.einsum("oji,noj->noi", arr.R, P[:, None, :] - arr.t[None])  # (N, O, 3) = Rᵀ (p − t)
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    prm = arr.params[None]
+    out = np.empty(x.shape)
+    box, sph, cyl, cap, mesh = (arr.code == c for c in range(5))
+    q = np.abs(local) - prm[..., :3]
+    out[:, box] = (np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0))[:, box]
+    out[:, sph] = (np.linalg.norm(local, axis=-1) - prm[..., 0])[:, sph]
+    dr, dz = np.hypot(x, y) - prm[..., 0], np.abs(z) - prm[..., 1]
+    out[:, cyl] = (np.hypot(np.maximum(dr, 0), np.maximum(dz, 0)) + np.minimum(np.maximum(dr, dz), 0))[:, cyl]
+    zz = z - np.clip(z, -prm[..., 1], prm[..., 1])
+    out[:, cap] = (np.sqrt(x * x + y * y + zz * zz) - prm[..., 0])[:, cap]
+    out[:, mesh] = (np.linalg.norm(local - prm[..., :3], axis=-1) - prm[..., 3])[:, mesh]
+    return out
+
+
+def _numpy_bounds(checker, T, extra=0.0):
+    """numpy reference of the sphere bounds at body poses T (K, L, 4, 4): (K, L, O) and (K, P)."""
+    model = checker.model
+    C = np.matmul(T[..., None, :3, :3], model.sphere_centers[..., None])[..., 0] + T[..., None, :3, 3]  # (K, L, S, 3)
+    sd = _numpy_point_distances(checker.obstacles, C.reshape(-1, 3)).reshape(*C.shape[:-1], -1)
+    d_obs = (sd - (model.sphere_radii + extra)[..., None]).min(axis=2)
+    a, b = model.self_pairs[:, 0], model.self_pairs[:, 1]
+    gap = np.linalg.norm(C[:, a, :, None] - C[:, b, None, :], axis=-1)
+    gap -= model.sphere_radii[a][:, :, None] + model.sphere_radii[b][:, None, :]
+    return d_obs, gap.min(axis=(-1, -2)), C
+
+
+def _mixed_scene():
     import trimesh
 
     scene = armopt.Scene()
@@ -358,17 +412,55 @@ def test_compiled_probe_geometry_equals_the_numpy_reference(panda, rng):
     scene.add_cylinder("cylinder", 0.05, 0.5, (-0.4, 0.2, 0.4), (0.8, 0.6, 0.0, 0.0))
     scene.add_capsule("capsule", 0.07, 0.3, (0.1, 0.5, 0.9), (0.6, 0.0, 0.8, 0.0))
     scene.add_mesh("mesh", trimesh.creation.icosphere(radius=0.15), (0.4, 0.4, 0.2))
-    checker = armopt.CollisionChecker(panda, scene)
+    return scene
+
+
+def test_compiled_broad_phase_equals_the_numpy_reference(panda, rng):
+    """The compiled sphere bounds (waypoints and swept segments) equal a numpy evaluation of the
+    same closed forms, and are lower bounds on the convex pieces' coal distances."""
+    from armopt.collision.broad_phase import sphere_bounds, swept_bounds
+
+    checker = armopt.CollisionChecker(panda, _mixed_scene(), max_distance=10.0)
+    Q = panda.random_configurations(8, rng)
+    T = checker.link_poses(Q)
+    d_obs, d_self = sphere_bounds(checker.model, checker.obstacles, T)
+    ref_obs, ref_self, C = _numpy_bounds(checker, T)
+    np.testing.assert_allclose(d_obs, ref_obs, atol=1e-12)
+    np.testing.assert_allclose(d_self, ref_self, atol=1e-12)
+    P = C.reshape(-1, 3)
+    np.testing.assert_allclose(point_distances(checker.obstacles, P), _numpy_point_distances(checker.obstacles, P), atol=1e-12)
+    half = np.linalg.norm(C[1:] - C[:-1], axis=-1) / 2.0  # each sphere's two centres: the midpoint sphere grown by half
+    sw = swept_bounds(checker.model, checker.obstacles, T)
+    Cm = (C[:-1] + C[1:]) / 2.0
+    sd = _numpy_point_distances(checker.obstacles, Cm.reshape(-1, 3)).reshape(*Cm.shape[:-1], -1)
+    np.testing.assert_allclose(sw, (sd - (checker.model.sphere_radii + half)[..., None]).min(axis=2), atol=1e-12)
+    td = checker.trajectory_distances(Q[:1], max_distance=10.0, swept=False)
+    c = td.discrete
+    assert c.other_is_link.any() and not c.other_is_link.all()
+    bound = np.empty(len(c))
+    for k in range(len(c)):
+        if c.other_is_link[k]:
+            p = checker.self_pairs.index((checker.link_names[c.link[k]], checker.link_names[c.other[k]]))
+            bound[k] = d_self[0, p]
+        else:
+            bound[k] = d_obs[0, c.link[k], c.other[k]]
+    assert np.all(bound <= c.distance + 1e-9)
+
+
+def test_compiled_probe_geometry_equals_the_numpy_reference(panda, rng):
+    """The continuous check's compiled per-probe pass (link poses, sphere bounds to every obstacle
+    shape and between self pairs, motion coefficients) equals a numpy reference."""
+    checker = armopt.CollisionChecker(panda, _mixed_scene())
     chain = panda.chain
     Q = panda.random_configurations(6, rng)
     speed = np.abs(rng.normal(size=Q.shape))
-    T, d_obs, d_self, lin, quad = checker._probe(Q, speed)
+    T, d_obs, d_self, lin, quad = _probe(checker, Q, speed)
     Tj = chain.joint_poses(Q)
-    T_ref = chain.frame_poses(Q, checker._link_frames, Tj)
-    C = checker._centers(T_ref)
+    T_ref = checker.link_poses(Q)
+    ref_obs, ref_self, C = _numpy_bounds(checker, T_ref)
     np.testing.assert_allclose(T, T_ref, atol=1e-12)
-    np.testing.assert_allclose(d_obs, checker._obstacle_bounds(C), atol=1e-12)
-    np.testing.assert_allclose(d_self, checker._self_bounds(C), atol=1e-12)
+    np.testing.assert_allclose(d_obs, ref_obs, atol=1e-12)
+    np.testing.assert_allclose(d_self, ref_self, atol=1e-12)
     lin_ref, quad_ref = _motion_coefficients(checker, speed, Tj, C)
     np.testing.assert_allclose(lin, lin_ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(quad, quad_ref, rtol=1e-12, atol=1e-12)
@@ -378,14 +470,15 @@ def _motion_coefficients(checker, joint_speed, Tj, C):
     """numpy reference of the compiled motion coefficients (lin, quad), each (A, L): lin = Σⱼ sⱼ Rⱼ,
     Rⱼ bounding the distance of link l from joint j's axis at the probe (1 for a prismatic joint,
     0 where j does not move l); quad = Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ bounds how fast Rⱼ can grow."""
-    axes = np.einsum("anij,nj->ani", Tj[:, :, :3, :3], checker.robot.chain.kernel_arrays[6])  # (A, n, 3) world axes
+    chain, model = checker.robot.chain.kernel_arrays, checker.model
+    axes = np.einsum("anij,nj->ani", Tj[:, :, :3, :3], chain.axis)  # (A, n, 3) world axes
     rel = C[:, :, :, None, :] - Tj[:, None, None, :, :3, 3]  # (A, L, S, n, 3)
     along = np.einsum("alsni,ani->alsn", rel, axes)
     dist = np.sqrt(np.maximum(np.einsum("alsni,alsni->alsn", rel, rel) - along * along, 0.0))
-    R = (dist + checker._sph_r[None, :, :, None]).max(axis=2)  # (A, L, n)
-    R[:, :, ~checker._revolute] = 1.0
-    R *= checker._link_ancestors
+    R = (dist + model.sphere_radii[None, :, :, None]).max(axis=2)  # (A, L, n)
+    R[:, :, ~chain.revolute] = 1.0
+    R *= model.motion.link_ancestors
     lin = np.einsum("aj,alj->al", joint_speed, R)
-    after = np.einsum("ai,li,ij->alj", joint_speed, checker._motion_lever, checker._strict_ancestors)
-    quad = np.einsum("aj,alj->al", joint_speed * checker._revolute, after)
+    after = np.einsum("ai,li,ij->alj", joint_speed, model.motion_lever, model.motion.strict_ancestors)
+    quad = np.einsum("aj,alj->al", joint_speed * chain.revolute, after)
     return lin, quad

@@ -61,7 +61,7 @@ def sphere_scene(center, radius=0.015) -> armopt.Scene:
 
 def test_u_link_decomposition_agrees_with_its_mesh_where_its_hull_does_not(tmp_path, cache):
     robot = armopt.Robot.from_urdf(write_u_robot(tmp_path / "u"))
-    (g,) = robot.link_geometry
+    (g,) = rg.link_geometry(robot)
     assert g.decomposed and len(g.pieces) >= 3
     assert g.hull_excess > 0.024  # the hull closes the 50 mm wide slot: its middle is 25 mm from the mesh
     assert g.excess < rg.DECOMPOSE_EXCESS < g.hull_excess
@@ -76,12 +76,12 @@ def test_u_link_decomposition_agrees_with_its_mesh_where_its_hull_does_not(tmp_p
     assert checker.exact_clearance(q, "u_link", "ball") == pytest.approx(0.01, abs=1e-6)
     assert checker.check_path(np.vstack([q, q])).collision_free
     # The same checker over one hull for the link (the old geometry), bodies replaced on the robot.
-    pieces = robot.collision_links
+    pieces = rg.collision_bodies(robot)
     c = pieces[0]
-    robot.collision_links = [rg.LinkCollision(c.link, ConvexGeometry.from_points(u_mesh().vertices), c.frame_id, c.joint)]
+    rg.use_bodies(robot, [rg.LinkCollision(c.link, ConvexGeometry.from_points(u_mesh().vertices), c.frame_id, c.joint)])
     hull_checker = armopt.CollisionChecker(robot, sphere_scene(inside_slot))
     assert hull_checker.in_collision(q) and hull_checker.min_distance(q) < -0.01
-    robot.collision_links = pieces
+    rg.use_bodies(robot, pieces)
     assert not armopt.CollisionChecker(robot, sphere_scene(inside_slot)).in_collision(q)
     # A ball in an arm of the U collides on the pieces and on the mesh.
     in_arm = np.array([2.5, 2.0, 0.5]) * UNIT
@@ -97,10 +97,10 @@ def _vf(m: trimesh.Trimesh):
 def test_geometry_cache_hit_does_not_decompose_again_and_follows_the_mesh_content(tmp_path, cache):
     urdf = write_u_robot(tmp_path / "u")
     before = dict(rg.stats)
-    first = armopt.Robot.from_urdf(urdf).link_geometry[0]
+    first = rg.link_geometry(armopt.Robot.from_urdf(urdf))[0]
     assert rg.stats["decompositions"] == before["decompositions"] + 1
     assert len(list(cache.rglob("*.bin"))) == 1
-    second = armopt.Robot.from_urdf(urdf).link_geometry[0]
+    second = rg.link_geometry(armopt.Robot.from_urdf(urdf))[0]
     assert rg.stats["decompositions"] == before["decompositions"] + 1  # read from disk
     assert rg.stats["links_cached"] == before["links_cached"] + 1
     assert len(second.pieces) == len(first.pieces) and second.excess == first.excess
@@ -110,22 +110,22 @@ def test_geometry_cache_hit_does_not_decompose_again_and_follows_the_mesh_conten
     # The same mesh under another name is a hit; different content is not.
     other = tmp_path / "v"
     write_u_robot(other)
-    assert armopt.Robot.from_urdf(other / "u.urdf").link_geometry
+    assert rg.link_geometry(armopt.Robot.from_urdf(other / "u.urdf"))
     assert rg.stats["decompositions"] == before["decompositions"] + 1
     m = u_mesh()
     m.apply_scale(1.5)
     m.export(other / "u.stl")
-    assert armopt.Robot.from_urdf(other / "u.urdf").link_geometry
+    assert rg.link_geometry(armopt.Robot.from_urdf(other / "u.urdf"))
     assert rg.stats["decompositions"] == before["decompositions"] + 2
 
 
 def test_an_unreadable_cache_file_is_rebuilt(tmp_path, cache):
     urdf = write_u_robot(tmp_path / "u")
-    assert armopt.Robot.from_urdf(urdf).link_geometry
+    assert rg.link_geometry(armopt.Robot.from_urdf(urdf))
     (path,) = cache.rglob("*.bin")
     path.write_bytes(b"not a zip file")
     n = rg.stats["decompositions"]
-    g = armopt.Robot.from_urdf(urdf).link_geometry[0]
+    g = rg.link_geometry(armopt.Robot.from_urdf(urdf))[0]
     assert rg.stats["decompositions"] == n + 1 and g.decomposed
 
 
@@ -162,7 +162,7 @@ def test_ur5_dev_starts_and_goals_are_not_judged_in_collision(ur5):
             if checker.in_collision(q) or not checker.check_path(np.vstack([q, q])).collision_free:
                 false.append(f"{p.id} {what}")
     assert false == []
-    forearm = next(g for g in ur5.link_geometry if g.link == "forearm_link")
+    forearm = next(g for g in rg.link_geometry(ur5) if g.link == "forearm_link")
     assert forearm.decomposed and forearm.excess < forearm.hull_excess
 
 
@@ -179,7 +179,7 @@ def test_pieces_never_miss_a_mesh_collision(ur5):
     """Random UR5 configurations and boxes: wherever the exact meshes (read here with trimesh, on
     their own) collide, the checker's convex pieces report that very pair, and in_collision agrees."""
     meshes = {}
-    for link in ur5._urdf.links:
+    for link in ur5.urdf.links:
         parts = []
         for col in link.collisions:
             if col.geometry.mesh is None:
@@ -205,7 +205,7 @@ def test_pieces_never_miss_a_mesh_collision(ur5):
     box_shape = coal.Box(0.3, 0.3, 0.3)
     hits = 0
     for q in ur5.random_configurations(150, rng):
-        T = ur5.link_poses(q[None])[0]
+        T = checker.link_poses(q[None])[0]
         tf = {n: coal.Transform3s(T[i, :3, :3], T[i, :3, 3]) for n, i in idx.items()}
         contacts = checker.distances(q, 0.0)
         found = {

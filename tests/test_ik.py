@@ -227,7 +227,7 @@ def test_so3_log_is_exact_near_pi(rng):
     for u in np.r_[rng.uniform(2, 12, 30), 16.0]:
         axis = rng.normal(size=3)
         R = pin.exp3(axis / np.linalg.norm(axis) * (np.pi - 10.0**-u))
-        kernels._log3(R, out)
+        kernels.ik._log3(R, out)
         np.testing.assert_allclose(so3_log(R), out, atol=1e-12)
         np.testing.assert_allclose(pin.exp3(out), R, atol=1e-12)
         if u < 9:  # (nearer π, ω and −ω are both logs to within rounding)

@@ -3,6 +3,7 @@ import pinocchio as pin
 import pytest
 
 import armopt
+from armopt.collision.robot_geometry import collision_bodies
 from armopt.transforms import so3_log
 from tests.conftest import PANDA_DIR
 
@@ -49,7 +50,8 @@ def test_ur5e_fk_matches_standard_dh(ur5e, rng):
 def test_batched_fk_and_jacobian_equal_pinocchio(name, request, rng):
     robot = request.getfixturevalue(name)
     Q = robot.random_configurations(16, rng)
-    for frame in (None, robot.collision_links[len(robot.collision_links) // 2].link):
+    bodies = collision_bodies(robot)
+    for frame in (None, bodies[len(bodies) // 2].link):
         Tb, Jb = robot.fk(Q, frame), robot.jacobian(Q, frame)
         assert Tb.shape == (16, 4, 4) and Jb.shape == (16, 6, robot.n)
         for k, q in enumerate(Q):
@@ -78,7 +80,7 @@ def test_jacobian_matches_finite_differences(name, request, rng):
 
 def test_point_jacobian_matches_finite_differences(panda, rng):
     chain = panda.chain
-    link = panda.collision_links[-3]
+    link = collision_bodies(panda)[-3]
     local = np.array([0.03, -0.02, 0.05])
     q = panda.random_configurations(1, rng)
     h = 1e-6
@@ -185,9 +187,9 @@ def test_mesh_paths_never_leave_their_roots(tmp_path):
 
 
 def test_meshes_resolve_through_package_dirs(panda):
-    links = {c.link for c in panda.collision_links}
+    links = {c.link for c in collision_bodies(panda)}
     assert {"panda_link0", "panda_link7", "panda_hand", "panda_leftfinger"} <= links
-    for c in panda.collision_links:
+    for c in collision_bodies(panda):
         g = c.geometry
         assert len(g.reduced_vertices) <= 16 and g.reduced_margin >= 0
         # The slab spheres cover every hull vertex.

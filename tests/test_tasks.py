@@ -248,7 +248,9 @@ def test_touch_links_may_touch_the_object_and_other_links_may_not(panda):
     assert c.in_collision(HOME) and ("panda_leftfinger", "wide") in c.self_pairs
     allowed = armopt.attached.robot_with(panda, [wide(())], allowed_contacts=[("wide", "panda_leftfinger"), ("wide", "panda_rightfinger")])
     assert not armopt.CollisionChecker(allowed, armopt.Scene()).in_collision(HOME)
-    assert panda.collision_links is not view.collision_links and "wide" not in {c.link for c in panda.collision_links}
+    from armopt.collision.robot_geometry import collision_bodies
+
+    assert "wide" in {c.link for c in collision_bodies(view)} and "wide" not in {c.link for c in collision_bodies(panda)}
 
 
 def test_plan_with_an_attached_box_keeps_the_box_off_an_obstacle_the_bare_robot_passes(panda):

@@ -124,7 +124,7 @@ def test_cubic_spline_interpolates_is_c2_and_stays_within_limits(rng):
 
 def test_piece_ratios_equal_densely_sampled_peaks(rng):
     """The knot adjustment's per-piece ratios are the exact peaks, not bounds: dense sampling agrees."""
-    from armopt.kernels import piece_ratios, spline_coefficients
+    from armopt.kernels.timing import piece_ratios, spline_coefficients
 
     v, a = np.linspace(1.5, 2.5, 7), np.linspace(3, 8, 7)
     for W in _spline_paths(rng):

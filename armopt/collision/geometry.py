@@ -10,7 +10,6 @@ convex-hull construction at run time.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -224,58 +223,6 @@ def primitive_points(kind: str, *, size=None, radius=None, length=None) -> np.nd
             return pts
         return np.vstack([pts + [0, 0, half], pts - [0, 0, half]])
     raise RobotModelError(f"unsupported collision primitive {kind!r}")
-
-
-#: How many folders above a URDF are searched for the package a ``package://`` name names.
-_PACKAGE_DEPTH = 3
-
-
-class MeshResolver:
-    """Maps URDF mesh file names onto files, only ever inside the allowed roots.
-
-    ``package://pkg/sub/file`` is looked up as ``<root>/pkg/sub/file`` and ``<root>/sub/file`` for every
-    package dir, and as ``<pkg>/sub/file`` where a folder named ``pkg`` holds the URDF (a URDF in its
-    ROS package); ``file://`` and plain paths are taken relative to the URDF's folder. A name that
-    resolves outside the URDF folder and the package dirs is refused.
-    """
-
-    def __init__(self, urdf_dir: Path | None, package_dirs: tuple[Path, ...]):
-        self.urdf_dir = urdf_dir.resolve() if urdf_dir is not None else None
-        self.package_dirs = tuple(p.resolve() for p in package_dirs)
-        # A URDF inside its ROS package (pkg/urdf/robot.urdf): the folders above it name packages too.
-        self._ancestors = tuple(self.urdf_dir.parents)[:_PACKAGE_DEPTH] if self.urdf_dir is not None else ()
-        self.roots = tuple(r for r in (self.urdf_dir, *self.package_dirs) if r is not None)
-
-    def resolve(self, filename: str) -> Path:
-        candidates: list[Path] = []
-        if filename.startswith("package://"):
-            rest = filename[len("package://") :]
-            parts = Path(rest).parts
-            for root in self.package_dirs + ((self.urdf_dir,) if self.urdf_dir else ()):
-                candidates.append(root / rest)
-                if len(parts) > 1:
-                    candidates.append(root.joinpath(*parts[1:]))
-            for folder in self._ancestors:
-                if len(parts) > 1 and folder.name == parts[0] and folder not in self.roots:
-                    self.roots = (*self.roots, folder)  # the URDF's own package: allowed
-                if len(parts) > 1 and folder.name == parts[0]:
-                    candidates.append(folder.joinpath(*parts[1:]))
-        else:
-            name = filename[len("file://") :] if filename.startswith("file://") else filename
-            p = Path(name)
-            if p.is_absolute():
-                candidates.append(p)
-            else:
-                for root in self.roots:
-                    candidates.append(root / p)
-        for cand in candidates:
-            real = Path(os.path.realpath(cand))
-            if not any(real == root or root in real.parents for root in self.roots):
-                continue
-            if real.is_file():
-                return real
-        roots = ", ".join(str(r) for r in self.roots) or "(none: pass package_dirs or load the URDF from a file)"
-        raise RobotModelError(f"mesh {filename!r} not found inside the allowed roots: {roots}")
 
 
 def load_mesh(path: Path) -> trimesh.Trimesh:

@@ -27,6 +27,7 @@ import logging
 import os
 import tempfile
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,7 +38,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from armopt.collision.geometry import ConvexGeometry, coal_box, load_mesh, primitive_points
-from armopt.errors import RobotModelError
+from armopt.errors import InvalidInputError, RobotModelError
 
 if TYPE_CHECKING:
     from armopt.robot import Robot
@@ -525,17 +526,40 @@ def _read_cache(path: Path, link: str) -> LinkGeometry | None:
     return LinkGeometry(link, pieces, float(excess_), float(hull_excess), len(pieces) > 1, exact, float(build_time))
 
 
-def robot_link_geometry(robot: Robot) -> list[LinkGeometry]:
-    """Processed geometry of every link of ``robot`` that has collision elements, in URDF order."""
-    return [g for g in (build_link_geometry(robot, link) for link in robot._urdf.links) if g is not None]
+# Per robot, built once: its links' geometry, and the bodies the checker uses (the links' pieces,
+# or a view's own, see :func:`use_bodies`). Weak keys: a robot's geometry goes with it.
+_LINKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_BODIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def collision_bodies(robot: Robot, geometry: list[LinkGeometry]) -> list[LinkCollision]:
-    """One :class:`LinkCollision` per convex piece of every link."""
-    out = []
-    for g in geometry:
-        fid = robot.frame_id(g.link)
-        joint = int(robot.chain.frame_joint[fid])
-        for i, piece in enumerate(g.pieces):
-            out.append(LinkCollision(g.link, piece, fid, joint, i, g.exact))
+def link_geometry(robot: Robot) -> list[LinkGeometry]:
+    """Processed geometry of every link of ``robot`` that has collision elements, in URDF order
+    (built on first use from the disk cache, then kept with the robot)."""
+    out = _LINKS.get(robot)
+    if out is None:
+        out = _LINKS[robot] = [g for g in (build_link_geometry(robot, link) for link in robot.urdf.links) if g is not None]
     return out
+
+
+def collision_bodies(robot: Robot) -> tuple[LinkCollision, ...]:
+    """The convex collision bodies of ``robot``: one :class:`LinkCollision` per piece of every link
+    (:func:`link_geometry`), or those given to :func:`use_bodies`."""
+    out = _BODIES.get(robot)
+    if out is None:
+        bodies = []
+        for g in link_geometry(robot):
+            fid = robot.frame_id(g.link)
+            joint = int(robot.chain.frame_joint[fid])
+            for i, piece in enumerate(g.pieces):
+                bodies.append(LinkCollision(g.link, piece, fid, joint, i, g.exact))
+        out = _BODIES[robot] = tuple(bodies)
+    return out
+
+
+def use_bodies(robot: Robot, bodies) -> None:
+    """Make ``bodies`` (:class:`LinkCollision` list) the collision bodies of ``robot`` (a view of a
+    robot with attached objects or padded links, :func:`armopt.attached.robot_with`)."""
+    bodies = tuple(bodies)
+    if not all(isinstance(b, LinkCollision) for b in bodies):
+        raise InvalidInputError("bodies must be armopt.collision.LinkCollision objects")
+    _BODIES[robot] = bodies

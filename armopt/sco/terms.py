@@ -235,8 +235,8 @@ class CollisionTerm:
         self._fixed_mask = np.zeros(layout.T, dtype=bool)
         self._fixed_mask[list(self.fixed)] = True
         self.chain = checker.robot.chain
-        self._link_joint = np.array([c.joint for c in checker.robot.collision_links])
-        margins = np.array([c.geometry.reduced_margin for c in checker.robot.collision_links])
+        self._link_joint = checker.model.joints
+        margins = checker.model.reduced_margin
         self._swept_safe = np.maximum(d_safe - margins, d_safe / 4.0)
         self._cache: tuple[bytes, object] | None = None
 

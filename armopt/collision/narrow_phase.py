@@ -1,0 +1,363 @@
+"""Narrow phase: exact signed distances between convex bodies and obstacles (coal's GJK/EPA), the
+swept-hull distances of TrajOpt's continuous term, and the yes/no verdicts on the exact geometry.
+
+* **Discrete**: signed distance between each body's convex piece and an obstacle (or another
+  body), negative in penetration, with witness points and the contact normal.
+* **Swept** (TrajOpt's continuous term): the distance from the convex hull of a body at two
+  consecutive waypoints to each obstacle, with the support points at both ends and the split α of
+  the gradient between the two waypoints (Schulman et al. 2014, §IV-B). The swept hull uses the
+  body's reduced hull, rounded so that it stays conservative.
+* **Exact**: where a piece finds a contact, the link's exact geometry (triangle meshes as coal BVH
+  models) decides before anything is called a collision (the pieces contain the mesh).
+
+Every coal query goes through a functor a :class:`NarrowPhase` owns, never coal's free function:
+that one keeps solver state between calls in the process (one penetrating box–box query anywhere
+changed every later distance in its last bits, and a plan's waypoints by up to mrad), so results
+would depend on what the process computed before. A checker's own functors see only its own calls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+
+from armopt.collision.broad_phase import sphere_bounds, swept_bounds
+from armopt.collision.geometry import REDUCED_HULL_VERTICES, coal_convex
+from armopt.collision.model import CollisionModel
+from armopt.collision.obstacles import ObstacleSet
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Discrete distances, one row per (waypoint, link, other body) pair within the query distance.
+
+    Attributes:
+        waypoint: (m,) index of the configuration.
+        link: (m,) index into ``checker.link_names`` (one entry per convex body: a link's pieces share its name).
+        other: (m,) index into ``checker.obstacle_names``, or into ``link_names`` where ``other_is_link``.
+        other_is_link: (m,) True for self-collision pairs.
+        distance: (m,) signed distance [m], negative in penetration.
+        point: (m, 3) witness point on the link, world frame [m].
+        other_point: (m, 3) witness point on the other body [m].
+        normal: (m, 3) unit normal pointing from the other body towards the link: moving ``point``
+            along it increases the distance (to first order, d ≈ d₀ + nᵀ δp).
+    """
+
+    waypoint: np.ndarray
+    link: np.ndarray
+    other: np.ndarray
+    other_is_link: np.ndarray
+    distance: np.ndarray
+    point: np.ndarray
+    other_point: np.ndarray
+    normal: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.distance)
+
+
+@dataclass(frozen=True)
+class SweptContacts:
+    """Swept-hull distances, one row per (segment, link, obstacle) within the query distance.
+
+    Attributes:
+        segment: (m,) the segment from waypoint ``segment`` to ``segment + 1``.
+        link, obstacle: (m,) indices.
+        distance: (m,) signed distance of the swept hull [m].
+        point: (m, 3) witness point on the swept hull [m]; normal: (m, 3) as in :class:`Contacts`.
+        point0, point1: (m, 3) the link's support points towards the obstacle at both waypoints.
+        alpha: (m,) share of the gradient that goes to the first pose, ‖p1 − p‖ / (‖p1 − p‖ + ‖p0 − p‖).
+        u0, u1: (m,) where on the segment the hull's two poses are (0 and 1 without substeps; with
+            ``substeps=k``, sub-segment i spans [i/k, (i+1)/k]).
+    """
+
+    segment: np.ndarray
+    link: np.ndarray
+    obstacle: np.ndarray
+    distance: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    point0: np.ndarray
+    point1: np.ndarray
+    alpha: np.ndarray
+    u0: np.ndarray | None = None
+    u1: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.u0 is None:  # one hull per segment: its two waypoints
+            object.__setattr__(self, "u0", np.zeros(len(self.distance)))
+            object.__setattr__(self, "u1", np.ones(len(self.distance)))
+
+    def __len__(self) -> int:
+        return len(self.distance)
+
+
+@dataclass(frozen=True)
+class TrajectoryDistances:
+    """Everything the optimizer needs at one trajectory, from one call.
+
+    Attributes:
+        discrete: at every waypoint (obstacles and self-collision).
+        swept: over every segment (obstacles).
+        min_waypoint: (T,) smallest distance found at each waypoint; ``inf`` if nothing is within the query distance.
+        min_segment: (T − 1,) the same for each segment's swept hull.
+        pairs_evaluated: narrow-phase calls made.
+    """
+
+    discrete: Contacts
+    swept: SweptContacts
+    min_waypoint: np.ndarray
+    min_segment: np.ndarray
+    pairs_evaluated: int
+
+
+class NarrowPhase:
+    """coal queries for one checker: functors per body–obstacle pair (rebuilt with the obstacles),
+    per self pair, and the scratch swept hulls (their points are rewritten per segment)."""
+
+    def __init__(self, model: CollisionModel):
+        self.model = model
+        self.swept_hulls, self._swept_points = [], []
+        for l in range(model.n_bodies):
+            hull = coal_convex(np.vstack([model.reduced_padded[l], model.reduced_padded[l]]), [(0, 1, 2)])
+            hull.setSweptSphereRadius(float(model.reduced_margin[l]))
+            self.swept_hulls.append(hull)
+            self._swept_points.append(hull.points())  # a writable view: rewritten per segment
+        self._pair_fn: dict = {}  # (id, id) -> (functor, shape, shape): the shapes kept alive with it
+        self._req = coal.DistanceRequest()
+        self._req.enable_signed_distance = True
+        self._res = coal.DistanceResult()
+        self._identity = coal.Transform3s()
+        self.self_fn = [coal.ComputeDistance(model.shapes[a], model.shapes[b]) for a, b in model.self_pairs.tolist()]
+        self._self_index = {(a, b): k for k, (a, b) in enumerate(model.self_pairs.tolist())}
+        self.obstacles: ObstacleSet | None = None
+        self.obstacle_fn: list = []
+
+    def set_obstacles(self, obstacles: ObstacleSet) -> None:
+        """Use ``obstacles`` from now on (one coal functor per body–obstacle pair: cheaper per call than coal.distance)."""
+        self.obstacles = obstacles
+        self.obstacle_fn = [[coal.ComputeDistance(shape, ob) for ob in obstacles.shapes] for shape in self.model.shapes]
+
+    # ------------------------------------------------------------------ single pairs
+    def call(self, fn, tf1, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """(distance, witness on the first body, witness on the second, normal from the second to the first)."""
+        res = self._res
+        res.clear()
+        d = fn(tf1, tf2, self._req, res)
+        return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
+
+    def body_obstacle(self, T_body: np.ndarray, l: int, o: int) -> float:
+        """Signed distance of body l at pose T_body (4, 4) to obstacle o [m]."""
+        return self.call(self.obstacle_fn[l][o], _tf(T_body), self.obstacles.transforms[o])[0]
+
+    def body_body(self, T: np.ndarray, a: int, b: int, pair: int | None = None) -> float:
+        """Signed distance between bodies a and b at poses T (L, 4, 4) [m] (``pair``: its index in the self pairs)."""
+        return self.call(self._self_fn_for(a, b) if pair is None else self.self_fn[pair], _tf(T[a]), _tf(T[b]))[0]
+
+    def _self_fn_for(self, a: int, b: int):
+        k = self._self_index.get((a, b))
+        if k is not None:
+            return self.self_fn[k]
+        return coal.ComputeDistance(self.model.shapes[a], self.model.shapes[b])
+
+    def _pair(self, shape1, tf1, shape2, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        key = (id(shape1), id(shape2))
+        entry = self._pair_fn.get(key)
+        if entry is None:
+            entry = self._pair_fn[key] = (coal.ComputeDistance(shape1, shape2), shape1, shape2)
+        return self.call(entry[0], tf1, tf2)
+
+    # ------------------------------------------------------------------ batched
+    def discrete(self, T: np.ndarray, max_distance: float) -> tuple[Contacts, int]:
+        """Every body–obstacle and self pair within ``max_distance`` at body poses T (K, L, 4, 4), and
+        the narrow-phase calls made."""
+        rows: list[tuple] = []
+        tfs: dict[tuple[int, int], coal.Transform3s] = {}
+
+        def tf(t: int, l: int) -> coal.Transform3s:
+            out = tfs.get((t, l))
+            if out is None:
+                out = tfs[(t, l)] = coal.Transform3s(T[t, l, :3, :3], T[t, l, :3, 3])
+            return out
+
+        lb, lbs = sphere_bounds(self.model, self.obstacles, T)
+        hits = np.nonzero(lb <= max_distance)
+        calls = len(hits[0])
+        ob_fn, ob_tf = self.obstacle_fn, self.obstacles.transforms
+        for t, l, o in zip(*(h.tolist() for h in hits)):
+            d, p1, p2, n = self.call(ob_fn[l][o], tf(t, l), ob_tf[o])
+            if d <= max_distance:
+                rows.append((t, l, o, False, d, p1, p2, n))
+        if lbs.shape[1]:
+            hits = np.nonzero(lbs <= max_distance)
+            calls += len(hits[0])
+            pairs = self.model.self_pairs.tolist()
+            for t, p in zip(*(h.tolist() for h in hits)):
+                a, b = pairs[p]
+                d, p1, p2, n = self.call(self.self_fn[p], tf(t, a), tf(t, b))
+                if d <= max_distance:
+                    rows.append((t, a, b, True, d, p1, p2, n))
+        return _contacts(rows), calls
+
+    def swept(self, T: np.ndarray, max_distance: float) -> tuple[SweptContacts, int]:
+        """Swept-hull distances within ``max_distance`` between consecutive body poses T (K, L, 4, 4)."""
+        model, obstacles = self.model, self.obstacles
+        if T.shape[0] < 2 or not len(obstacles):
+            return _swept_contacts([]), 0
+        hits = np.nonzero(swept_bounds(model, obstacles, T) <= max_distance)
+        if len(hits[0]) == 0:
+            return _swept_contacts([]), 0
+        # Reduced-hull vertices of every body at every waypoint, in the world frame: (T, L, 16, 3).
+        W = np.matmul(model.reduced_padded, T[..., :3, :3].transpose(0, 1, 3, 2)) + T[..., None, :3, 3]
+        seg, link, obst, dist, pts, nrm = [], [], [], [], [], []
+        r = REDUCED_HULL_VERTICES
+        for s, l, o in zip(*(h.tolist() for h in hits)):
+            buf = self._swept_points[l]
+            buf[:r] = W[s, l]
+            buf[r:] = W[s + 1, l]
+            d, p, _, n = self._pair(self.swept_hulls[l], self._identity, obstacles.shapes[o], obstacles.transforms[o])
+            if d <= max_distance:
+                seg.append(s)
+                link.append(l)
+                obst.append(o)
+                dist.append(d)
+                pts.append(p)
+                nrm.append(n)
+        if not seg:
+            return _swept_contacts([]), len(hits[0])
+        s_, l_ = np.array(seg), np.array(link)
+        p, n = np.array(pts), np.array(nrm)
+        # Support points of the full hull towards the obstacle (along -n) at both waypoints.
+        ends = []
+        for k in (0, 1):
+            Tk = T[s_ + k, l_]
+            Rk = Tk[:, :3, :3]
+            local_dir = np.matmul(n[:, None, :], Rk)  # (m, 1, 3) = (Rᵀ n)ᵀ
+            V = model.vertices_padded[l_]
+            best = np.argmin(np.matmul(V, local_dir.transpose(0, 2, 1))[..., 0], axis=1)
+            ends.append(np.matmul(Rk, V[np.arange(len(best)), best][..., None])[..., 0] + Tk[:, :3, 3])
+        p0, p1 = ends
+        a = np.linalg.norm(p1 - p, axis=1)
+        b = np.linalg.norm(p0 - p, axis=1)
+        alpha = np.where(a + b > 1e-12, a / np.maximum(a + b, 1e-12), 0.5)
+        return SweptContacts(s_, l_, np.array(obst), np.array(dist), p, n, p0, p1, alpha), len(hits[0])
+
+    def min_distance(self, T: np.ndarray) -> float:
+        """Smallest signed distance over every checked pair at body poses T (L, 4, 4), by branch and
+        bound on the sphere bounds (``inf`` with nothing to check)."""
+        d_obs, d_self = sphere_bounds(self.model, self.obstacles, T[None])
+        lb = np.concatenate([d_obs[0].ravel(), d_self[0]])
+        if lb.size == 0:
+            return float("inf")
+        L, O = self.model.n_bodies, len(self.obstacles)
+        pairs = self.model.self_pairs
+        best = float("inf")
+        for idx in np.argsort(lb):
+            if lb[idx] >= best:
+                break  # no remaining pair can be closer
+            if idx < L * O:
+                l, o = divmod(int(idx), O)
+                d = self.body_obstacle(T[l], l, o)
+            else:
+                k = int(idx) - L * O
+                d = self.body_body(T, int(pairs[k, 0]), int(pairs[k, 1]), k)
+            best = min(best, d)
+        return float(best)
+
+    # ------------------------------------------------------------------ exact geometry
+    def exact(self, T: np.ndarray, l: int, o: int, other_is_link: bool, margin: float, distance: bool = True) -> float:
+        """Exact clearance of body l's link and obstacle o (or body o's link) at body poses T (L, 4, 4):
+        0.0 when closer than ``margin`` (surfaces within it, or one wholly inside the other), else their
+        exact surface distance (> margin). A body without exact geometry answers with its piece. With
+        ``distance=False`` a free pair answers just above ``margin`` (a yes/no query)."""
+        ex = self.model.exact[l]
+        ex_o = self.model.exact[o] if other_is_link else None
+        if ex is None or (other_is_link and ex_o is None):
+            return self.body_body(T, l, o) if other_is_link else self.body_obstacle(T[l], l, o)
+        if other_is_link:
+            others = [(shape, T[o] @ T_le) for shape, T_le in ex_o.shapes()]
+        else:
+            others = [(self.obstacles.shapes[o], self.obstacles.obstacles[o].T_world_obstacle)]
+        shapes = [(shape, T[l] @ T_le) for shape, T_le in ex.shapes()]
+        if surfaces_within(shapes, others, margin):
+            return 0.0
+        # No surface contact: still a collision if one body lies wholly inside the other.
+        if other_is_link:
+            inside = ex.contains_point(_inv_apply(T[l], _apply(T[o], ex_o.reference_point()))) or ex_o.contains_point(
+                _inv_apply(T[o], _apply(T[l], ex.reference_point()))
+            )
+        else:
+            inside = ex.contains_point(_inv_apply(T[l], self.obstacles.reference_point(o)))
+        if inside:
+            return 0.0
+        free = float(np.nextafter(margin, np.inf))
+        return max(surface_distance(shapes, others), free) if distance else free
+
+
+def _tf(T: np.ndarray) -> coal.Transform3s:
+    return coal.Transform3s(T[:3, :3], T[:3, 3])
+
+
+def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """p (in the frame) in the world, with T = T_world_frame."""
+    return T[:3, :3] @ p + T[:3, 3]
+
+
+def _inv_apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """p (world) in the frame T_world_frame."""
+    return T[:3, :3].T @ (p - T[:3, 3])
+
+
+def surfaces_within(shapes: list, others: list, margin: float) -> bool:
+    """True if any pair of (coal shape, T_world_shape) from the two lists is closer than ``margin``
+    [m]: coal's boolean collide with a security margin, exact for BVH models and primitives."""
+    req = coal.CollisionRequest()
+    req.security_margin = float(margin)
+    for shape, T in shapes:
+        tf = _tf(T)
+        for other, T_o in others:
+            if coal.collide(shape, tf, other, _tf(T_o), req, coal.CollisionResult()):
+                return True
+    return False
+
+
+def surface_distance(shapes: list, others: list) -> float:
+    """Smallest distance [m] between two lists of separated (coal shape, T_world_shape): coal's
+    distance, exact for separated BVH models and primitives (not a depth: call it on free pairs)."""
+    req = coal.DistanceRequest()
+    best = float("inf")
+    for shape, T in shapes:
+        tf = _tf(T)
+        for other, T_o in others:
+            best = min(best, coal.distance(shape, tf, other, _tf(T_o), req, coal.DistanceResult()))
+    return best
+
+
+def _contacts(rows: list[tuple]) -> Contacts:
+    m = len(rows)
+    if m == 0:
+        z3 = np.zeros((0, 3))
+        zi = np.zeros(0, dtype=np.int64)
+        return Contacts(zi, zi, zi, np.zeros(0, bool), np.zeros(0), z3, z3, z3)
+    t, l, o, s, d, p1, p2, n = zip(*rows)
+    return Contacts(np.array(t), np.array(l), np.array(o), np.array(s), np.array(d), np.array(p1), np.array(p2), np.array(n))
+
+
+def substep_configurations(Q: np.ndarray, k: int) -> np.ndarray:
+    """(k (T − 1) + 1, n): every waypoint and k − 1 evenly spaced configurations between each pair."""
+    u = np.arange(k) / k
+    inner = Q[:-1, None, :] + u[None, :, None] * (Q[1:] - Q[:-1])[:, None, :]
+    return np.vstack([inner.reshape(-1, Q.shape[1]), Q[-1:]])
+
+
+def _swept_contacts(rows: list[tuple]) -> SweptContacts:
+    if not rows:
+        z3 = np.zeros((0, 3))
+        zi = np.zeros(0, dtype=np.int64)
+        return SweptContacts(zi, zi, zi, np.zeros(0), z3, z3, z3, z3, np.zeros(0))
+    s, l, o, d, p, n, p0, p1, a = zip(*rows)
+    return SweptContacts(
+        np.array(s), np.array(l), np.array(o), np.array(d), np.array(p), np.array(n), np.array(p0), np.array(p1), np.array(a)
+    )

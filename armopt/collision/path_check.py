@@ -1,0 +1,195 @@
+"""The exact continuous check: conservative advancement along joint-space segments or timed pieces.
+
+At a configuration where a body's clearance is d, no point of it can reach an obstacle before the
+joints have moved far enough for its fastest point to travel d; the bound on that speed per unit of
+joint motion (:attr:`CollisionModel.motion_lever`, refined per probe by the compiled
+:func:`armopt.kernels.collision.probe_bounds`) makes the check miss no collision between waypoints
+(up to the tolerance). Contacts of the convex pieces are confirmed on the exact geometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from armopt.collision.model import CollisionModel
+from armopt.collision.narrow_phase import NarrowPhase
+from armopt.kernels import collision as ck
+
+#: Conservative advancement places each probe this fraction of the last cleared radius beyond
+#: the cleared prefix (the probe clears both ways; 1 − this is the slack for falling clearance).
+LOOK_AHEAD = 0.6
+#: Probes' sphere bounds at most this far [m] are replaced by the convex pieces' coal distances
+#: (farther, the bound alone clears enough of the segment).
+NARROW_DISTANCE = 0.05
+
+
+@dataclass(frozen=True)
+class PathCheck:
+    """Result of the exact continuous check of a joint-space polyline.
+
+    Attributes:
+        collision_free: no point of the motion is closer than ``tolerance`` to a collision.
+        segment: first colliding segment (None if free); fraction: where on it, in [0, 1].
+        distance: the distance found there [m]; bodies: the pair, e.g. ``("panda_hand", "table")``.
+        min_distance: smallest distance seen along the whole path [m].
+        iterations: advancement steps taken.
+    """
+
+    collision_free: bool
+    segment: int | None = None
+    fraction: float | None = None
+    distance: float | None = None
+    bodies: tuple[str, str] | None = None
+    min_distance: float = float("inf")
+    iterations: int = 0
+
+    def to_dict(self) -> dict:
+        finite = np.isfinite(self.min_distance)
+        return {
+            "collision_free": self.collision_free,
+            "segment": self.segment,
+            "fraction": self.fraction,
+            "distance": self.distance,
+            "bodies": list(self.bodies) if self.bodies else None,
+            "min_distance": float(self.min_distance) if finite else None,
+            "iterations": self.iterations,
+        }
+
+
+class PathValidator:
+    """Conservative advancement for one checker's model, narrow phase and obstacles."""
+
+    def __init__(self, model: CollisionModel, narrow: NarrowPhase):
+        self.model = model
+        self.narrow = narrow
+
+    def advance(self, configs, joint_speed: np.ndarray, tol: float, max_iterations: int) -> PathCheck:
+        """Conservative advancement over S pieces at once. ``configs(idx, u)`` gives the
+        configurations of pieces ``idx`` at parameters ``u`` in [0, 1]; ``joint_speed`` (S, n)
+        bounds |dq/du| per piece and joint.
+
+        Motion bound: over a parameter interval δ, a point of link l moves at most
+        Σⱼ sⱼ δ Rⱼ, with Rⱼ the largest distance of the link from joint j's axis during the interval.
+        Rⱼ is at most the configuration-independent lever, and at most its value at the probe
+        (from the link's bounding spheres) plus how far the joints after j can carry the link,
+        δ Σᵢ sᵢ leverᵢ. Both bounds hold in either direction, so a probe at u with clearance d
+        clears [u − δ, u + δ] where the bound reaches d. Probes are placed ahead of the cleared
+        prefix by a fraction of the last radius; when a probe's interval does not reach back to
+        the prefix (clearance fell), the next probe is at the prefix's end (the classic step).
+        A contact (clearance ≤ tol) at a probe at the prefix's end is reported at once: the first one
+        on its piece. One at a look-ahead probe is kept, and reported when the prefix reaches it
+        without touching first; so a motion where any probe saw a contact is never called free.
+        """
+        model, narrow = self.model, self.narrow
+        pairs = model.self_pairs.tolist()
+        S = len(joint_speed)
+        speed_obs = joint_speed @ model.motion_lever.T  # (S, L): bound on link point speed per unit u
+        speed_self = joint_speed @ model.self_lever.T  # (S, P)
+        covered = np.zeros(S)  # [0, covered) of every piece is known to be free
+        probe = np.zeros(S)
+        pending_u, pending = np.full(S, np.inf), {}  # per piece: its earliest look-ahead contact
+        active = np.ones(S, dtype=bool)
+        min_seen = np.inf
+        O = len(narrow.obstacles)
+        L = model.n_bodies
+        for it in range(1, max_iterations + 1):
+            idx = np.flatnonzero(active)
+            u = probe[idx]
+            T, d_obs, d_self, A1, B2 = self.probe(configs(idx, u), joint_speed[idx])
+            # Sphere bounds within NARROW_DISTANCE are replaced by the pieces' exact distances.
+            for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= NARROW_DISTANCE))):
+                d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
+            for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= NARROW_DISTANCE))):
+                i, j = pairs[p]
+                d_self[a, p] = narrow.body_body(T[a], i, j, p)
+            self._confirm(T, d_obs, d_self, tol)
+            link_clear = d_obs.min(axis=2) if O else np.full((len(idx), L), np.inf)
+            clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
+            if clear.size:
+                min_seen = min(min_seen, float(clear.min()))
+            at_front = u <= covered[idx]
+            hit = clear.min(axis=1, initial=np.inf) <= tol
+            if np.any(hit & at_front):
+                row = int(np.flatnonzero(hit & at_front)[np.argmin(idx[hit & at_front])])
+                return self._contact(int(idx[row]), float(u[row]), clear[row], d_obs[row], min_seen, it)
+            for row in np.flatnonzero(hit).tolist():  # look-ahead contacts: kept until the prefix gets there
+                s = int(idx[row])
+                if u[row] < pending_u[s]:
+                    pending_u[s], pending[s] = u[row], self._contact(s, float(u[row]), clear[row], d_obs[row], min_seen, it)
+            # Radius δ each probe clears: per link the larger of the two bounds' solutions.
+            dl = np.maximum(link_clear, 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r_lever = np.where(speed_obs[idx] > 0, dl / speed_obs[idx], np.inf)
+                disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)  # root of A1 δ + B2 δ² / 2 = d
+                # Nothing to hit (no obstacle, no self pair): d = inf clears everything (inf/inf is NaN).
+                r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
+                r_self = np.where(speed_self[idx] > 0, np.maximum(d_self, 0.0) / speed_self[idx], np.inf)
+            radius = np.minimum(np.maximum(r_lever, r_local).min(axis=1, initial=np.inf), r_self.min(axis=1, initial=np.inf))
+            radius[hit] = 0.0  # a look-ahead probe in contact: advance from the prefix instead
+            reaches = u - radius <= covered[idx]
+            cov = np.where(reaches, np.maximum(covered[idx], u + radius), covered[idx])
+            covered[idx] = cov
+            # The prefix passed a look-ahead contact without touching first: that contact is the first.
+            reached = idx[np.isfinite(pending_u[idx]) & (covered[idx] >= pending_u[idx])]
+            if len(reached):
+                return replace(pending[int(reached.min())], min_distance=min_seen, iterations=it)
+            probe[idx] = np.minimum(np.where(reaches, cov + LOOK_AHEAD * radius, cov), 1.0)
+            active[idx[cov >= 1.0]] = False
+            if not active.any():
+                return PathCheck(True, min_distance=min_seen, iterations=it)
+        s = int(np.flatnonzero(active)[0])
+        return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
+
+    def _confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
+        """Where a piece is within ``tol`` of an obstacle or another link, replace its clearance by
+        the exact one of its link (in place): the pieces contain the mesh, so a mesh point in a piece
+        is at least the link's exact clearance away, and the motion bounds of the piece still hold."""
+        memo: dict[tuple, float] = {}
+        names = self.model.link_names
+        exact = self.narrow.exact
+        for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= tol))):
+            key = (a, names[l], o, False)
+            if key not in memo:
+                memo[key] = exact(T[a], l, o, False, tol)
+            d_obs[a, l, o] = max(d_obs[a, l, o], memo[key]) if memo[key] > tol else min(d_obs[a, l, o], memo[key])
+        for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= tol))):
+            i, j = self.model.self_pairs[p].tolist()
+            key = (a, *sorted((names[i], names[j])), True)
+            if key not in memo:
+                memo[key] = exact(T[a], i, j, True, tol)
+            d_self[a, p] = max(d_self[a, p], memo[key]) if memo[key] > tol else min(d_self[a, p], memo[key])
+
+    def probe(self, Q: np.ndarray, joint_speed: np.ndarray) -> ck.ProbeOutput:
+        """Body poses, sphere lower bounds and motion coefficients at configurations Q (A, n) with
+        joint speeds (A, n) (:func:`armopt.kernels.collision.probe_bounds`)."""
+        A, L = len(Q), self.model.n_bodies
+        out = ck.ProbeOutput(
+            np.empty((A, L, 4, 4)),
+            np.empty((A, L, len(self.narrow.obstacles))),
+            np.empty((A, len(self.model.self_pairs))),
+            np.empty((A, L)),
+            np.empty((A, L)),
+        )
+        ck.probe_bounds(
+            np.ascontiguousarray(Q, dtype=float),
+            np.ascontiguousarray(joint_speed, dtype=float),
+            self.model.links,
+            self.narrow.obstacles.arrays,
+            self.model.motion,
+            out,
+        )
+        return out
+
+    def _contact(self, piece: int, u: float, clear: np.ndarray, d_obs: np.ndarray, min_seen: float, it: int) -> PathCheck:
+        """The verdict for a contact found at parameter u of ``piece`` (clear: (L + P,) clearances of
+        its bodies and self pairs there; d_obs: (L, O) its body–obstacle distances)."""
+        col = int(np.argmin(clear))
+        names = self.model.link_names
+        if col < self.model.n_bodies:
+            body = (names[col], self.narrow.obstacles.names[int(np.argmin(d_obs[col]))])
+        else:
+            a, b = self.model.self_pairs[col - self.model.n_bodies]
+            body = (names[a], names[b])
+        return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)

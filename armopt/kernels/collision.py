@@ -1,0 +1,246 @@
+"""The collision checker's compiled geometry: sphere lower bounds of link–obstacle and link–link
+distances (the broad phase of :mod:`armopt.collision.broad_phase`) and the continuous check's
+per-probe pass (:mod:`armopt.collision.path_check`).
+
+Each link carries ``S`` bounding spheres (link frame) that contain its convex pieces; a sphere's
+signed distance to an obstacle is closed form for primitives, and for a mesh obstacle the distance
+to its bounding sphere, so every bound here is a lower bound on the exact distance. The tests hold
+these kernels to a numpy reference.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from armopt.kernels._jit import JIT
+from armopt.kernels.kinematics import ChainArrays, frame_pose, joint_frames
+
+#: Obstacle shape codes of :attr:`ObstacleArrays.code`.
+BOX, SPHERE, CYLINDER, CAPSULE, MESH = 0, 1, 2, 3, 4
+
+
+class LinkArrays(NamedTuple):
+    """The collision bodies as arrays (L bodies, S spheres each).
+
+    Attributes:
+        chain: the kinematic tree. frame_joint: (L,) int64, the joint each body's frame rides on
+            (−1: the world); placement: (L, 4, 4) the body frame on that joint.
+        sphere_centers: (L, S, 3) [m], body frame; sphere_radii: (L, S) [m].
+    """
+
+    chain: ChainArrays
+    frame_joint: np.ndarray
+    placement: np.ndarray
+    sphere_centers: np.ndarray
+    sphere_radii: np.ndarray
+
+
+class ObstacleArrays(NamedTuple):
+    """O obstacles: R (O, 3, 3), t (O, 3) their world poses; code (O,) int64 (``BOX`` …);
+    params (O, 4): box half sizes; sphere/cylinder/capsule radius and half length; mesh: its
+    bounding sphere's centre (obstacle frame) and radius [m]."""
+
+    R: np.ndarray
+    t: np.ndarray
+    code: np.ndarray
+    params: np.ndarray
+
+
+class MotionArrays(NamedTuple):
+    """What bounds how fast the bodies move (see :func:`probe_bounds`).
+
+    Attributes:
+        self_pairs: (P, 2) int64 body pairs checked for self-collision.
+        link_ancestors: (L, n) 1.0 where joint j moves body l.
+        lever: (L, n) configuration-independent speed bound of body l per unit motion of joint j.
+        strict_ancestors: (n, n) 1.0 at [i, j] where joint j comes before joint i.
+    """
+
+    self_pairs: np.ndarray
+    link_ancestors: np.ndarray
+    lever: np.ndarray
+    strict_ancestors: np.ndarray
+
+
+class ProbeOutput(NamedTuple):
+    """Outputs of :func:`probe_bounds` at A configurations: T (A, L, 4, 4) body poses; d_obs
+    (A, L, O) and d_self (A, P) sphere lower bounds; lin, quad (A, L) motion coefficients."""
+
+    T: np.ndarray
+    d_obs: np.ndarray
+    d_self: np.ndarray
+    lin: np.ndarray
+    quad: np.ndarray
+
+
+@njit(**JIT)
+def _obstacle_sd(x, y, z, code, prm):
+    """Signed distance of a point at local coordinates (x, y, z) to one obstacle (exact for
+    primitives; a mesh's bounding sphere: a lower bound)."""
+    if code == 0:  # box
+        qx, qy, qz = abs(x) - prm[0], abs(y) - prm[1], abs(z) - prm[2]
+        ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+        return math.sqrt(ox * ox + oy * oy + oz * oz) + min(max(qx, qy, qz), 0.0)
+    if code == 1:  # sphere
+        return math.sqrt(x * x + y * y + z * z) - prm[0]
+    if code == 2:  # cylinder
+        dr = math.sqrt(x * x + y * y) - prm[0]
+        dz = abs(z) - prm[1]
+        a, b = max(dr, 0.0), max(dz, 0.0)
+        return math.sqrt(a * a + b * b) + min(max(dr, dz), 0.0)
+    if code == 3:  # capsule
+        zz = z - min(max(z, -prm[1]), prm[1])
+        return math.sqrt(x * x + y * y + zz * zz) - prm[0]
+    dx, dy, dz2 = x - prm[0], y - prm[1], z - prm[2]
+    return math.sqrt(dx * dx + dy * dy + dz2 * dz2) - prm[3]
+
+
+@njit(**JIT)
+def _sphere_to_obstacles(cx, cy, cz, r, obstacles, out_row, first):
+    """out_row[o] = min(out_row[o], sd(centre, o) − r) for every obstacle (set, if ``first``)."""
+    ob_R, ob_t, code, prm = obstacles.R, obstacles.t, obstacles.code, obstacles.params
+    for o in range(code.shape[0]):
+        d0, d1, d2 = cx - ob_t[o, 0], cy - ob_t[o, 1], cz - ob_t[o, 2]
+        x = ob_R[o, 0, 0] * d0 + ob_R[o, 1, 0] * d1 + ob_R[o, 2, 0] * d2
+        y = ob_R[o, 0, 1] * d0 + ob_R[o, 1, 1] * d1 + ob_R[o, 2, 1] * d2
+        z = ob_R[o, 0, 2] * d0 + ob_R[o, 1, 2] * d1 + ob_R[o, 2, 2] * d2
+        d = _obstacle_sd(x, y, z, code[o], prm[o]) - r
+        if first or d < out_row[o]:
+            out_row[o] = d
+
+
+@njit(**JIT)
+def _pair_gap(C, r, la, lb):
+    """Smallest gap between the spheres of bodies la and lb (centres C (L, S, 3), radii r (L, S))."""
+    S = r.shape[1]
+    best = np.inf
+    for s in range(S):
+        for t in range(S):
+            e0 = C[la, s, 0] - C[lb, t, 0]
+            e1 = C[la, s, 1] - C[lb, t, 1]
+            e2 = C[la, s, 2] - C[lb, t, 2]
+            best = min(best, math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - r[la, s] - r[lb, t])
+    return best
+
+
+@njit(**JIT)
+def _world_centres(T, sph_c, C):
+    """C (L, S, 3): the spheres' world centres for body poses T (L, 4, 4)."""
+    L, S = sph_c.shape[0], sph_c.shape[1]
+    for l in range(L):
+        for s in range(S):
+            for r in range(3):
+                C[l, s, r] = T[l, r, 3] + T[l, r, 0] * sph_c[l, s, 0] + T[l, r, 1] * sph_c[l, s, 1] + T[l, r, 2] * sph_c[l, s, 2]
+
+
+@njit(**JIT)
+def sphere_bounds(T, sph_c, sph_r, obstacles, pairs, d_obs, d_self):
+    """Lower bounds at K poses T (K, L, 4, 4): d_obs (K, L, O) link–obstacle, d_self (K, P) for
+    the body ``pairs`` (P, 2)."""
+    K, L = T.shape[0], T.shape[1]
+    S = sph_r.shape[1]
+    C = np.empty((L, S, 3))
+    for k in range(K):
+        _world_centres(T[k], sph_c, C)
+        for l in range(L):
+            for s in range(S):
+                _sphere_to_obstacles(C[l, s, 0], C[l, s, 1], C[l, s, 2], sph_r[l, s], obstacles, d_obs[k, l], s == 0)
+        for p in range(pairs.shape[0]):
+            d_self[k, p] = _pair_gap(C, sph_r, pairs[p, 0], pairs[p, 1])
+
+
+@njit(**JIT)
+def swept_sphere_bounds(T, sph_c, sph_r, obstacles, d_obs):
+    """Lower bounds d_obs (K − 1, L, O) of the distance from the swept hull of each body between
+    consecutive poses T (K, L, 4, 4) to each obstacle: each sphere's two centres are covered by
+    the sphere about their midpoint grown by half their distance."""
+    K, L = T.shape[0], T.shape[1]
+    S = sph_r.shape[1]
+    C0 = np.empty((L, S, 3))
+    C1 = np.empty((L, S, 3))
+    for k in range(K - 1):
+        _world_centres(T[k], sph_c, C0)
+        _world_centres(T[k + 1], sph_c, C1)
+        for l in range(L):
+            for s in range(S):
+                e0, e1, e2 = C1[l, s, 0] - C0[l, s, 0], C1[l, s, 1] - C0[l, s, 1], C1[l, s, 2] - C0[l, s, 2]
+                half = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) / 2.0
+                mx, my, mz = (C0[l, s, 0] + C1[l, s, 0]) / 2.0, (C0[l, s, 1] + C1[l, s, 1]) / 2.0, (C0[l, s, 2] + C1[l, s, 2]) / 2.0
+                _sphere_to_obstacles(mx, my, mz, sph_r[l, s] + half, obstacles, d_obs[k, l], s == 0)
+
+
+@njit(**JIT)
+def probe_bounds(Q, speed, links, obstacles, motion, out):
+    """The geometry of one conservative-advancement step at configurations Q (A, n), into ``out``
+    (:class:`ProbeOutput`):
+
+    * T: body poses; d_obs, d_self: sphere lower bounds to the obstacles and between ``self_pairs``;
+    * lin, quad: while the joints move at most speed (A, n) × δ from Q, no point of body l moves
+      more than lin δ + quad δ² / 2. With Rⱼ the spheres' largest distance from joint j's axis
+      (1 for a prismatic joint): lin = Σⱼ sⱼ Rⱼ, quad = Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ (how fast Rⱼ grows).
+    """
+    A, n = Q.shape
+    chain = links.chain
+    sph_c, sph_r = links.sphere_centers, links.sphere_radii
+    L, S = sph_r.shape
+    axis, revolute = chain.axis, chain.revolute
+    link_anc, lever, strict_anc, pairs = motion.link_ancestors, motion.lever, motion.strict_ancestors, motion.self_pairs
+    T, d_obs, d_self, lin, quad = out.T, out.d_obs, out.d_self, out.lin, out.quad
+    R = np.empty((n, 3, 3))
+    p = np.empty((n, 3))
+    Rf = np.empty((3, 3))
+    pf = np.empty(3)
+    C = np.empty((L, S, 3))
+    aw = np.empty((n, 3))
+    for a in range(A):
+        joint_frames(Q[a], chain, R, p)
+        for j in range(n):
+            for c in range(3):
+                aw[j, c] = R[j, c, 0] * axis[j, 0] + R[j, c, 1] * axis[j, 1] + R[j, c, 2] * axis[j, 2]
+        for l in range(L):
+            frame_pose(R, p, links.frame_joint[l], links.placement[l], Rf, pf)
+            for r in range(3):
+                for c in range(3):
+                    T[a, l, r, c] = Rf[r, c]
+                T[a, l, r, 3] = pf[r]
+                T[a, l, 3, r] = 0.0
+            T[a, l, 3, 3] = 1.0
+            for s in range(S):
+                for r in range(3):
+                    C[l, s, r] = pf[r] + Rf[r, 0] * sph_c[l, s, 0] + Rf[r, 1] * sph_c[l, s, 1] + Rf[r, 2] * sph_c[l, s, 2]
+                _sphere_to_obstacles(C[l, s, 0], C[l, s, 1], C[l, s, 2], sph_r[l, s], obstacles, d_obs[a, l], s == 0)
+            acc_lin = 0.0
+            acc_quad = 0.0
+            for j in range(n):
+                if link_anc[l, j] == 0.0:
+                    continue
+                if revolute[j]:
+                    Rj = 0.0
+                    for s in range(S):
+                        r0, r1, r2 = C[l, s, 0] - p[j, 0], C[l, s, 1] - p[j, 1], C[l, s, 2] - p[j, 2]
+                        along = r0 * aw[j, 0] + r1 * aw[j, 1] + r2 * aw[j, 2]
+                        Rj = max(Rj, math.sqrt(max(r0 * r0 + r1 * r1 + r2 * r2 - along * along, 0.0)) + sph_r[l, s])
+                    after = 0.0
+                    for i in range(n):
+                        if strict_anc[i, j] != 0.0:
+                            after += speed[a, i] * lever[l, i]
+                    acc_quad += speed[a, j] * after
+                else:
+                    Rj = 1.0
+                acc_lin += speed[a, j] * Rj
+            lin[a, l] = acc_lin
+            quad[a, l] = acc_quad
+        for k in range(pairs.shape[0]):  # self pairs need both bodies' spheres: after every body
+            d_self[a, k] = _pair_gap(C, sph_r, pairs[k, 0], pairs[k, 1])
+
+
+@njit(**JIT)
+def point_distances(P, obstacles, out):
+    """Signed distances out (N, O) from world points P (N, 3) to every obstacle (exact for
+    primitives, a mesh's bounding sphere for meshes)."""
+    for i in range(P.shape[0]):
+        _sphere_to_obstacles(P[i, 0], P[i, 1], P[i, 2], 0.0, obstacles, out[i], True)

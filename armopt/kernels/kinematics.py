@@ -1,0 +1,125 @@
+"""Forward kinematics of one kinematic tree of 1-DOF joints, compiled: armopt's only FK.
+
+Every pose armopt computes (``Robot.fk``, batched link poses for the collision checker and the
+optimizer, IK's residuals, the continuous check's probes) goes through :func:`joint_frames`;
+pinocchio builds the model and is the reference the tests hold this to.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from armopt.kernels._jit import JIT
+
+
+class ChainArrays(NamedTuple):
+    """A kinematic tree as contiguous arrays (:attr:`armopt.kinematics.KinematicChain.kernel_arrays`).
+
+    Joint j's local rotation at q is ``A[j] + sin q · B[j] + (1 − cos q) · C[j]`` and its local
+    origin ``t[j] + q · slide[j]``, both in its parent joint's frame.
+
+    Attributes:
+        parent: (n,) int64, index of the parent joint (−1: the world).
+        A, B, C: (n, 3, 3) rotation terms. t, slide: (n, 3) translation terms.
+        axis: (n, 3) unit axis in the joint's own frame. revolute: (n,) bool (False: prismatic).
+        ancestors: (n, n) bool, [j, i]: joint i moves joint j's frame (i == j included).
+    """
+
+    parent: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    t: np.ndarray
+    slide: np.ndarray
+    axis: np.ndarray
+    revolute: np.ndarray
+    ancestors: np.ndarray
+
+
+@njit(**JIT)
+def joint_frames(q, chain, R, p):
+    """World rotation R (n, 3, 3) and origin p (n, 3) of every joint frame at q (n,)."""
+    parent, A, B, C, t, slide = chain.parent, chain.A, chain.B, chain.C, chain.t, chain.slide
+    L = np.empty((3, 3))
+    lt = np.empty(3)
+    for j in range(q.shape[0]):
+        s, c1 = math.sin(q[j]), 1.0 - math.cos(q[j])
+        for a in range(3):
+            lt[a] = t[j, a] + q[j] * slide[j, a]
+            for b in range(3):
+                L[a, b] = A[j, a, b] + s * B[j, a, b] + c1 * C[j, a, b]
+        pj = parent[j]
+        if pj < 0:
+            R[j] = L
+            p[j] = lt
+        else:
+            for a in range(3):
+                p[j, a] = p[pj, a]
+                for b in range(3):
+                    p[j, a] += R[pj, a, b] * lt[b]
+                    acc = 0.0
+                    for c in range(3):
+                        acc += R[pj, a, c] * L[c, b]
+                    R[j, a, b] = acc
+
+
+@njit(**JIT)
+def frame_pose(R, p, fj, Fp, Rf, pf):
+    """Pose Rf (3, 3), pf (3,) of a frame with placement Fp (4, 4) on joint fj (−1: the world)."""
+    if fj < 0:
+        for a in range(3):
+            pf[a] = Fp[a, 3]
+            for b in range(3):
+                Rf[a, b] = Fp[a, b]
+        return
+    for a in range(3):
+        pf[a] = p[fj, a]
+        for b in range(3):
+            pf[a] += R[fj, a, b] * Fp[b, 3]
+            acc = 0.0
+            for c in range(3):
+                acc += R[fj, a, c] * Fp[c, b]
+            Rf[a, b] = acc
+
+
+@njit(**JIT)
+def joint_poses(Q, chain, out):
+    """World poses out (k, n, 4, 4) of every joint frame at configurations Q (k, n)."""
+    k, n = Q.shape
+    R = np.empty((n, 3, 3))
+    p = np.empty((n, 3))
+    for i in range(k):
+        joint_frames(Q[i], chain, R, p)
+        for j in range(n):
+            for a in range(3):
+                for b in range(3):
+                    out[i, j, a, b] = R[j, a, b]
+                out[i, j, a, 3] = p[j, a]
+                out[i, j, 3, a] = 0.0
+            out[i, j, 3, 3] = 1.0
+
+
+@njit(**JIT)
+def frame_poses(Q, chain, frame_joint, placement, out):
+    """World poses out (k, F, 4, 4) of F frames, each with ``placement`` (F, 4, 4) on joint
+    ``frame_joint`` (F,) (−1: the world), at configurations Q (k, n)."""
+    k, n = Q.shape
+    F = frame_joint.shape[0]
+    R = np.empty((n, 3, 3))
+    p = np.empty((n, 3))
+    Rf = np.empty((3, 3))
+    pf = np.empty(3)
+    for i in range(k):
+        joint_frames(Q[i], chain, R, p)
+        for f in range(F):
+            frame_pose(R, p, frame_joint[f], placement[f], Rf, pf)
+            for a in range(3):
+                for b in range(3):
+                    out[i, f, a, b] = Rf[a, b]
+                out[i, f, a, 3] = pf[a]
+                out[i, f, 3, a] = 0.0
+            out[i, f, 3, 3] = 1.0
