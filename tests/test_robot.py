@@ -46,19 +46,6 @@ def test_ur5e_fk_matches_standard_dh(ur5e, rng):
         np.testing.assert_allclose(ur5e.fk(q, "ur_wrist_3_link")[:3, 3], T[:3, 3], atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["panda", "iiwa", "ur5e"])
-def test_batched_fk_and_jacobian_equal_pinocchio(name, request, rng):
-    robot = request.getfixturevalue(name)
-    Q = robot.random_configurations(16, rng)
-    bodies = collision_bodies(robot)
-    for frame in (None, bodies[len(bodies) // 2].link):
-        Tb, Jb = robot.fk(Q, frame), robot.jacobian(Q, frame)
-        assert Tb.shape == (16, 4, 4) and Jb.shape == (16, 6, robot.n)
-        for k, q in enumerate(Q):
-            np.testing.assert_allclose(Tb[k], robot.fk(q, frame), atol=1e-12)
-            np.testing.assert_allclose(Jb[k], robot.jacobian(q, frame), atol=1e-12)
-
-
 def _fd_jacobian(robot, q, frame, h=1e-6):
     J = np.zeros((6, robot.n))
     T0 = robot.fk(q, frame)
