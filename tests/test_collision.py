@@ -9,7 +9,7 @@ import armopt
 from armopt.collision.broad_phase import point_distances
 from armopt.collision.geometry import coal_convex
 from armopt.collision.obstacles import coal_shape
-from tests.conftest import slider
+from tests.conftest import BENCH, need_bench, slider
 
 
 # ----------------------------------------------------------------------------- closed forms
@@ -354,7 +354,7 @@ def test_all_dev_problems_load_with_collision_free_starts_and_goals(dev_problem_
             assert checker.min_distance(q) > 0
 
 
-def _probe(checker, Q, speed):
+def _probe(checker, Q, speed, cutoff=np.inf):
     """The continuous check's compiled per-probe pass at configurations Q with joint speeds."""
     from armopt.kernels.collision import ProbeOutput, probe_bounds
 
@@ -367,7 +367,14 @@ def _probe(checker, Q, speed):
         np.empty((A, L)),
     )
     probe_bounds(
-        np.ascontiguousarray(Q), np.ascontiguousarray(speed), checker.model.links, checker.obstacles.arrays, checker.model.motion, out
+        np.ascontiguousarray(Q),
+        np.ascontiguousarray(speed),
+        checker.model.links,
+        checker.model.tree,
+        checker.obstacles.arrays,
+        checker.model.motion,
+        cutoff,
+        out,
     )
     return out
 
@@ -445,6 +452,37 @@ def test_compiled_broad_phase_equals_the_numpy_reference(panda, rng):
         else:
             bound[k] = d_obs[0, c.link[k], c.other[k]]
     assert np.all(bound <= c.distance + 1e-9)
+
+
+@pytest.mark.parametrize("cutoff", [0.0, 0.05, 0.15])
+def test_coarse_spheres_beyond_the_cutoff_are_lower_bounds_and_exact_below_it(cutoff, rng):
+    """Beyond the cutoff a pair may be bounded by its bodies' or links' enclosing spheres: never
+    above the exact sphere bound, never at or below the cutoff; at or below it, the exact one. On
+    Baxter, whose 150 bodies (CoACD pieces) make 3437 self pairs, with obstacles around."""
+    from armopt.collision.broad_phase import sphere_bounds, swept_bounds
+
+    need_bench()
+    problem = armopt.load_problem(next((BENCH / "mbm" / "baxter_dev").glob("*/0001.json")))
+    checker = armopt.CollisionChecker(problem.robot, problem.scene)
+    Q = np.vstack([problem.start, problem.robot.random_configurations(7, rng)])
+    T = checker.link_poses(Q)
+    (ex_obs, ex_self), (d_obs, d_self) = (
+        sphere_bounds(checker.model, checker.obstacles, T),
+        sphere_bounds(checker.model, checker.obstacles, T, cutoff),
+    )
+    ex_sw, d_sw = swept_bounds(checker.model, checker.obstacles, T), swept_bounds(checker.model, checker.obstacles, T, cutoff)
+    probe_ex, probe = _probe(checker, Q, np.ones_like(Q)), _probe(checker, Q, np.ones_like(Q), cutoff)
+    for exact, coarse in ((ex_obs, d_obs), (ex_self, d_self), (probe_ex.d_obs, probe.d_obs), (probe_ex.d_self, probe.d_self)):
+        assert np.all(coarse <= exact)
+        np.testing.assert_array_equal(coarse[exact <= cutoff], exact[exact <= cutoff])
+        assert np.all(coarse[coarse != exact] > cutoff)
+    # Swept: the enclosing sphere's sweep contains the whole swept hull (the per-sphere midpoint
+    # spheres do not, quite): where it is used it is above the cutoff, elsewhere the bound is unchanged.
+    np.testing.assert_array_equal(d_sw[d_sw <= cutoff], ex_sw[d_sw <= cutoff])
+    assert np.all(d_sw[d_sw != ex_sw] > cutoff)
+    assert np.mean(d_self != ex_self) > 0.5  # most pairs were bounded coarsely
+    np.testing.assert_array_equal(probe.T, probe_ex.T)
+    np.testing.assert_array_equal(probe.lin, probe_ex.lin)
 
 
 def test_compiled_probe_geometry_equals_the_numpy_reference(panda, rng):

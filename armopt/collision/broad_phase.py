@@ -11,24 +11,25 @@ from armopt.collision.obstacles import ObstacleSet
 from armopt.kernels import collision as ck
 
 
-def sphere_bounds(model: CollisionModel, obstacles: ObstacleSet, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def sphere_bounds(model: CollisionModel, obstacles: ObstacleSet, T: np.ndarray, cutoff: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Lower bounds at body poses T (K, L, 4, 4): (K, L, O) to the obstacles and (K, P) between
-    the model's self pairs."""
+    the model's self pairs. Bounds beyond ``cutoff`` [m] may come from coarser spheres (a body's,
+    or its link's, enclosing sphere: cheaper, still lower bounds above the cutoff)."""
     T = np.ascontiguousarray(T)
     K, L = T.shape[:2]
     d_obs = np.empty((K, L, len(obstacles)))
     d_self = np.empty((K, len(model.self_pairs)))
-    ck.sphere_bounds(T, model.sphere_centers, model.sphere_radii, obstacles.arrays, model.self_pairs, d_obs, d_self)
+    ck.sphere_bounds(T, model.sphere_centers, model.sphere_radii, model.tree, obstacles.arrays, float(cutoff), d_obs, d_self)
     return d_obs, d_self
 
 
-def swept_bounds(model: CollisionModel, obstacles: ObstacleSet, T: np.ndarray) -> np.ndarray:
+def swept_bounds(model: CollisionModel, obstacles: ObstacleSet, T: np.ndarray, cutoff: float = np.inf) -> np.ndarray:
     """Lower bounds (K − 1, L, O) of the distance from each body's swept hull between consecutive
-    poses T (K, L, 4, 4) to each obstacle."""
+    poses T (K, L, 4, 4) to each obstacle (coarser beyond ``cutoff`` [m], as :func:`sphere_bounds`)."""
     T = np.ascontiguousarray(T)
     K, L = T.shape[:2]
     d_obs = np.empty((max(K - 1, 0), L, len(obstacles)))
-    ck.swept_sphere_bounds(T, model.sphere_centers, model.sphere_radii, obstacles.arrays, d_obs)
+    ck.swept_sphere_bounds(T, model.sphere_centers, model.sphere_radii, model.tree, obstacles.arrays, float(cutoff), d_obs)
     return d_obs
 
 

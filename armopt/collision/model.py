@@ -17,7 +17,7 @@ import numpy as np
 
 from armopt.collision.geometry import REDUCED_HULL_VERTICES, SLAB_SPHERES
 from armopt.collision.robot_geometry import ExactGeometry, LinkCollision, collision_bodies
-from armopt.kernels.collision import LinkArrays, MotionArrays
+from armopt.kernels.collision import LinkArrays, MotionArrays, SphereTree
 
 if TYPE_CHECKING:
     from armopt.robot import Robot
@@ -31,8 +31,8 @@ class CollisionModel:
         bodies: the :class:`LinkCollision` bodies, in order. link_names: (L) each body's link name.
         exact: (L) each body's exact geometry (None: its piece is exact enough).
         shapes: (L) coal convex shapes of the pieces (link frame).
-        vertices: (L) each piece's hull vertices (V_l, 3) [m]; vertices_padded: (L, V, 3), each padded
-            with its first vertex to the longest.
+        vertices: (L) each piece's hull vertices (V_l, 3) [m]; vertices_flat: all of them (ΣV_l, 3),
+            body l's at vertex_offsets[l]:vertex_offsets[l + 1].
         reduced_padded: (L, REDUCED_HULL_VERTICES, 3) the reduced hulls' vertices (the swept hulls').
         reduced_margin: (L,) how far each reduced hull must be rounded to contain its piece [m].
         sphere_centers: (L, S, 3) [m] and sphere_radii: (L, S): spheres containing each piece.
@@ -40,8 +40,10 @@ class CollisionModel:
         motion_lever: (L, n) speed bound of any point of body l per unit motion of joint j [m/rad, m/m].
         self_pairs: (P, 2) body pairs checked for self-collision; self_lever: (P, n) their relative
             speed bound per unit joint motion.
+        pair_list: ``self_pairs`` as a list of (a, b) tuples.
         links: the bodies as :class:`~armopt.kernels.collision.LinkArrays` for the compiled kernels;
-            motion: the motion bounds as :class:`~armopt.kernels.collision.MotionArrays`.
+            motion: the motion bounds as :class:`~armopt.kernels.collision.MotionArrays`;
+            tree: the bodies' and links' enclosing spheres (:class:`~armopt.kernels.collision.SphereTree`).
     """
 
     bodies: tuple[LinkCollision, ...]
@@ -49,7 +51,8 @@ class CollisionModel:
     exact: list[ExactGeometry | None]
     shapes: list
     vertices: list[np.ndarray]
-    vertices_padded: np.ndarray
+    vertices_flat: np.ndarray
+    vertex_offsets: np.ndarray
     reduced_padded: np.ndarray
     reduced_margin: np.ndarray
     sphere_centers: np.ndarray
@@ -59,8 +62,10 @@ class CollisionModel:
     motion_lever: np.ndarray
     self_pairs: np.ndarray
     self_lever: np.ndarray
+    pair_list: list[tuple[int, int]]
     links: LinkArrays
     motion: MotionArrays
+    tree: SphereTree
 
     @property
     def n_bodies(self) -> int:
@@ -122,7 +127,8 @@ def _build(robot: Robot, bodies: tuple[LinkCollision, ...], self_collision: bool
         exact=[c.exact for c in bodies],
         shapes=[c.geometry.coal_convex() for c in bodies],
         vertices=vertices,
-        vertices_padded=_padded(vertices, max((len(v) for v in vertices), default=1)),
+        vertices_flat=np.ascontiguousarray(np.vstack(vertices) if vertices else np.zeros((0, 3))),
+        vertex_offsets=np.r_[0, np.cumsum([len(v) for v in vertices])].astype(np.int64),
         reduced_padded=_padded([c.geometry.reduced_vertices for c in bodies], REDUCED_HULL_VERTICES),
         reduced_margin=np.array([c.geometry.reduced_margin for c in bodies]).reshape(L),
         sphere_centers=sph_c,
@@ -132,9 +138,38 @@ def _build(robot: Robot, bodies: tuple[LinkCollision, ...], self_collision: bool
         motion_lever=lever,
         self_pairs=motion.self_pairs,
         self_lever=self_lever,
+        pair_list=[(int(a), int(b)) for a, b in motion.self_pairs],
         links=links,
         motion=motion,
+        tree=_sphere_tree(bodies, sph_c, sph_r, motion.self_pairs),
     )
+
+
+def _enclosing(centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(4,): a sphere (centre, radius) containing every sphere (centres (k, 3), radii (k,)):
+    about the middle of their bounding box, with a hair of slack over rounding."""
+    c = (np.min(centres - radii[:, None], axis=0) + np.max(centres + radii[:, None], axis=0)) / 2.0
+    r = float(np.max(np.linalg.norm(centres - c, axis=1) + radii))
+    return np.array([*c, r * (1.0 + 1e-12) + 1e-12])
+
+
+def _sphere_tree(bodies: tuple[LinkCollision, ...], sph_c: np.ndarray, sph_r: np.ndarray, pairs: np.ndarray) -> SphereTree:
+    L = len(bodies)
+    body = np.array([_enclosing(sph_c[l], sph_r[l]) for l in range(L)]).reshape(L, 4)
+    groups: dict[tuple[str, int], list[int]] = {}
+    for l, c in enumerate(bodies):  # a link's pieces share its frame
+        groups.setdefault((c.link, c.frame_id), []).append(l)
+    link = np.empty((L, 4))
+    group_of = np.empty(L, dtype=np.int64)
+    for g, members in enumerate(groups.values()):
+        link[members] = _enclosing(sph_c[members].reshape(-1, 3), sph_r[members].ravel())
+        group_of[members] = g
+    key = group_of[pairs[:, 0]] * max(len(groups), 1) + group_of[pairs[:, 1]] if len(pairs) else np.zeros(0, np.int64)
+    order = np.argsort(key, kind="stable").astype(np.int64)
+    sorted_key = key[order]
+    starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]]) if len(pairs) else np.zeros(0, np.int64)
+    offsets = np.r_[starts, len(pairs)].astype(np.int64)
+    return SphereTree(np.ascontiguousarray(body), np.ascontiguousarray(link), pairs, order, offsets)
 
 
 def _motion_levers(robot: Robot, frames: np.ndarray, joints: np.ndarray, vertices: list[np.ndarray]) -> np.ndarray:

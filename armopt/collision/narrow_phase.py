@@ -27,6 +27,7 @@ from armopt.collision.broad_phase import sphere_bounds, swept_bounds
 from armopt.collision.geometry import REDUCED_HULL_VERTICES, coal_convex
 from armopt.collision.model import CollisionModel
 from armopt.collision.obstacles import ObstacleSet
+from armopt.kernels import collision as ck
 
 
 @dataclass(frozen=True)
@@ -119,26 +120,49 @@ class NarrowPhase:
 
     def __init__(self, model: CollisionModel):
         self.model = model
-        self.swept_hulls, self._swept_points = [], []
-        for l in range(model.n_bodies):
-            hull = coal_convex(np.vstack([model.reduced_padded[l], model.reduced_padded[l]]), [(0, 1, 2)])
-            hull.setSweptSphereRadius(float(model.reduced_margin[l]))
-            self.swept_hulls.append(hull)
-            self._swept_points.append(hull.points())  # a writable view: rewritten per segment
+        self._swept: list = [None] * model.n_bodies  # (hull, its points as a writable view), made on first use
         self._pair_fn: dict = {}  # (id, id) -> (functor, shape, shape): the shapes kept alive with it
         self._req = coal.DistanceRequest()
         self._req.enable_signed_distance = True
         self._res = coal.DistanceResult()
         self._identity = coal.Transform3s()
-        self.self_fn = [coal.ComputeDistance(model.shapes[a], model.shapes[b]) for a, b in model.self_pairs.tolist()]
-        self._self_index = {(a, b): k for k, (a, b) in enumerate(model.self_pairs.tolist())}
+        # Functors made on first use (Baxter has 3437 self pairs, most never near): each sees only
+        # its own pair's calls either way.
+        self._self_fn: list = [None] * len(model.pair_list)
+        self._self_index = {pair: k for k, pair in enumerate(model.pair_list)}
         self.obstacles: ObstacleSet | None = None
-        self.obstacle_fn: list = []
+        self._obstacle_fn: list = []
+
+    def swept_hull(self, l: int):
+        """Body l's scratch swept hull (its reduced hull at two poses, rounded by its margin) and
+        a writable view of its points, rewritten per segment."""
+        entry = self._swept[l]
+        if entry is None:
+            red = self.model.reduced_padded[l]
+            hull = coal_convex(np.vstack([red, red]), [(0, 1, 2)])
+            hull.setSweptSphereRadius(float(self.model.reduced_margin[l]))
+            entry = self._swept[l] = (hull, hull.points())
+        return entry
 
     def set_obstacles(self, obstacles: ObstacleSet) -> None:
         """Use ``obstacles`` from now on (one coal functor per body–obstacle pair: cheaper per call than coal.distance)."""
         self.obstacles = obstacles
-        self.obstacle_fn = [[coal.ComputeDistance(shape, ob) for ob in obstacles.shapes] for shape in self.model.shapes]
+        self._obstacle_fn = [[None] * len(obstacles) for _ in self.model.shapes]
+
+    def obstacle_fn(self, l: int, o: int):
+        """The coal functor of body l and obstacle o."""
+        fn = self._obstacle_fn[l][o]
+        if fn is None:
+            fn = self._obstacle_fn[l][o] = coal.ComputeDistance(self.model.shapes[l], self.obstacles.shapes[o])
+        return fn
+
+    def self_fn(self, k: int):
+        """The coal functor of self pair k."""
+        fn = self._self_fn[k]
+        if fn is None:
+            a, b = self.model.pair_list[k]
+            fn = self._self_fn[k] = coal.ComputeDistance(self.model.shapes[a], self.model.shapes[b])
+        return fn
 
     # ------------------------------------------------------------------ single pairs
     def call(self, fn, tf1, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -150,16 +174,16 @@ class NarrowPhase:
 
     def body_obstacle(self, T_body: np.ndarray, l: int, o: int) -> float:
         """Signed distance of body l at pose T_body (4, 4) to obstacle o [m]."""
-        return self.call(self.obstacle_fn[l][o], _tf(T_body), self.obstacles.transforms[o])[0]
+        return self.call(self.obstacle_fn(l, o), _tf(T_body), self.obstacles.transforms[o])[0]
 
     def body_body(self, T: np.ndarray, a: int, b: int, pair: int | None = None) -> float:
         """Signed distance between bodies a and b at poses T (L, 4, 4) [m] (``pair``: its index in the self pairs)."""
-        return self.call(self._self_fn_for(a, b) if pair is None else self.self_fn[pair], _tf(T[a]), _tf(T[b]))[0]
+        return self.call(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), _tf(T[a]), _tf(T[b]))[0]
 
     def _self_fn_for(self, a: int, b: int):
         k = self._self_index.get((a, b))
         if k is not None:
-            return self.self_fn[k]
+            return self.self_fn(k)
         return coal.ComputeDistance(self.model.shapes[a], self.model.shapes[b])
 
     def _pair(self, shape1, tf1, shape2, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -182,21 +206,21 @@ class NarrowPhase:
                 out = tfs[(t, l)] = coal.Transform3s(T[t, l, :3, :3], T[t, l, :3, 3])
             return out
 
-        lb, lbs = sphere_bounds(self.model, self.obstacles, T)
+        lb, lbs = sphere_bounds(self.model, self.obstacles, T, max_distance)
         hits = np.nonzero(lb <= max_distance)
         calls = len(hits[0])
         ob_fn, ob_tf = self.obstacle_fn, self.obstacles.transforms
         for t, l, o in zip(*(h.tolist() for h in hits)):
-            d, p1, p2, n = self.call(ob_fn[l][o], tf(t, l), ob_tf[o])
+            d, p1, p2, n = self.call(ob_fn(l, o), tf(t, l), ob_tf[o])
             if d <= max_distance:
                 rows.append((t, l, o, False, d, p1, p2, n))
         if lbs.shape[1]:
             hits = np.nonzero(lbs <= max_distance)
             calls += len(hits[0])
-            pairs = self.model.self_pairs.tolist()
+            pairs = self.model.pair_list
             for t, p in zip(*(h.tolist() for h in hits)):
                 a, b = pairs[p]
-                d, p1, p2, n = self.call(self.self_fn[p], tf(t, a), tf(t, b))
+                d, p1, p2, n = self.call(self.self_fn(p), tf(t, a), tf(t, b))
                 if d <= max_distance:
                     rows.append((t, a, b, True, d, p1, p2, n))
         return _contacts(rows), calls
@@ -206,18 +230,20 @@ class NarrowPhase:
         model, obstacles = self.model, self.obstacles
         if T.shape[0] < 2 or not len(obstacles):
             return _swept_contacts([]), 0
-        hits = np.nonzero(swept_bounds(model, obstacles, T) <= max_distance)
+        hits = np.nonzero(swept_bounds(model, obstacles, T, max_distance) <= max_distance)
         if len(hits[0]) == 0:
             return _swept_contacts([]), 0
-        # Reduced-hull vertices of every body at every waypoint, in the world frame: (T, L, 16, 3).
-        W = np.matmul(model.reduced_padded, T[..., :3, :3].transpose(0, 1, 3, 2)) + T[..., None, :3, 3]
+        # Reduced-hull vertices of the bodies hit at every waypoint, in the world frame: (T, B, 16, 3).
+        bodies, column = np.unique(hits[1], return_inverse=True)
+        Tb = T[:, bodies]
+        W = np.matmul(model.reduced_padded[bodies], Tb[..., :3, :3].transpose(0, 1, 3, 2)) + Tb[..., None, :3, 3]
         seg, link, obst, dist, pts, nrm = [], [], [], [], [], []
         r = REDUCED_HULL_VERTICES
-        for s, l, o in zip(*(h.tolist() for h in hits)):
-            buf = self._swept_points[l]
-            buf[:r] = W[s, l]
-            buf[r:] = W[s + 1, l]
-            d, p, _, n = self._pair(self.swept_hulls[l], self._identity, obstacles.shapes[o], obstacles.transforms[o])
+        for s, l, o, b in zip(*(h.tolist() for h in hits), column.tolist()):
+            hull, buf = self.swept_hull(l)
+            buf[:r] = W[s, b]
+            buf[r:] = W[s + 1, b]
+            d, p, _, n = self._pair(hull, self._identity, obstacles.shapes[o], obstacles.transforms[o])
             if d <= max_distance:
                 seg.append(s)
                 link.append(l)
@@ -227,18 +253,11 @@ class NarrowPhase:
                 nrm.append(n)
         if not seg:
             return _swept_contacts([]), len(hits[0])
-        s_, l_ = np.array(seg), np.array(link)
+        s_, l_ = np.array(seg, dtype=np.int64), np.array(link, dtype=np.int64)
         p, n = np.array(pts), np.array(nrm)
         # Support points of the full hull towards the obstacle (along -n) at both waypoints.
-        ends = []
-        for k in (0, 1):
-            Tk = T[s_ + k, l_]
-            Rk = Tk[:, :3, :3]
-            local_dir = np.matmul(n[:, None, :], Rk)  # (m, 1, 3) = (Rᵀ n)ᵀ
-            V = model.vertices_padded[l_]
-            best = np.argmin(np.matmul(V, local_dir.transpose(0, 2, 1))[..., 0], axis=1)
-            ends.append(np.matmul(Rk, V[np.arange(len(best)), best][..., None])[..., 0] + Tk[:, :3, 3])
-        p0, p1 = ends
+        p0, p1 = np.empty((len(s_), 3)), np.empty((len(s_), 3))
+        ck.support_points(np.ascontiguousarray(T), model.vertices_flat, model.vertex_offsets, s_, l_, np.ascontiguousarray(n), p0, p1)
         a = np.linalg.norm(p1 - p, axis=1)
         b = np.linalg.norm(p0 - p, axis=1)
         alpha = np.where(a + b > 1e-12, a / np.maximum(a + b, 1e-12), 0.5)

@@ -23,6 +23,10 @@ LOOK_AHEAD = 0.6
 #: Probes' sphere bounds at most this far [m] are replaced by the convex pieces' coal distances
 #: (farther, the bound alone clears enough of the segment).
 NARROW_DISTANCE = 0.05
+#: Probes' sphere bounds beyond this [m] may come from a body's or a link's one enclosing sphere
+#: (:class:`armopt.kernels.collision.SphereTree`): far pairs rarely limit the step, and Baxter's
+#: 3437 self pairs then cost one distance per link pair instead of nine per body pair.
+PROBE_CUTOFF = 0.15
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,7 @@ class PathValidator:
         without touching first; so a motion where any probe saw a contact is never called free.
         """
         model, narrow = self.model, self.narrow
-        pairs = model.self_pairs.tolist()
+        pairs = model.pair_list
         S = len(joint_speed)
         speed_obs = joint_speed @ model.motion_lever.T  # (S, L): bound on link point speed per unit u
         speed_self = joint_speed @ model.self_lever.T  # (S, P)
@@ -155,7 +159,7 @@ class PathValidator:
                 memo[key] = exact(T[a], l, o, False, tol)
             d_obs[a, l, o] = max(d_obs[a, l, o], memo[key]) if memo[key] > tol else min(d_obs[a, l, o], memo[key])
         for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= tol))):
-            i, j = self.model.self_pairs[p].tolist()
+            i, j = self.model.pair_list[p]
             key = (a, *sorted((names[i], names[j])), True)
             if key not in memo:
                 memo[key] = exact(T[a], i, j, True, tol)
@@ -176,8 +180,10 @@ class PathValidator:
             np.ascontiguousarray(Q, dtype=float),
             np.ascontiguousarray(joint_speed, dtype=float),
             self.model.links,
+            self.model.tree,
             self.narrow.obstacles.arrays,
             self.model.motion,
+            PROBE_CUTOFF,
             out,
         )
         return out

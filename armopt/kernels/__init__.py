@@ -20,9 +20,11 @@ from armopt.kernels.collision import (
     MotionArrays,
     ObstacleArrays,
     ProbeOutput,
+    SphereTree,
     point_distances,
     probe_bounds,
     sphere_bounds,
+    support_points,
     swept_sphere_bounds,
 )
 from armopt.kernels.ik import GAUSS_NEWTON, GRADIENT, LM, evaluate, lm_batch, solve_seed
@@ -38,6 +40,7 @@ __all__ = [
     "MotionArrays",
     "ObstacleArrays",
     "ProbeOutput",
+    "SphereTree",
     "evaluate",
     "frame_poses",
     "joint_poses",
@@ -49,6 +52,7 @@ __all__ = [
     "sphere_bounds",
     "spline_coefficients",
     "spline_fit",
+    "support_points",
     "swept_sphere_bounds",
     "warm_up",
 ]
@@ -94,8 +98,11 @@ def warm_up() -> None:
     no_pairs = np.zeros((0, 2), dtype=np.int64)
     motion = MotionArrays(no_pairs, one, one, np.zeros((1, 1)))
     out = ProbeOutput(np.empty((1, 1, 4, 4)), np.empty((1, 1, 1)), np.empty((1, 0)), np.empty((1, 1)), np.empty((1, 1)))
-    probe_bounds(np.zeros((1, 1)), one, links, obstacles, motion, out)
+    tree = SphereTree(np.ones((1, 4)), np.ones((1, 4)), no_pairs, np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64))
+    probe_bounds(np.zeros((1, 1)), one, links, tree, obstacles, motion, 0.15, out)
     T = np.tile(np.eye(4), (2, 1, 1, 1))
-    sphere_bounds(T, links.sphere_centers, one, obstacles, no_pairs, np.empty((2, 1, 1)), np.empty((2, 0)))
-    swept_sphere_bounds(T, links.sphere_centers, one, obstacles, np.empty((1, 1, 1)))
+    sphere_bounds(T, links.sphere_centers, one, tree, obstacles, 0.05, np.empty((2, 1, 1)), np.empty((2, 0)))
+    swept_sphere_bounds(T, links.sphere_centers, one, tree, obstacles, 0.05, np.empty((1, 1, 1)))
     point_distances(np.zeros((1, 3)), obstacles, np.empty((1, 1)))
+    idx = np.zeros(1, dtype=np.int64)
+    support_points(T[:, None], np.zeros((1, 3)), np.array([0, 1]), idx, idx, np.ones((1, 3)), np.empty((1, 3)), np.empty((1, 3)))

@@ -66,6 +66,26 @@ class MotionArrays(NamedTuple):
     strict_ancestors: np.ndarray
 
 
+class SphereTree(NamedTuple):
+    """Coarser spheres that contain a body's spheres, to skip pairs that are far apart.
+
+    Attributes:
+        body_sphere: (L, 4) per body, one sphere (centre in the body frame, radius [m]) containing its S spheres.
+        link_sphere: (L, 4) per body, one sphere containing every piece of its link (same frame).
+        self_pairs: (P, 2) int64 the body pairs; pair_order: (P,) int64 the pairs grouped by link
+            pair, group_offsets: (G + 1,) int64 where each link pair's group starts in pair_order.
+
+    A pair whose coarser spheres are farther apart than the query's ``cutoff`` gets that coarser
+    gap (still a lower bound, and above the cutoff) instead of its S × S sphere gaps.
+    """
+
+    body_sphere: np.ndarray
+    link_sphere: np.ndarray
+    self_pairs: np.ndarray
+    pair_order: np.ndarray
+    group_offsets: np.ndarray
+
+
 class ProbeOutput(NamedTuple):
     """Outputs of :func:`probe_bounds` at A configurations: T (A, L, 4, 4) body poses; d_obs
     (A, L, O) and d_self (A, P) sphere lower bounds; lin, quad (A, L) motion coefficients."""
@@ -128,6 +148,62 @@ def _pair_gap(C, r, la, lb):
 
 
 @njit(**JIT)
+def _body_to_obstacles(C, E, sph_r, er, l, obstacles, cutoff, out_row):
+    """out_row[o]: lower bound of body l's distance to each obstacle from its S spheres (centres
+    C (L, S, 3)), or from its one enclosing sphere (centre E (L, 3), radius er) where that is
+    already beyond ``cutoff``."""
+    _sphere_to_obstacles(E[l, 0], E[l, 1], E[l, 2], er, obstacles, out_row, True)
+    O = out_row.shape[0]
+    near = False
+    for o in range(O):
+        if out_row[o] <= cutoff:
+            near = True
+            break
+    if not near:
+        return
+    best = np.empty(O)
+    for s in range(sph_r.shape[1]):
+        _sphere_to_obstacles(C[l, s, 0], C[l, s, 1], C[l, s, 2], sph_r[l, s], obstacles, best, s == 0)
+    for o in range(O):
+        if out_row[o] <= cutoff:
+            out_row[o] = best[o]
+
+
+@njit(**JIT)
+def _gap(E, r, a, b):
+    e0, e1, e2 = E[a, 0] - E[b, 0], E[a, 1] - E[b, 1], E[a, 2] - E[b, 2]
+    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - r[a] - r[b]
+
+
+@njit(**JIT)
+def _self_bounds(C, sph_r, E, er, G, gr, tree, cutoff, out):
+    """out (P,): lower bounds of every self pair's distance, coarse where beyond ``cutoff`` (see
+    :class:`SphereTree`); E, er: the body spheres' world centres and radii; G, gr: the link spheres'."""
+    pairs, order, off = tree.self_pairs, tree.pair_order, tree.group_offsets
+    for g in range(off.shape[0] - 1):
+        k0 = order[off[g]]
+        link_gap = _gap(G, gr, pairs[k0, 0], pairs[k0, 1])
+        for i in range(off[g], off[g + 1]):
+            k = order[i]
+            if link_gap > cutoff:
+                out[k] = link_gap
+                continue
+            a, b = pairs[k, 0], pairs[k, 1]
+            body_gap = _gap(E, er, a, b)
+            out[k] = body_gap if body_gap > cutoff else _pair_gap(C, sph_r, a, b)
+
+
+@njit(**JIT)
+def _coarse_centres(T, tree, E, G):
+    """World centres E (L, 3) of the body spheres and G (L, 3) of the link spheres at poses T (L, 4, 4)."""
+    bs, ls = tree.body_sphere, tree.link_sphere
+    for l in range(T.shape[0]):
+        for r in range(3):
+            E[l, r] = T[l, r, 3] + T[l, r, 0] * bs[l, 0] + T[l, r, 1] * bs[l, 1] + T[l, r, 2] * bs[l, 2]
+            G[l, r] = T[l, r, 3] + T[l, r, 0] * ls[l, 0] + T[l, r, 1] * ls[l, 1] + T[l, r, 2] * ls[l, 2]
+
+
+@njit(**JIT)
 def _world_centres(T, sph_c, C):
     """C (L, S, 3): the spheres' world centres for body poses T (L, 4, 4)."""
     L, S = sph_c.shape[0], sph_c.shape[1]
@@ -138,47 +214,65 @@ def _world_centres(T, sph_c, C):
 
 
 @njit(**JIT)
-def sphere_bounds(T, sph_c, sph_r, obstacles, pairs, d_obs, d_self):
-    """Lower bounds at K poses T (K, L, 4, 4): d_obs (K, L, O) link–obstacle, d_self (K, P) for
-    the body ``pairs`` (P, 2)."""
+def sphere_bounds(T, sph_c, sph_r, tree, obstacles, cutoff, d_obs, d_self):
+    """Lower bounds at K poses T (K, L, 4, 4): d_obs (K, L, O) body–obstacle, d_self (K, P) for
+    the tree's self pairs; exact sphere bounds up to ``cutoff`` [m], coarser beyond (see :class:`SphereTree`)."""
     K, L = T.shape[0], T.shape[1]
     S = sph_r.shape[1]
     C = np.empty((L, S, 3))
+    E = np.empty((L, 3))
+    G = np.empty((L, 3))
+    er = tree.body_sphere[:, 3].copy()
+    gr = tree.link_sphere[:, 3].copy()
     for k in range(K):
         _world_centres(T[k], sph_c, C)
+        _coarse_centres(T[k], tree, E, G)
         for l in range(L):
-            for s in range(S):
-                _sphere_to_obstacles(C[l, s, 0], C[l, s, 1], C[l, s, 2], sph_r[l, s], obstacles, d_obs[k, l], s == 0)
-        for p in range(pairs.shape[0]):
-            d_self[k, p] = _pair_gap(C, sph_r, pairs[p, 0], pairs[p, 1])
+            _body_to_obstacles(C, E, sph_r, er[l], l, obstacles, cutoff, d_obs[k, l])
+        _self_bounds(C, sph_r, E, er, G, gr, tree, cutoff, d_self[k])
 
 
 @njit(**JIT)
-def swept_sphere_bounds(T, sph_c, sph_r, obstacles, d_obs):
+def swept_sphere_bounds(T, sph_c, sph_r, tree, obstacles, cutoff, d_obs):
     """Lower bounds d_obs (K − 1, L, O) of the distance from the swept hull of each body between
     consecutive poses T (K, L, 4, 4) to each obstacle: each sphere's two centres are covered by
-    the sphere about their midpoint grown by half their distance."""
+    the sphere about their midpoint grown by half their distance (the body's enclosing sphere
+    alone where that is beyond ``cutoff``)."""
     K, L = T.shape[0], T.shape[1]
     S = sph_r.shape[1]
     C0 = np.empty((L, S, 3))
     C1 = np.empty((L, S, 3))
+    E0, E1, G = np.empty((L, 3)), np.empty((L, 3)), np.empty((L, 3))
+    M = np.empty((L, S, 3))
+    Em = np.empty((L, 3))
+    rm = np.empty((L, S))
+    er = np.empty(L)
     for k in range(K - 1):
         _world_centres(T[k], sph_c, C0)
         _world_centres(T[k + 1], sph_c, C1)
+        _coarse_centres(T[k], tree, E0, G)
+        _coarse_centres(T[k + 1], tree, E1, G)
         for l in range(L):
             for s in range(S):
                 e0, e1, e2 = C1[l, s, 0] - C0[l, s, 0], C1[l, s, 1] - C0[l, s, 1], C1[l, s, 2] - C0[l, s, 2]
-                half = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) / 2.0
-                mx, my, mz = (C0[l, s, 0] + C1[l, s, 0]) / 2.0, (C0[l, s, 1] + C1[l, s, 1]) / 2.0, (C0[l, s, 2] + C1[l, s, 2]) / 2.0
-                _sphere_to_obstacles(mx, my, mz, sph_r[l, s] + half, obstacles, d_obs[k, l], s == 0)
+                rm[l, s] = sph_r[l, s] + math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) / 2.0
+                for r in range(3):
+                    M[l, s, r] = (C0[l, s, r] + C1[l, s, r]) / 2.0
+            e0, e1, e2 = E1[l, 0] - E0[l, 0], E1[l, 1] - E0[l, 1], E1[l, 2] - E0[l, 2]
+            er[l] = tree.body_sphere[l, 3] + math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) / 2.0
+            for r in range(3):
+                Em[l, r] = (E0[l, r] + E1[l, r]) / 2.0
+        for l in range(L):
+            _body_to_obstacles(M, Em, rm, er[l], l, obstacles, cutoff, d_obs[k, l])
 
 
 @njit(**JIT)
-def probe_bounds(Q, speed, links, obstacles, motion, out):
+def probe_bounds(Q, speed, links, tree, obstacles, motion, cutoff, out):
     """The geometry of one conservative-advancement step at configurations Q (A, n), into ``out``
     (:class:`ProbeOutput`):
 
-    * T: body poses; d_obs, d_self: sphere lower bounds to the obstacles and between ``self_pairs``;
+    * T: body poses; d_obs, d_self: sphere lower bounds to the obstacles and between ``self_pairs``
+      (exact sphere bounds up to ``cutoff`` [m], coarser beyond: :class:`SphereTree`);
     * lin, quad: while the joints move at most speed (A, n) × δ from Q, no point of body l moves
       more than lin δ + quad δ² / 2. With Rⱼ the spheres' largest distance from joint j's axis
       (1 for a prismatic joint): lin = Σⱼ sⱼ Rⱼ, quad = Σⱼ sⱼ Σᵢ₍after j₎ sᵢ leverₗᵢ (how fast Rⱼ grows).
@@ -188,13 +282,17 @@ def probe_bounds(Q, speed, links, obstacles, motion, out):
     sph_c, sph_r = links.sphere_centers, links.sphere_radii
     L, S = sph_r.shape
     axis, revolute = chain.axis, chain.revolute
-    link_anc, lever, strict_anc, pairs = motion.link_ancestors, motion.lever, motion.strict_ancestors, motion.self_pairs
+    link_anc, lever, strict_anc = motion.link_ancestors, motion.lever, motion.strict_ancestors
     T, d_obs, d_self, lin, quad = out.T, out.d_obs, out.d_self, out.lin, out.quad
     R = np.empty((n, 3, 3))
     p = np.empty((n, 3))
     Rf = np.empty((3, 3))
     pf = np.empty(3)
     C = np.empty((L, S, 3))
+    E = np.empty((L, 3))
+    G = np.empty((L, 3))
+    er = tree.body_sphere[:, 3].copy()
+    gr = tree.link_sphere[:, 3].copy()
     aw = np.empty((n, 3))
     for a in range(A):
         joint_frames(Q[a], chain, R, p)
@@ -212,7 +310,9 @@ def probe_bounds(Q, speed, links, obstacles, motion, out):
             for s in range(S):
                 for r in range(3):
                     C[l, s, r] = pf[r] + Rf[r, 0] * sph_c[l, s, 0] + Rf[r, 1] * sph_c[l, s, 1] + Rf[r, 2] * sph_c[l, s, 2]
-                _sphere_to_obstacles(C[l, s, 0], C[l, s, 1], C[l, s, 2], sph_r[l, s], obstacles, d_obs[a, l], s == 0)
+        _coarse_centres(T[a], tree, E, G)
+        for l in range(L):
+            _body_to_obstacles(C, E, sph_r, er[l], l, obstacles, cutoff, d_obs[a, l])
             acc_lin = 0.0
             acc_quad = 0.0
             for j in range(n):
@@ -234,8 +334,7 @@ def probe_bounds(Q, speed, links, obstacles, motion, out):
                 acc_lin += speed[a, j] * Rj
             lin[a, l] = acc_lin
             quad[a, l] = acc_quad
-        for k in range(pairs.shape[0]):  # self pairs need both bodies' spheres: after every body
-            d_self[a, k] = _pair_gap(C, sph_r, pairs[k, 0], pairs[k, 1])
+        _self_bounds(C, sph_r, E, er, G, gr, tree, cutoff, d_self[a])  # needs every body's spheres
 
 
 @njit(**JIT)
@@ -244,3 +343,26 @@ def point_distances(P, obstacles, out):
     primitives, a mesh's bounding sphere for meshes)."""
     for i in range(P.shape[0]):
         _sphere_to_obstacles(P[i, 0], P[i, 1], P[i, 2], 0.0, obstacles, out[i], True)
+
+
+@njit(**JIT)
+def support_points(T, vertices, offsets, segment, body, normal, p0, p1):
+    """For each swept row i: the vertex of body ``body[i]``'s hull (vertices[offsets[l]:offsets[l + 1]],
+    body frame) farthest along −normal[i] at the poses T[segment[i]] and T[segment[i] + 1]
+    (K, L, 4, 4), in the world frame, into p0 and p1 (m, 3): where each end of the swept hull
+    touches its support plane (the first such vertex on ties)."""
+    for i in range(segment.shape[0]):
+        l = body[i]
+        for k in range(2):
+            Tk = T[segment[i] + k, l]
+            d0 = normal[i, 0] * Tk[0, 0] + normal[i, 1] * Tk[1, 0] + normal[i, 2] * Tk[2, 0]
+            d1 = normal[i, 0] * Tk[0, 1] + normal[i, 1] * Tk[1, 1] + normal[i, 2] * Tk[2, 1]
+            d2 = normal[i, 0] * Tk[0, 2] + normal[i, 1] * Tk[1, 2] + normal[i, 2] * Tk[2, 2]
+            best, arg = np.inf, offsets[l]
+            for v in range(offsets[l], offsets[l + 1]):
+                x = vertices[v, 0] * d0 + vertices[v, 1] * d1 + vertices[v, 2] * d2
+                if x < best:
+                    best, arg = x, v
+            out = p0 if k == 0 else p1
+            for r in range(3):
+                out[i, r] = Tk[r, 0] * vertices[arg, 0] + Tk[r, 1] * vertices[arg, 1] + Tk[r, 2] * vertices[arg, 2] + Tk[r, 3]
