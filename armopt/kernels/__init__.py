@@ -105,4 +105,4 @@ def warm_up() -> None:
     swept_sphere_bounds(T, links.sphere_centers, one, tree, obstacles, 0.05, np.empty((1, 1, 1)))
     point_distances(np.zeros((1, 3)), obstacles, np.empty((1, 1)))
     idx = np.zeros(1, dtype=np.int64)
-    support_points(T[:, None], np.zeros((1, 3)), np.array([0, 1]), idx, idx, np.ones((1, 3)), np.empty((1, 3)), np.empty((1, 3)))
+    support_points(T, np.zeros((1, 3)), np.array([0, 1]), idx, idx, np.ones((1, 3)), np.empty((1, 3)), np.empty((1, 3)))
