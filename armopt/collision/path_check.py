@@ -27,6 +27,10 @@ NARROW_DISTANCE = 0.05
 #: (:class:`armopt.kernels.collision.SphereTree`): far pairs rarely limit the step, and Baxter's
 #: 3437 self pairs then cost one distance per link pair instead of nine per body pair.
 PROBE_CUTOFF = 0.15
+#: With more bounds than this within NARROW_DISTANCE at one step (Baxter's and the UR5's pieces),
+#: only those that can widen the step are refined (:meth:`PathValidator._refine`); with fewer, all
+#: are (the selection costs more than a few coal calls; measured on the dev problems' segments).
+REFINE_ALL = 24
 
 
 @dataclass(frozen=True)
@@ -102,13 +106,22 @@ class PathValidator:
             idx = np.flatnonzero(active)
             u = probe[idx]
             T, d_obs, d_self, A1, B2 = self.probe(configs(idx, u), joint_speed[idx])
-            # Sphere bounds within NARROW_DISTANCE are replaced by the pieces' exact distances.
-            for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= NARROW_DISTANCE))):
+            sp_obs, sp_self = speed_obs[idx], speed_self[idx]
+            near_obs, near_self = d_obs <= NARROW_DISTANCE, d_self <= NARROW_DISTANCE
+            many = np.count_nonzero(near_obs) + np.count_nonzero(near_self) > REFINE_ALL
+            # Sphere bounds within NARROW_DISTANCE (with many of them, those within tol and then
+            # those that can widen the step: _refine) are replaced by the pieces' distances, and
+            # those within tol confirmed on the exact geometry: that decides the contacts.
+            if many:
+                near_obs, near_self = d_obs <= tol, d_self <= tol
+            for a, l, o in zip(*(h.tolist() for h in np.nonzero(near_obs))):
                 d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
-            for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= NARROW_DISTANCE))):
+            for a, p in zip(*(h.tolist() for h in np.nonzero(near_self))):
                 i, j = pairs[p]
                 d_self[a, p] = narrow.body_body(T[a], i, j, p)
             self._confirm(T, d_obs, d_self, tol)
+            if many:
+                self._refine(T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol)
             link_clear = d_obs.min(axis=2) if O else np.full((len(idx), L), np.inf)
             clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
             if clear.size:
@@ -123,14 +136,8 @@ class PathValidator:
                 if u[row] < pending_u[s]:
                     pending_u[s], pending[s] = u[row], self._contact(s, float(u[row]), clear[row], d_obs[row], min_seen, it)
             # Radius δ each probe clears: per link the larger of the two bounds' solutions.
-            dl = np.maximum(link_clear, 0.0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r_lever = np.where(speed_obs[idx] > 0, dl / speed_obs[idx], np.inf)
-                disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)  # root of A1 δ + B2 δ² / 2 = d
-                # Nothing to hit (no obstacle, no self pair): d = inf clears everything (inf/inf is NaN).
-                r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
-                r_self = np.where(speed_self[idx] > 0, np.maximum(d_self, 0.0) / speed_self[idx], np.inf)
-            radius = np.minimum(np.maximum(r_lever, r_local).min(axis=1, initial=np.inf), r_self.min(axis=1, initial=np.inf))
+            r_obs, r_self = _body_radius(link_clear, sp_obs, A1, B2), _pair_radius(d_self, sp_self)
+            radius = np.minimum(r_obs.min(axis=1, initial=np.inf), r_self.min(axis=1, initial=np.inf))
             radius[hit] = 0.0  # a look-ahead probe in contact: advance from the prefix instead
             reaches = u - radius <= covered[idx]
             cov = np.where(reaches, np.maximum(covered[idx], u + radius), covered[idx])
@@ -145,6 +152,49 @@ class PathValidator:
                 return PathCheck(True, min_distance=min_seen, iterations=it)
         s = int(np.flatnonzero(active)[0])
         return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
+
+    def _refine(self, T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol) -> None:
+        """Replace sphere bounds in (tol, NARROW_DISTANCE] by the pieces' coal distances where that
+        can widen the probe's step (in place): per probe, in the order of the step each bound
+        allows, until the next bound's step is no smaller than the step found so far (a piece's
+        distance is at least its sphere bound, so the step can only grow with it). Every value
+        left is a lower bound on its pair's clearance, so the step stays conservative either way."""
+        narrow, pairs = self.narrow, self.model.pair_list
+        cand_obs = (d_obs > tol) & (d_obs <= NARROW_DISTANCE)
+        cand_self = (d_self > tol) & (d_self <= NARROW_DISTANCE)
+        if not (cand_obs.any() or cand_self.any()):
+            return
+        A = d_obs.shape[0]
+        r_obs = _body_radius(d_obs, sp_obs[:, :, None], A1[:, :, None], B2[:, :, None])  # (A, L, O) step per bound
+        r_self = _pair_radius(d_self, sp_self)
+        fixed = np.minimum(
+            np.where(cand_obs, np.inf, r_obs).reshape(A, -1).min(axis=1, initial=np.inf),
+            np.where(cand_self, np.inf, r_self).min(axis=1, initial=np.inf),
+        )
+        # Only bounds whose step is below the probe's step without them can matter.
+        cand_obs &= r_obs < fixed[:, None, None]
+        cand_self &= r_self < fixed[:, None]
+        n_obs = cand_obs.reshape(A, -1).shape[1]
+        for a in np.flatnonzero(cand_obs.reshape(A, -1).any(axis=1) | cand_self.any(axis=1)).tolist():
+            ko = np.flatnonzero(cand_obs[a].ravel())
+            ks = np.flatnonzero(cand_self[a])
+            steps = np.concatenate([r_obs[a].ravel()[ko], r_self[a, ks]])
+            keys = np.concatenate([ko, n_obs + ks])
+            best = fixed[a]
+            for k in np.argsort(steps, kind="stable").tolist():
+                if steps[k] >= best:
+                    break
+                key = int(keys[k])
+                if key < n_obs:
+                    l, o = divmod(key, d_obs.shape[2])
+                    d = d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
+                    step = _body_radius(np.array(d), sp_obs[a, l], A1[a, l], B2[a, l])
+                else:
+                    p = key - n_obs
+                    i, j = pairs[p]
+                    d = d_self[a, p] = narrow.body_body(T[a], i, j, p)
+                    step = _pair_radius(np.array(d), sp_self[a, p])
+                best = min(best, float(step))
 
     def _confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
         """Where a piece is within ``tol`` of an obstacle or another link, replace its clearance by
@@ -199,3 +249,21 @@ class PathValidator:
             a, b = self.model.self_pairs[col - self.model.n_bodies]
             body = (names[a], names[b])
         return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)
+
+
+def _body_radius(clear, speed, A1, B2):
+    """The parameter radius a body's clearance clears: the larger of the lever bound's d / speed and
+    the local bound's root of A1 δ + B2 δ² / 2 = d (elementwise; inf with nothing to hit)."""
+    dl = np.maximum(clear, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_lever = np.where(speed > 0, dl / speed, np.inf)
+        disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)
+        # Nothing to hit (no obstacle, no self pair): d = inf clears everything (inf/inf is NaN).
+        r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
+    return np.maximum(r_lever, r_local)
+
+
+def _pair_radius(clear, speed):
+    """The parameter radius a self pair's clearance clears (elementwise)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(speed > 0, np.maximum(clear, 0.0) / speed, np.inf)
