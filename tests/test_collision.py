@@ -520,3 +520,44 @@ def _motion_coefficients(checker, joint_speed, Tj, C):
     after = np.einsum("ai,li,ij->alj", joint_speed, model.motion_lever, model.motion.strict_ancestors)
     quad = np.einsum("aj,alj->al", joint_speed * chain.revolute, after)
     return lin, quad
+
+
+def test_refining_only_the_bounds_that_widen_the_step_gives_the_step_of_refining_all(rng):
+    """The continuous check's selective refinement (UR5 pieces: many near bounds per step) gives
+    every probe the step it would get with every near bound replaced by the pieces' distance, and
+    leaves only values that are still lower bounds (never above the pieces' distance)."""
+    from armopt.collision import path_check as pc
+    from armopt.collision.narrow_phase import NarrowPhase
+
+    need_bench()
+    problem = armopt.load_problem(sorted((BENCH / "mbm" / "ur5_dev").glob("*/*.json"))[9])
+    checker = armopt.CollisionChecker(problem.robot, problem.scene)
+    m, tol, skipped = checker.model, 1e-4, 0
+    for _ in range(60):
+        Q = np.clip(problem.start + rng.normal(scale=0.6, size=(3, problem.robot.n)), problem.robot.lower, problem.robot.upper)
+        speed = np.abs(rng.normal(size=Q.shape))
+        sp_obs, sp_self = speed @ m.motion_lever.T, speed @ m.self_lever.T
+        raw = _probe(checker, Q, speed, pc.PROBE_CUTOFF)
+        steps, values = [], []
+        for selective in (False, True):
+            narrow = NarrowPhase(m)  # fresh coal functors for each way
+            narrow.set_obstacles(checker.obstacles)
+            validator = pc.PathValidator(m, narrow)
+            T, A1, B2 = raw.T, raw.lin, raw.quad
+            d_obs, d_self = raw.d_obs.copy(), raw.d_self.copy()
+            limit = tol if selective else pc.NARROW_DISTANCE
+            for a, l, o in zip(*np.nonzero(d_obs <= limit)):
+                d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
+            for a, p in zip(*np.nonzero(d_self <= limit)):
+                d_self[a, p] = narrow.body_body(T[a], *m.pair_list[p], p)
+            validator.confirm(T, d_obs, d_self, tol)
+            if selective:
+                validator.refine(T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol)
+                near = (raw.d_obs > tol) & (raw.d_obs <= pc.NARROW_DISTANCE)
+                skipped += np.count_nonzero(near & (d_obs == raw.d_obs))
+            clear = d_obs.min(axis=2)
+            steps.append(np.minimum(pc.body_radius(clear, sp_obs, A1, B2).min(axis=1), pc.pair_radius(d_self, sp_self).min(axis=1)))
+            values.append((d_obs, d_self))
+        np.testing.assert_allclose(steps[1], steps[0], rtol=1e-9, atol=0)
+        assert np.all(values[1][0] <= values[0][0] + 1e-9) and np.all(values[1][1] <= values[0][1] + 1e-9)
+    assert skipped > 20  # the selection left near bounds unrefined (79 here)

@@ -2,11 +2,13 @@
 
 from armopt.collision.checker import CONTACT_TOLERANCE, CollisionChecker, Contacts, PathCheck, SweptContacts, TrajectoryDistances
 from armopt.collision.geometry import ConvexGeometry
-from armopt.collision.robot_geometry import LinkCollision, LinkGeometry
+from armopt.collision.model import CollisionModel, collision_model
+from armopt.collision.robot_geometry import LinkCollision, LinkGeometry, collision_bodies, link_geometry
 
 __all__ = [
     "CONTACT_TOLERANCE",
     "CollisionChecker",
+    "CollisionModel",
     "Contacts",
     "ConvexGeometry",
     "LinkCollision",
@@ -14,4 +16,7 @@ __all__ = [
     "PathCheck",
     "SweptContacts",
     "TrajectoryDistances",
+    "collision_bodies",
+    "collision_model",
+    "link_geometry",
 ]

@@ -28,7 +28,7 @@ NARROW_DISTANCE = 0.05
 #: 3437 self pairs then cost one distance per link pair instead of nine per body pair.
 PROBE_CUTOFF = 0.15
 #: With more bounds than this within NARROW_DISTANCE at one step (Baxter's and the UR5's pieces),
-#: only those that can widen the step are refined (:meth:`PathValidator._refine`); with fewer, all
+#: only those that can widen the step are refined (:meth:`PathValidator.refine`); with fewer, all
 #: are (the selection costs more than a few coal calls; measured on the dev problems' segments).
 REFINE_ALL = 24
 
@@ -100,17 +100,14 @@ class PathValidator:
         pending_u, pending = np.full(S, np.inf), {}  # per piece: its earliest look-ahead contact
         active = np.ones(S, dtype=bool)
         min_seen = np.inf
-        O = len(narrow.obstacles)
-        L = model.n_bodies
         for it in range(1, max_iterations + 1):
             idx = np.flatnonzero(active)
             u = probe[idx]
             T, d_obs, d_self, A1, B2 = self.probe(configs(idx, u), joint_speed[idx])
-            sp_obs, sp_self = speed_obs[idx], speed_self[idx]
             near_obs, near_self = d_obs <= NARROW_DISTANCE, d_self <= NARROW_DISTANCE
             many = np.count_nonzero(near_obs) + np.count_nonzero(near_self) > REFINE_ALL
             # Sphere bounds within NARROW_DISTANCE (with many of them, those within tol and then
-            # those that can widen the step: _refine) are replaced by the pieces' distances, and
+            # those that can widen the step: refine) are replaced by the pieces' distances, and
             # those within tol confirmed on the exact geometry: that decides the contacts.
             if many:
                 near_obs, near_self = d_obs <= tol, d_self <= tol
@@ -119,25 +116,24 @@ class PathValidator:
             for a, p in zip(*(h.tolist() for h in np.nonzero(near_self))):
                 i, j = pairs[p]
                 d_self[a, p] = narrow.body_body(T[a], i, j, p)
-            self._confirm(T, d_obs, d_self, tol)
+            self.confirm(T, d_obs, d_self, tol)
             if many:
-                self._refine(T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol)
-            link_clear = d_obs.min(axis=2) if O else np.full((len(idx), L), np.inf)
-            clear = np.concatenate([link_clear, d_self], axis=1)  # (A, L + P)
-            if clear.size:
-                min_seen = min(min_seen, float(clear.min()))
+                self.refine(T, d_obs, d_self, speed_obs[idx], speed_self[idx], A1, B2, tol)
+            # Radius δ each probe clears (per body the larger of the two bounds' solutions) and its
+            # smallest clearance, compiled: Baxter has 3437 self pairs per probe.
+            radius, row_min = np.empty(len(idx)), np.empty(len(idx))
+            ck.step_radii(d_obs, d_self, idx, speed_obs, speed_self, A1, B2, radius, row_min)
+            if len(row_min):
+                min_seen = min(min_seen, float(row_min.min()))
             at_front = u <= covered[idx]
-            hit = clear.min(axis=1, initial=np.inf) <= tol
+            hit = row_min <= tol
             if np.any(hit & at_front):
                 row = int(np.flatnonzero(hit & at_front)[np.argmin(idx[hit & at_front])])
-                return self._contact(int(idx[row]), float(u[row]), clear[row], d_obs[row], min_seen, it)
+                return self._contact(int(idx[row]), float(u[row]), d_obs[row], d_self[row], min_seen, it)
             for row in np.flatnonzero(hit).tolist():  # look-ahead contacts: kept until the prefix gets there
                 s = int(idx[row])
                 if u[row] < pending_u[s]:
-                    pending_u[s], pending[s] = u[row], self._contact(s, float(u[row]), clear[row], d_obs[row], min_seen, it)
-            # Radius δ each probe clears: per link the larger of the two bounds' solutions.
-            r_obs, r_self = _body_radius(link_clear, sp_obs, A1, B2), _pair_radius(d_self, sp_self)
-            radius = np.minimum(r_obs.min(axis=1, initial=np.inf), r_self.min(axis=1, initial=np.inf))
+                    pending_u[s], pending[s] = u[row], self._contact(s, float(u[row]), d_obs[row], d_self[row], min_seen, it)
             radius[hit] = 0.0  # a look-ahead probe in contact: advance from the prefix instead
             reaches = u - radius <= covered[idx]
             cov = np.where(reaches, np.maximum(covered[idx], u + radius), covered[idx])
@@ -153,7 +149,7 @@ class PathValidator:
         s = int(np.flatnonzero(active)[0])
         return PathCheck(False, s, float(covered[s]), None, None, min_seen, max_iterations)
 
-    def _refine(self, T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol) -> None:
+    def refine(self, T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol) -> None:
         """Replace sphere bounds in (tol, NARROW_DISTANCE] by the pieces' coal distances where that
         can widen the probe's step (in place): per probe, in the order of the step each bound
         allows, until the next bound's step is no smaller than the step found so far (a piece's
@@ -165,8 +161,8 @@ class PathValidator:
         if not (cand_obs.any() or cand_self.any()):
             return
         A = d_obs.shape[0]
-        r_obs = _body_radius(d_obs, sp_obs[:, :, None], A1[:, :, None], B2[:, :, None])  # (A, L, O) step per bound
-        r_self = _pair_radius(d_self, sp_self)
+        r_obs = body_radius(d_obs, sp_obs[:, :, None], A1[:, :, None], B2[:, :, None])  # (A, L, O) step per bound
+        r_self = pair_radius(d_self, sp_self)
         fixed = np.minimum(
             np.where(cand_obs, np.inf, r_obs).reshape(A, -1).min(axis=1, initial=np.inf),
             np.where(cand_self, np.inf, r_self).min(axis=1, initial=np.inf),
@@ -188,15 +184,15 @@ class PathValidator:
                 if key < n_obs:
                     l, o = divmod(key, d_obs.shape[2])
                     d = d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
-                    step = _body_radius(np.array(d), sp_obs[a, l], A1[a, l], B2[a, l])
+                    step = body_radius(np.array(d), sp_obs[a, l], A1[a, l], B2[a, l])
                 else:
                     p = key - n_obs
                     i, j = pairs[p]
                     d = d_self[a, p] = narrow.body_body(T[a], i, j, p)
-                    step = _pair_radius(np.array(d), sp_self[a, p])
+                    step = pair_radius(np.array(d), sp_self[a, p])
                 best = min(best, float(step))
 
-    def _confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
+    def confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
         """Where a piece is within ``tol`` of an obstacle or another link, replace its clearance by
         the exact one of its link (in place): the pieces contain the mesh, so a mesh point in a piece
         is at least the link's exact clearance away, and the motion bounds of the piece still hold."""
@@ -238,9 +234,11 @@ class PathValidator:
         )
         return out
 
-    def _contact(self, piece: int, u: float, clear: np.ndarray, d_obs: np.ndarray, min_seen: float, it: int) -> PathCheck:
-        """The verdict for a contact found at parameter u of ``piece`` (clear: (L + P,) clearances of
-        its bodies and self pairs there; d_obs: (L, O) its body–obstacle distances)."""
+    def _contact(self, piece: int, u: float, d_obs: np.ndarray, d_self: np.ndarray, min_seen: float, it: int) -> PathCheck:
+        """The verdict for a contact found at parameter u of ``piece`` (d_obs: (L, O) its
+        body–obstacle clearances there, d_self: (P,) its self pairs')."""
+        link_clear = d_obs.min(axis=1) if d_obs.shape[1] else np.full(len(d_obs), np.inf)
+        clear = np.concatenate([link_clear, d_self])  # (L + P,)
         col = int(np.argmin(clear))
         names = self.model.link_names
         if col < self.model.n_bodies:
@@ -251,7 +249,7 @@ class PathValidator:
         return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)
 
 
-def _body_radius(clear, speed, A1, B2):
+def body_radius(clear, speed, A1, B2):
     """The parameter radius a body's clearance clears: the larger of the lever bound's d / speed and
     the local bound's root of A1 δ + B2 δ² / 2 = d (elementwise; inf with nothing to hit)."""
     dl = np.maximum(clear, 0.0)
@@ -263,7 +261,7 @@ def _body_radius(clear, speed, A1, B2):
     return np.maximum(r_lever, r_local)
 
 
-def _pair_radius(clear, speed):
+def pair_radius(clear, speed):
     """The parameter radius a self pair's clearance clears (elementwise)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(speed > 0, np.maximum(clear, 0.0) / speed, np.inf)

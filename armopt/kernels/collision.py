@@ -366,3 +366,37 @@ def support_points(T, vertices, offsets, segment, body, normal, p0, p1):
             out = p0 if k == 0 else p1
             for r in range(3):
                 out[i, r] = Tk[r, 0] * vertices[arg, 0] + Tk[r, 1] * vertices[arg, 1] + Tk[r, 2] * vertices[arg, 2] + Tk[r, 3]
+
+
+@njit(**JIT)
+def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, radius, row_min):
+    """Per probe a (rows[a] its piece): the parameter radius its clearances clear, radius[a], and
+    its smallest clearance, row_min[a]. Body l with clearance d (its smallest over the obstacles)
+    clears the larger of d / speed_obs and the root of A1 δ + B2 δ² / 2 = d; a self pair with
+    clearance d clears d / speed_self (speeds: (S, L) and (S, P) per piece; zero speed: inf)."""
+    A, L, O = d_obs.shape
+    P = d_self.shape[1]
+    for a in range(A):
+        s = rows[a]
+        best_r = np.inf
+        best_d = np.inf
+        for l in range(L):
+            d = np.inf
+            for o in range(O):
+                d = min(d, d_obs[a, l, o])
+            best_d = min(best_d, d)
+            dl = max(d, 0.0)
+            sp = speed_obs[s, l]
+            r_lever = dl / sp if sp > 0 else np.inf
+            disc = math.sqrt(A1[a, l] * A1[a, l] + 2.0 * B2[a, l] * dl)
+            den = A1[a, l] + disc
+            r_local = 2.0 * dl / den if den > 0 and math.isfinite(dl) else np.inf
+            best_r = min(best_r, max(r_lever, r_local))
+        for p in range(P):
+            d = d_self[a, p]
+            best_d = min(best_d, d)
+            sp = speed_self[s, p]
+            if sp > 0:
+                best_r = min(best_r, max(d, 0.0) / sp)
+        radius[a] = best_r
+        row_min[a] = best_d
