@@ -118,26 +118,9 @@ class KinematicChain:
         return self.point_jacobian(Tj, fj, origin)
 
     def point_jacobian(self, joint_poses: np.ndarray, joint: int, points: np.ndarray) -> np.ndarray:
-        """Jacobian (k, 6, n) of world points (k, 3) rigidly attached to ``joint``'s frame."""
-        k = joint_poses.shape[0]
-        J = np.zeros((k, 6, self.n))
-        if joint < 0:
-            return J
-        for i in np.flatnonzero(self.ancestors[joint]):
-            jt = self.joints[i]
-            axis_w = joint_poses[:, i, :3, :3] @ jt.axis
-            if jt.revolute:
-                J[:, :3, i] = _cross(axis_w, points - joint_poses[:, i, :3, 3])
-                J[:, 3:, i] = axis_w
-            else:
-                J[:, :3, i] = axis_w
+        """Jacobian (k, 6, n) of world points (k, 3) rigidly attached to ``joint``'s frame (compiled:
+        :func:`armopt.kernels.kinematics.point_jacobian`)."""
+        Tj = np.ascontiguousarray(joint_poses, dtype=float)
+        J = np.empty((Tj.shape[0], 6, self.n))
+        fk_kernels.point_jacobian(Tj, self.kernel_arrays, int(joint), np.ascontiguousarray(points, dtype=float).reshape(-1, 3), J)
         return J
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b for (k, 3) arrays (np.cross spends most of its time normalizing axes)."""
-    out = np.empty_like(b)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out

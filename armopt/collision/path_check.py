@@ -9,6 +9,7 @@ joint motion (:attr:`CollisionModel.motion_lever`, refined per probe by the comp
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -184,13 +185,14 @@ class PathValidator:
                 if key < n_obs:
                     l, o = divmod(key, d_obs.shape[2])
                     d = d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
-                    step = body_radius(np.array(d), sp_obs[a, l], A1[a, l], B2[a, l])
+                    step = _body_step(d, float(sp_obs[a, l]), float(A1[a, l]), float(B2[a, l]))
                 else:
                     p = key - n_obs
                     i, j = pairs[p]
                     d = d_self[a, p] = narrow.body_body(T[a], i, j, p)
-                    step = pair_radius(np.array(d), sp_self[a, p])
-                best = min(best, float(step))
+                    sp = float(sp_self[a, p])
+                    step = max(d, 0.0) / sp if sp > 0 else math.inf
+                best = min(best, step)
 
     def confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
         """Where a piece is within ``tol`` of an obstacle or another link, replace its clearance by
@@ -259,6 +261,14 @@ def body_radius(clear, speed, A1, B2):
         # Nothing to hit (no obstacle, no self pair): d = inf clears everything (inf/inf is NaN).
         r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
     return np.maximum(r_lever, r_local)
+
+
+def _body_step(d: float, speed: float, a1: float, b2: float) -> float:
+    """:func:`body_radius` of one clearance (finite)."""
+    dl = max(d, 0.0)
+    r_lever = dl / speed if speed > 0 else math.inf
+    den = a1 + math.sqrt(a1 * a1 + 2.0 * b2 * dl)
+    return max(r_lever, 2.0 * dl / den if den > 0 else math.inf)
 
 
 def pair_radius(clear, speed):

@@ -123,3 +123,29 @@ def frame_poses(Q, chain, frame_joint, placement, out):
                 out[i, f, a, 3] = pf[a]
                 out[i, f, 3, a] = 0.0
             out[i, f, 3, 3] = 1.0
+
+
+@njit(**JIT)
+def point_jacobian(joint_poses, chain, joint, points, J):
+    """World-aligned Jacobians J (k, 6, n) [v; ω] of world points (k, 3) rigidly attached to joint
+    ``joint``'s frame (−1: the world, J = 0), from the joint poses (k, n, 4, 4)."""
+    k, n = joint_poses.shape[0], joint_poses.shape[1]
+    axis, revolute, anc = chain.axis, chain.revolute, chain.ancestors
+    for m in range(k):
+        for i in range(n):
+            for r in range(6):
+                J[m, r, i] = 0.0
+            if joint < 0 or not anc[joint, i]:
+                continue
+            P = joint_poses[m, i]
+            a0 = P[0, 0] * axis[i, 0] + P[0, 1] * axis[i, 1] + P[0, 2] * axis[i, 2]
+            a1 = P[1, 0] * axis[i, 0] + P[1, 1] * axis[i, 1] + P[1, 2] * axis[i, 2]
+            a2 = P[2, 0] * axis[i, 0] + P[2, 1] * axis[i, 1] + P[2, 2] * axis[i, 2]
+            if revolute[i]:
+                d0, d1, d2 = points[m, 0] - P[0, 3], points[m, 1] - P[1, 3], points[m, 2] - P[2, 3]
+                J[m, 0, i] = a1 * d2 - a2 * d1
+                J[m, 1, i] = a2 * d0 - a0 * d2
+                J[m, 2, i] = a0 * d1 - a1 * d0
+                J[m, 3, i], J[m, 4, i], J[m, 5, i] = a0, a1, a2
+            else:
+                J[m, 0, i], J[m, 1, i], J[m, 2, i] = a0, a1, a2
