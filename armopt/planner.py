@@ -325,6 +325,11 @@ def plan(
 ) -> PlanResult:
     """Plan a collision-free, timed motion from ``start`` to ``goal``.
 
+    Stages: screen the start and goal (:func:`_screen_start`, :func:`_goals`), make initializations
+    (:func:`_initializations`), and for each in turn optimize (:func:`_optimize`), validate
+    (:func:`_validate`) and time (:func:`_time`) it, repairing contacts (:func:`_attempt`), until one
+    is a success.
+
     Args:
         robot: an :class:`armopt.Robot`; scene: an :class:`armopt.Scene`.
         start: (n,) start configuration.
@@ -359,163 +364,336 @@ def plan(
         as_positive_vector(opts.jerk_limits, "jerk_limits", robot.n)
     if q_start.ndim != 1:
         raise InvalidInputError(f"start must be one configuration of shape ({robot.n},)")
-    checker = checker or CollisionChecker(robot, scene)
-    diag = PlanDiagnostics()
-    times = {"ik": 0.0, "optimize": 0.0, "validate": 0.0, "timing": 0.0}
+    run = _Run(robot, checker or CollisionChecker(robot, scene), q_start, goal, opts, callback, t_start)
 
-    def finish(status, message, Q=None, traj=None, best: OptResult | None = None) -> PlanResult:
-        times["total"] = time.perf_counter() - t_start
-        diag.times = times
-        if Q is not None:
-            diag.path_length = float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
-        if best is not None:
-            diag.costs, diag.violations = best.costs, best.violations
-        return PlanResult(status is PlanStatus.SUCCESS, status, message, Q, traj, list(robot.joint_names), diag)
+    refusal = _screen_start(run)
+    goals = refusal or _goals(run, goal)
+    if isinstance(goals, _Refusal):
+        return _finish(run, goals.status, goals.message)
+    run.T_check = goals.pose_targets
+    run.pose_term_args = goals.pose_term_args
 
-    if not robot.within_limits(q_start, LIMIT_TOLERANCE):
-        return finish(PlanStatus.START_OUT_OF_LIMITS, f"start is outside the joint limits: {_limit_report(robot, q_start)}")
-    if checker.in_collision(q_start, tolerance=CONTACT_TOLERANCE):
-        return finish(PlanStatus.START_IN_COLLISION, f"start is in collision: {_contact_report(checker, q_start)}")
+    joint_goal = goals.joints[0] if isinstance(goal, JointGoal) else None
+    run.path = tasks.resolve(robot, constraints, q_start, joint_goal, goals.pose_targets)
+    Q_line = None
+    if run.path:
+        why = tasks.endpoint_violation(robot, run.path, q_start, joint_goal)
+        if why:
+            return _finish(run, PlanStatus.CONSTRAINT_VIOLATED, why)
+        run.opts, Q_line = tasks.prepare(robot, run.path, q_start, joint_goal, goals.joints, run.opts, run.checker)
 
-    # Goals: one joint configuration, or IK solutions for a pose.
-    pose_term_args = None
-    more_goals = list  # a joint goal has no other solutions
+    best: _Outcome | None = None
+    for init in _all_initializations(run, goals, Q_line):
+        if run.out_of_time():
+            break
+        outcome = _attempt(run, init)
+        run.diag.attempts.append(outcome.attempt())
+        if outcome.status is PlanStatus.SUCCESS:
+            return _finish_success(run, outcome)
+        if best is None or outcome.score > best.score:
+            best = outcome
+    if best is None:
+        return _finish(run, PlanStatus.TIME_LIMIT, f"no initialization finished within the time limit of {run.opts.time_limit} s")
+    status = best.status
+    if run.out_of_time() and status is PlanStatus.COLLISION:
+        status = PlanStatus.TIME_LIMIT
+    last = run.diag.attempts[-1]
+    detail = f"; closest approach {last.min_clearance * 1000:.1f} mm" if np.isfinite(last.min_clearance) else ""
+    message = f"no valid motion after {len(run.diag.attempts)} initialization(s): {status.value}{detail}"
+    return _finish(run, status, message, best.opt.Q, None, best.opt)
+
+
+# ------------------------------------------------------------------------------------------- #
+# Stage results
+
+
+@dataclass(frozen=True)
+class _Refusal:
+    """A problem refused before any optimization (start or goal out of limits, in collision, ...)."""
+
+    status: PlanStatus
+    message: str
+
+
+@dataclass
+class _Goals:
+    """The goal stage's result: joint goals to plan to, in order of preference.
+
+    Attributes:
+        joints: collision-free goal configurations (a joint goal's one, or IK solutions); grows by
+            ``more()`` once the first has been tried.
+        more: further goals (other IK solutions), computed only when asked.
+        pose_targets: ``[(PoseGoal, T_goal (4, 4))]`` for a pose goal (None for a joint goal).
+        pose_term_args: the pose terms of ``"constraint"`` pose goals (None: the goal is a hard bound).
+    """
+
+    joints: list[np.ndarray]
+    more: Callable[[], list[np.ndarray]] = list
+    pose_targets: list | None = None
+    pose_term_args: list | None = None
+
+
+@dataclass(frozen=True)
+class Initialization:
+    """One starting trajectory for the optimizer.
+
+    Attributes:
+        name: how it was made ("straight", "via1", ..., with "+repaired" / "+densified" suffixes).
+        Q: (T, n) waypoints from the start to ``q_goal``.
+        q_goal: (n,) the goal configuration it ends at (for a pose goal, one IK solution).
+    """
+
+    name: str
+    Q: np.ndarray
+    q_goal: np.ndarray
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The validation stage's verdict on a waypoint path (independent of the optimizer).
+
+    Attributes:
+        status: SUCCESS, JOINT_LIMITS, START_NOT_MATCHED, GOAL_NOT_REACHED or COLLISION.
+        check: the exact continuous check of the polyline (an empty one when an earlier check failed).
+    """
+
+    status: PlanStatus
+    check: PathCheck
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The timing stage's result for a validated path.
+
+    Attributes:
+        status: SUCCESS, TORQUE_LIMITS (no torque-limited motion exists) or CONSTRAINT_VIOLATED.
+        trajectory: the timed motion (None when none was asked for or none was found).
+        method: the :class:`TimeParameterization` of ``trajectory`` (NONE: no trajectory).
+        fallback: why the requested smooth timing was replaced by stops at every waypoint ("": it was not).
+        check: the exact continuous check of the smooth trajectory, when it was kept (None otherwise:
+            stops at every waypoint follow the validated polyline exactly).
+    """
+
+    status: PlanStatus
+    trajectory: TimedTrajectory | None
+    method: TimeParameterization
+    fallback: str = ""
+    check: PathCheck | None = None
+
+    @property
+    def label(self) -> str:
+        """What :attr:`PlanDiagnostics.timing` says, e.g. ``"spline"`` or ``"trapezoid (the spline ...)"``."""
+        return f"{self.method.value} ({self.fallback})" if self.fallback else self.method.value
+
+
+_NO_TIMING = Timing(PlanStatus.SUCCESS, None, TimeParameterization.NONE)
+
+
+@dataclass
+class _Outcome:
+    """One initialization optimized, validated and timed (after its repairs)."""
+
+    init: str
+    opt: OptResult
+    validation: Validation
+    timing: Timing | None  # None unless the path was validated
+
+    @property
+    def status(self) -> PlanStatus:
+        if self.validation.status is not PlanStatus.SUCCESS or self.timing is None:
+            return self.validation.status
+        return self.timing.status
+
+    @property
+    def check(self) -> PathCheck:
+        """The narrower of the polyline's and the timed motion's exact checks."""
+        c, t = self.validation.check, self.timing.check if self.timing is not None else None
+        return t if t is not None and t.min_distance < c.min_distance else c
+
+    @property
+    def score(self) -> float:
+        """Best failure to report: the collision with the largest clearance, then any other."""
+        return self.check.min_distance if self.status is PlanStatus.COLLISION else -np.inf
+
+    def attempt(self) -> Attempt:
+        return Attempt(self.init, self.opt.status.value, self.opt.iterations, self.status, float(self.check.min_distance), self.opt.time)
+
+
+@dataclass
+class _Run:
+    """What every stage of one :func:`plan` call shares: the problem, the options, the clock and
+    the diagnostics being filled."""
+
+    robot: object
+    checker: CollisionChecker
+    q_start: np.ndarray
+    goal: object
+    opts: PlanOptions
+    callback: Callable | None
+    t_start: float
+    path: list = field(default_factory=list)
+    T_check: list | None = None
+    pose_term_args: list | None = None
+    diag: PlanDiagnostics = field(default_factory=PlanDiagnostics)
+    times: dict[str, float] = field(default_factory=lambda: {"ik": 0.0, "optimize": 0.0, "validate": 0.0, "timing": 0.0})
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t_start
+
+    def out_of_time(self) -> bool:
+        return self.elapsed() > self.opts.time_limit
+
+
+# ------------------------------------------------------------------------------------------- #
+# Stages
+
+
+def _finish(run: _Run, status: PlanStatus, message: str, Q=None, traj=None, best: OptResult | None = None) -> PlanResult:
+    run.times["total"] = run.elapsed()
+    diag = run.diag
+    diag.times = run.times
+    if Q is not None:
+        diag.path_length = float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
+    if best is not None:
+        diag.costs, diag.violations = best.costs, best.violations
+    return PlanResult(status is PlanStatus.SUCCESS, status, message, Q, traj, list(run.robot.joint_names), diag)
+
+
+def _finish_success(run: _Run, outcome: _Outcome) -> PlanResult:
+    timing = outcome.timing or _NO_TIMING
+    run.diag.min_clearance = float(outcome.check.min_distance)
+    run.diag.timing = timing.label
+    message = f"validated after {len(run.diag.attempts)} initialization(s) ({outcome.init}); timing: {timing.label}"
+    return _finish(run, PlanStatus.SUCCESS, message, outcome.opt.Q, timing.trajectory, outcome.opt)
+
+
+def _screen_start(run: _Run) -> _Refusal | None:
+    robot, q = run.robot, run.q_start
+    if not robot.within_limits(q, LIMIT_TOLERANCE):
+        return _Refusal(PlanStatus.START_OUT_OF_LIMITS, f"start is outside the joint limits: {_limit_report(robot, q)}")
+    if run.checker.in_collision(q, tolerance=CONTACT_TOLERANCE):
+        return _Refusal(PlanStatus.START_IN_COLLISION, f"start is in collision: {_contact_report(run.checker, q)}")
+    return None
+
+
+def _goals(run: _Run, goal) -> _Goals | _Refusal:
+    """The goal stage: a joint goal checked and clamped into the limits, or IK solutions of a pose goal."""
+    robot, checker, opts = run.robot, run.checker, run.opts
     if isinstance(goal, JointGoal):
         q_goal = robot.check_configuration(goal.q, "goal.q")
         if q_goal.ndim != 1:
             raise InvalidInputError(f"goal.q must be one configuration of shape ({robot.n},)")
         positive_float(goal.tolerance, "goal.tolerance")
         if not robot.within_limits(q_goal, goal.tolerance):
-            return finish(PlanStatus.GOAL_OUT_OF_LIMITS, f"goal is outside the joint limits: {_limit_report(robot, q_goal)}")
+            return _Refusal(PlanStatus.GOAL_OUT_OF_LIMITS, f"goal is outside the joint limits: {_limit_report(robot, q_goal)}")
         q_goal = np.clip(q_goal, robot.lower, robot.upper)  # outside by less than its tolerance: the nearest goal inside
         if checker.in_collision(q_goal, tolerance=CONTACT_TOLERANCE):
-            return finish(PlanStatus.GOAL_IN_COLLISION, f"goal is in collision: {_contact_report(checker, q_goal)}")
-        goals = [q_goal]
-    elif isinstance(goal, PoseGoal) or _is_pose_list(goal):
-        pose_goals = [goal] if isinstance(goal, PoseGoal) else list(goal)
-        T_goals = [pose_to_matrix(g.position, g.quaternion_wxyz) for g in pose_goals]
-        for g in pose_goals:
-            robot.frame_id(g.frame)
-            tasks.goal_tolerances(g)
-        frames = [g.frame for g in pose_goals]
-        if len(set(f or robot.tip_link for f in frames)) < len(frames):
-            raise InvalidInputError(f"each pose goal must name a different frame; got {frames}")
-        single = len(pose_goals) == 1
-
-        def goal_ik(n: int):
-            t_ik = time.perf_counter()
-            ik = solve_ik(
-                robot,
-                T_goals[0] if single else T_goals,
-                frames[0] if single else frames,
-                q0=q_start,
-                scene=checker,
-                n_solutions=n,
-                options=IKOptions(max_attempts=IK_ATTEMPTS),
-                weights=tasks.ik_weights(pose_goals),
-                rng=opts.seed,
-            )
-            times["ik"] += time.perf_counter() - t_ik
-            return ik
-
-        # One solution first (LM from the start: usually the nearest); the others only if the
-        # straight line to it fails (most plans never need them).
-        ik = goal_ik(1)
-        if not ik.success:
-            why = "every IK solution is in collision" if ik.status.value == "in_collision" else "IK found no solution"
-            return finish(
-                PlanStatus.GOAL_UNREACHABLE, f"pose goal unreachable: {why} (best position error {ik.position_error * 1000:.1f} mm)"
-            )
-        goals = [ik.solutions[0]]
-
-        def more_goals() -> list[np.ndarray]:
-            if opts.ik_solutions <= 1:
-                return []
-            distinct = IKOptions.distinct
-            extra = [q for q in goal_ik(opts.ik_solutions).solutions if np.max(np.abs(q - goals[0])) > distinct]
-            return sorted(extra, key=lambda q: float(np.sum(np.abs(q - q_start))))[: opts.ik_solutions - 1]
-
-        if PoseGoalMode(opts.pose_goal) is PoseGoalMode.CONSTRAINT:
-            pose_term_args = [(g.frame, T, g.position_tolerance, g.orientation_tolerance) for g, T in zip(pose_goals, T_goals)]
-    else:
+            return _Refusal(PlanStatus.GOAL_IN_COLLISION, f"goal is in collision: {_contact_report(checker, q_goal)}")
+        return _Goals([q_goal])
+    if not (isinstance(goal, PoseGoal) or _is_pose_list(goal)):
         raise InvalidInputError(
             f"goal must be an armopt.JointGoal, an armopt.PoseGoal or a list of PoseGoals (one per frame); got {type(goal).__name__}"
         )
+    pose_goals = [goal] if isinstance(goal, PoseGoal) else list(goal)
+    T_goals = [pose_to_matrix(g.position, g.quaternion_wxyz) for g in pose_goals]
+    for g in pose_goals:
+        robot.frame_id(g.frame)
+        tasks.goal_tolerances(g)
+    frames = [g.frame for g in pose_goals]
+    if len(set(f or robot.tip_link for f in frames)) < len(frames):
+        raise InvalidInputError(f"each pose goal must name a different frame; got {frames}")
+    single = len(pose_goals) == 1
 
-    joint_goal = goals[0] if isinstance(goal, JointGoal) else None
-    path = tasks.resolve(robot, constraints, q_start, joint_goal, None if joint_goal is not None else list(zip(pose_goals, T_goals)))
-    Q_line = None
-    if path:
-        why = tasks.endpoint_violation(robot, path, q_start, joint_goal)
-        if why:
-            return finish(PlanStatus.CONSTRAINT_VIOLATED, why)
-        opts, Q_line = tasks.prepare(robot, path, q_start, joint_goal, goals, opts, checker)
-    rng = np.random.default_rng(opts.seed)
-    best: tuple[float, np.ndarray, OptResult, PlanStatus] | None = None
-    inits = _initializations(robot, checker, q_start, goals, opts, rng, more_goals)
+    def goal_ik(n: int):
+        t_ik = time.perf_counter()
+        ik = solve_ik(
+            robot,
+            T_goals[0] if single else T_goals,
+            frames[0] if single else frames,
+            q0=run.q_start,
+            scene=checker,
+            n_solutions=n,
+            options=IKOptions(max_attempts=IK_ATTEMPTS),
+            weights=tasks.ik_weights(pose_goals),
+            rng=opts.seed,
+        )
+        run.times["ik"] += time.perf_counter() - t_ik
+        return ik
+
+    # One solution first (LM from the start: usually the nearest); the others only if the
+    # straight line to it fails (most plans never need them).
+    ik = goal_ik(1)
+    if not ik.success:
+        why = "every IK solution is in collision" if ik.status.value == "in_collision" else "IK found no solution"
+        return _Refusal(
+            PlanStatus.GOAL_UNREACHABLE, f"pose goal unreachable: {why} (best position error {ik.position_error * 1000:.1f} mm)"
+        )
+    first = ik.solutions[0]
+
+    def more() -> list[np.ndarray]:
+        if opts.ik_solutions <= 1:
+            return []
+        extra = [q for q in goal_ik(opts.ik_solutions).solutions if np.max(np.abs(q - first)) > IKOptions.distinct]
+        return sorted(extra, key=lambda q: float(np.sum(np.abs(q - run.q_start))))[: opts.ik_solutions - 1]
+
+    term_args = None
+    if PoseGoalMode(opts.pose_goal) is PoseGoalMode.CONSTRAINT:
+        term_args = [(g.frame, T, g.position_tolerance, g.orientation_tolerance) for g, T in zip(pose_goals, T_goals)]
+    return _Goals([first], more, list(zip(pose_goals, T_goals)), term_args)
+
+
+def _all_initializations(run: _Run, goals: _Goals, Q_line):
+    """Every initialization in the order tried: a path constraint's line first, then
+    :func:`_initializations` (each also projected onto a pose path constraint)."""
+    rng = np.random.default_rng(run.opts.seed)
+    inits = (
+        Initialization(name, Q, g)
+        for name, Q, g in _initializations(run.robot, run.checker, run.q_start, goals.joints, run.opts, rng, goals.more)
+    )
     if Q_line is not None:
-        inits = itertools.chain([("line", Q_line, Q_line[-1])], inits)
-    if path:
-        inits = tasks.projected(robot, path, inits)
-    T_check = None if isinstance(goal, JointGoal) else list(zip(pose_goals, T_goals))
+        inits = itertools.chain([Initialization("line", Q_line, Q_line[-1])], inits)
+    if run.path:
+        inits = (Initialization(*it) for it in tasks.projected(run.robot, run.path, ((i.name, i.Q, i.q_goal) for i in inits)))
+    return inits
 
-    def attempt(Q0: np.ndarray, q_goal: np.ndarray):
-        t0 = time.perf_counter()
-        res = _optimize(robot, checker, q_start, q_goal, Q0, opts, pose_term_args, callback, opts.time_limit - (t0 - t_start), path)
-        t1, timed = time.perf_counter(), times["timing"]
-        status, check, traj, method = _validate_and_time(robot, checker, res.Q, q_start, goal, T_check, opts, times)
-        if path and status is PlanStatus.SUCCESS:
-            status, traj, method = tasks.enforce(robot, path, res.Q, traj, method, opts)
-        times["optimize"] += t1 - t0
-        times["validate"] += time.perf_counter() - t1 - (times["timing"] - timed)
-        diag.iterations += res.iterations
-        diag.convexifications += res.convexifications
-        return res, status, check, traj, method
 
-    for init_name, Q0, q_goal in inits:
-        if time.perf_counter() - t_start > opts.time_limit:
+def _attempt(run: _Run, init: Initialization) -> _Outcome:
+    """Optimize, validate and time one initialization; then up to :data:`REPAIRS` repairs: a path
+    constraint violated between waypoints doubles the waypoints, a contact the exact check found
+    becomes a waypoint (the swept hull of a segment can miss a rotating link's arc)."""
+    outcome = _run_stages(run, init)
+    for _ in range(REPAIRS):
+        Q, check = outcome.opt.Q, outcome.check
+        if (
+            outcome.status is PlanStatus.CONSTRAINT_VIOLATED
+            and 2 * len(Q) - 1 <= tasks.MAX_WAYPOINTS
+            and run.elapsed() < run.opts.time_limit
+        ):
+            outcome = _run_stages(run, Initialization(outcome.init + "+densified", tasks.densify(Q), Q[-1]))
+            continue
+        if outcome.status is not PlanStatus.COLLISION or check.segment is None or run.out_of_time():
             break
-        res, status, check, traj, method = attempt(Q0, q_goal)
-        for _ in range(REPAIRS):
-            if (
-                status is PlanStatus.CONSTRAINT_VIOLATED
-                and 2 * len(res.Q) - 1 <= tasks.MAX_WAYPOINTS
-                and time.perf_counter() - t_start < opts.time_limit
-            ):
-                res, status, check, traj, method = attempt(tasks.densify(res.Q), res.Q[-1])  # twice the waypoints
-                init_name += "+densified"
-                continue
-            if status is not PlanStatus.COLLISION or check.segment is None or time.perf_counter() - t_start > opts.time_limit:
-                break
-            # Repair: the swept hull of a segment can miss a rotating link's arc. The exact check
-            # found where: make that configuration a waypoint, so the optimizer sees the contact.
-            res, status, check, traj, method = attempt(_insert_waypoint(res.Q, check.segment, check.fraction), q_goal)
-            init_name += "+repaired"
-        diag.attempts.append(Attempt(init_name, res.status.value, res.iterations, status, float(check.min_distance), res.time))
-        score = check.min_distance if status is PlanStatus.COLLISION else -np.inf
-        if best is None or status is PlanStatus.SUCCESS or score > best[0]:
-            best = (score, res.Q, res, status)
-        if status is PlanStatus.SUCCESS:
-            diag.min_clearance = float(check.min_distance)
-            diag.timing = method
-            return finish(
-                PlanStatus.SUCCESS,
-                f"validated after {len(diag.attempts)} initialization(s) ({init_name}); timing: {method}",
-                res.Q,
-                traj,
-                res,
-            )
-    if best is None:
-        return finish(PlanStatus.TIME_LIMIT, f"no initialization finished within the time limit of {opts.time_limit} s")
-    _, Q, res, status = best
-    if time.perf_counter() - t_start > opts.time_limit and status is PlanStatus.COLLISION:
-        status = PlanStatus.TIME_LIMIT
-    last = diag.attempts[-1] if diag.attempts else None
-    detail = f"; closest approach {last.min_clearance * 1000:.1f} mm" if last is not None and np.isfinite(last.min_clearance) else ""
-    return finish(status, f"no valid motion after {len(diag.attempts)} initialization(s): {status.value}{detail}", Q, None, res)
+        Q0 = _insert_waypoint(Q, check.segment, check.fraction)
+        outcome = _run_stages(run, Initialization(outcome.init + "+repaired", Q0, init.q_goal))
+    return outcome
 
 
-# ------------------------------------------------------------------------------------------- #
+def _run_stages(run: _Run, init: Initialization) -> _Outcome:
+    """Optimize → validate → time (→ prove path constraints on the timed motion) for one initialization."""
+    t0 = time.perf_counter()
+    res = _optimize(run, init.Q, init.q_goal)
+    t1, timed = time.perf_counter(), run.times["timing"]
+    run.times["optimize"] += t1 - t0
+    run.diag.iterations += res.iterations
+    run.diag.convexifications += res.convexifications
+    validation = _validate(run, res.Q)
+    timing = None
+    if validation.status is PlanStatus.SUCCESS:
+        timing = _time(run, res.Q)
+        if run.path and timing.status is PlanStatus.SUCCESS:
+            timing = _enforce_path(run, res.Q, timing)
+    run.times["validate"] += time.perf_counter() - t1 - (run.times["timing"] - timed)
+    return _Outcome(init.name, res, validation, timing)
 
 
 def _check_options(o: PlanOptions) -> None:
@@ -592,114 +770,134 @@ def _initializations(robot, checker, q_start, goals: list, opts: PlanOptions, rn
         made += 1
 
 
-def _optimize(robot, checker, q_start, q_goal, Q0, opts: PlanOptions, pose_term_args, callback, budget: float, path=()) -> OptResult:
+def _optimize(run: _Run, Q0: np.ndarray, q_goal: np.ndarray) -> OptResult:
+    """The optimize stage: SCO from ``Q0`` (T, n), the start (and a joint goal) as hard bounds."""
+    robot, opts = run.robot, run.opts
     T, n = Q0.shape
     layout = Layout(T, n)
     lower, upper = np.tile(robot.lower, (T, 1)), np.tile(robot.upper, (T, 1))
-    lower[0] = upper[0] = q_start
+    lower[0] = upper[0] = run.q_start
     terms: list = [JointVelocityCost(layout, opts.velocity_cost)]
     if opts.acceleration_cost > 0:
         terms.append(JointAccelerationCost(layout, opts.acceleration_cost))
+    pose_term_args = run.pose_term_args
     fixed = (0, T - 1) if pose_term_args is None else (0,)
-    terms.append(CollisionTerm(layout, checker, opts.d_safe, opts.d_check, opts.collision_coeff, substeps=opts.swept_substeps, fixed=fixed))
+    terms.append(
+        CollisionTerm(layout, run.checker, opts.d_safe, opts.d_check, opts.collision_coeff, substeps=opts.swept_substeps, fixed=fixed)
+    )
     if pose_term_args is None:
         lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound
     else:
         for frame, T_goal, ptol, otol in pose_term_args:
             terms.append(PoseGoalTerm(layout, robot, frame, T_goal, np.multiply(ptol, 0.5), np.multiply(otol, 0.5)))
-    terms += tasks.path_terms(layout, robot, path)
+    terms += tasks.path_terms(layout, robot, run.path)
     problem = TrajectoryProblem(layout, lower, upper, terms)
-    params = replace(opts.sqp, max_time=max(budget, 1e-3) if opts.sqp.max_time is None else min(opts.sqp.max_time, budget))
-    return optimize(problem, Q0, params, callback)
+    budget = max(opts.time_limit - run.elapsed(), 1e-3)
+    params = replace(opts.sqp, max_time=budget if opts.sqp.max_time is None else min(opts.sqp.max_time, budget))
+    return optimize(problem, Q0, params, run.callback)
 
 
-def _validate_and_time(robot, checker, Q, q_start, goal, T_goal, opts: PlanOptions, times: dict):
-    """Independent checks of the optimizer's output, then its timing.
-
-    Both motions must be valid (the bench's definition of success): the joint-space polyline
-    through the waypoints (limits, start, goal, exact continuous collision check), and the timed
-    trajectory the controller executes. A spline is kept only if its exact position extremes stay
-    within the limits and its own exact continuous check passes; otherwise the polyline is timed
-    with phase-synchronized stops, which follow it exactly. Returns (status, the collision check of
-    the polyline — or of the spline when it is narrower — trajectory or None, timing method).
-    """
-    none = PathCheck(False)
+def _validate(run: _Run, Q: np.ndarray) -> Validation:
+    """The validation stage, independent of the optimizer's model: joint limits, start, goal, and
+    the exact continuous collision check of the polyline through the waypoints."""
+    robot, goal = run.robot, run.goal
+    empty = PathCheck(False)
     if not np.all(robot.within_limits(Q, LIMIT_TOLERANCE)):
-        return PlanStatus.JOINT_LIMITS, none, None, "none"
-    if np.max(np.abs(Q[0] - q_start)) > 1e-6:
-        return PlanStatus.START_NOT_MATCHED, none, None, "none"
+        return Validation(PlanStatus.JOINT_LIMITS, empty)
+    if np.max(np.abs(Q[0] - run.q_start)) > 1e-6:
+        return Validation(PlanStatus.START_NOT_MATCHED, empty)
     if isinstance(goal, JointGoal):
         if np.max(np.abs(Q[-1] - np.asarray(goal.q, dtype=float))) > goal.tolerance:
-            return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
+            return Validation(PlanStatus.GOAL_NOT_REACHED, empty)
     else:
-        for g, T in T_goal:
+        for g, T in run.T_check:
             if not tasks.goal_reached(g, *pose_errors(robot.fk(Q[-1], g.frame), T)):
-                return PlanStatus.GOAL_NOT_REACHED, none, None, "none"
-    check = checker.check_path(Q, tolerance=CONTACT_TOLERANCE)
-    if not check.collision_free:
-        return PlanStatus.COLLISION, check, None, "none"
+                return Validation(PlanStatus.GOAL_NOT_REACHED, empty)
+    check = run.checker.check_path(Q, tolerance=CONTACT_TOLERANCE)
+    return Validation(PlanStatus.SUCCESS if check.collision_free else PlanStatus.COLLISION, check)
+
+
+def _time(run: _Run, Q: np.ndarray) -> Timing:
+    """The timing stage for a validated polyline Q.
+
+    Both motions must be valid (the bench's definition of success): the polyline, validated
+    before, and the timed trajectory the controller executes. A smooth timing is kept only if its
+    exact position extremes stay within the limits and its own exact continuous check passes;
+    otherwise the polyline is timed with stops at every waypoint, which follow it exactly.
+    """
+    robot, opts = run.robot, run.opts
     method = TimeParameterization(opts.time_parameterization)
     if method is TimeParameterization.NONE:
-        return PlanStatus.SUCCESS, check, None, "none"
+        return _NO_TIMING
+    if method in (TimeParameterization.JERK_LIMITED, TimeParameterization.TORQUE_LIMITED):
+        return _time_limited(run, Q, method)
     v = robot.velocity_limits * opts.velocity_scaling
     a = robot.acceleration_limits * opts.acceleration_scaling
-    t0 = time.perf_counter()
-    if method in (TimeParameterization.JERK_LIMITED, TimeParameterization.TORQUE_LIMITED):
-        return _time_limited(robot, checker, check, Q, v, a, opts, method, times)
     if method is TimeParameterization.SPLINE:
-        traj = cubic_spline(Q, v, a)
-        traj.joint_names = list(robot.joint_names)
-        times["timing"] += time.perf_counter() - t0
-        lo, hi = traj.position_bounds()
-        if np.all(lo >= robot.lower - LIMIT_TOLERANCE) and np.all(hi <= robot.upper + LIMIT_TOLERANCE):
-            timed = checker.check_trajectory(traj, tolerance=CONTACT_TOLERANCE)
-            if timed.collision_free:
-                return PlanStatus.SUCCESS, timed if timed.min_distance < check.min_distance else check, traj, "spline"
-        t0 = time.perf_counter()
-    traj = point_to_point(Q, v, a)  # phase-synchronized: exactly the polyline just validated
-    traj.joint_names = list(robot.joint_names)
-    times["timing"] += time.perf_counter() - t0
-    return (
-        PlanStatus.SUCCESS,
-        check,
-        traj,
-        "trapezoid" if method is TimeParameterization.TRAPEZOID else "trapezoid (the spline left the limits or cut a corner)",
-    )
+        traj = _timed(run, lambda: cubic_spline(Q, v, a))
+        checked = _smooth_check(run, traj)
+        if checked is not None:
+            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+    traj = _timed(run, lambda: point_to_point(Q, v, a))  # phase-synchronized: exactly the polyline just validated
+    fallback = "" if method is TimeParameterization.TRAPEZOID else "the spline left the limits or cut a corner"
+    return Timing(PlanStatus.SUCCESS, traj, TimeParameterization.TRAPEZOID, fallback)
 
 
-def _time_limited(robot, checker, check, Q, v, a, opts: PlanOptions, method, times: dict):
+def _timed(run: _Run, make: Callable[[], TimedTrajectory]) -> TimedTrajectory:
+    """``make()``'s trajectory with the robot's joint names, its time counted as timing."""
+    t0 = time.perf_counter()
+    try:
+        traj = make()
+    finally:
+        run.times["timing"] += time.perf_counter() - t0
+    traj.joint_names = list(run.robot.joint_names)
+    return traj
+
+
+def _smooth_check(run: _Run, traj: TimedTrajectory) -> PathCheck | None:
+    """The exact check of a smooth trajectory that stays within the limits and is collision-free
+    (None if it is not: the caller then stops at every waypoint)."""
+    robot = run.robot
+    lo, hi = traj.position_bounds()
+    if not (np.all(lo >= robot.lower - LIMIT_TOLERANCE) and np.all(hi <= robot.upper + LIMIT_TOLERANCE)):
+        return None
+    checked = run.checker.check_trajectory(traj, tolerance=CONTACT_TOLERANCE)
+    return checked if checked.collision_free else None
+
+
+def _time_limited(run: _Run, Q: np.ndarray, method: TimeParameterization) -> Timing:
     """Jerk- or torque-limited timing, kept if within the joint limits and collision-free, else the
     same timing stopping at every waypoint (exactly the validated polyline)."""
-    name = method.value
+    robot, opts = run.robot, run.opts
+    v = robot.velocity_limits * opts.velocity_scaling
+    a = robot.acceleration_limits * opts.acceleration_scaling
 
-    def timed(stop: bool) -> TimedTrajectory:
-        t0 = time.perf_counter()
-        try:
-            if method is TimeParameterization.JERK_LIMITED:
-                j = default_jerk_limits(a, robot.n) if opts.jerk_limits is None else opts.jerk_limits
-                traj = jerk_limited(Q, v, a, j, stop_at_waypoints=stop)
-            else:
-                traj = torque_limited(robot, Q, v, a, opts.payload, stop_at_waypoints=stop)
-        finally:
-            times["timing"] += time.perf_counter() - t0
-        traj.joint_names = list(robot.joint_names)
-        return traj
+    def make(stop: bool) -> Callable[[], TimedTrajectory]:
+        if method is TimeParameterization.JERK_LIMITED:
+            j = default_jerk_limits(a, robot.n) if opts.jerk_limits is None else opts.jerk_limits
+            return lambda: jerk_limited(Q, v, a, j, stop_at_waypoints=stop)
+        return lambda: torque_limited(robot, Q, v, a, opts.payload, stop_at_waypoints=stop)
 
     try:
-        traj = timed(False)
-        lo, hi = traj.position_bounds()
-        if np.all(lo >= robot.lower - LIMIT_TOLERANCE) and np.all(hi <= robot.upper + LIMIT_TOLERANCE):
-            checked = checker.check_trajectory(traj, tolerance=CONTACT_TOLERANCE)
-            if checked.collision_free:
-                return PlanStatus.SUCCESS, checked if checked.min_distance < check.min_distance else check, traj, name
-        return (
-            PlanStatus.SUCCESS,
-            check,
-            timed(True),
-            f"{name} (stops at every waypoint: the smooth timing left the limits or cut a corner)",
-        )
+        traj = _timed(run, make(False))
+        checked = _smooth_check(run, traj)
+        if checked is not None:
+            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+        stops = _timed(run, make(True))
     except TimingError:
-        return PlanStatus.TORQUE_LIMITS, check, None, "none"
+        return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)
+    return Timing(PlanStatus.SUCCESS, stops, method, "stops at every waypoint: the smooth timing left the limits or cut a corner")
+
+
+def _enforce_path(run: _Run, Q: np.ndarray, timing: Timing) -> Timing:
+    """Path constraints proven on the timed motion; a smooth timing that leaves them is replaced
+    by stops at every waypoint (:func:`armopt.tasks.enforce`)."""
+    status, traj, _ = tasks.enforce(run.robot, run.path, Q, timing.trajectory, timing.label, run.opts)
+    if status is not PlanStatus.SUCCESS:
+        return Timing(status, None, TimeParameterization.NONE)
+    if traj is timing.trajectory:
+        return timing
+    return Timing(PlanStatus.SUCCESS, traj, TimeParameterization.TRAPEZOID, "the smooth timing left a path constraint")
 
 
 def _insert_waypoint(Q: np.ndarray, segment: int, fraction: float) -> np.ndarray:

@@ -62,15 +62,15 @@ def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_pro
     real = planner.solve_ik
     monkeypatch.setattr(planner, "solve_ik", lambda *a, **k: asked.append(k["n_solutions"]) or real(*a, **k))
     if more:  # the first initialization's motion is judged in collision: the planner must ask for more goals
-        validate, calls = planner._validate_and_time, []
+        validate, calls = planner._validate, []
 
         def first_fails(*a, **k):
             calls.append(1)
             if len(calls) == 1:
-                return planner.PlanStatus.COLLISION, planner.PathCheck(False, min_distance=0.0), None, "none"
+                return planner.Validation(planner.PlanStatus.COLLISION, planner.PathCheck(False, min_distance=0.0))
             return validate(*a, **k)
 
-        monkeypatch.setattr(planner, "_validate_and_time", first_fails)
+        monkeypatch.setattr(planner, "_validate", first_fails)
     p = armopt.load_problem(next(f for f in dev_problem_files if "table_pick/0006" in str(f)))
     g = p.goal_pose
     checker = armopt.CollisionChecker(p.robot, p.scene)

@@ -234,20 +234,20 @@ def test_planner_repairs_a_segment_the_exact_check_found_in_contact(dev_problem_
     import armopt.planner as planner
 
     p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
-    validate, seeds = planner._validate_and_time, []
+    validate, seeds = planner._validate, []
     real_optimize = planner._optimize
 
-    def optimize(robot, checker, q_start, q_goal, Q0, *a, **k):
+    def optimize(run, Q0, q_goal):
         seeds.append(Q0.copy())
-        return real_optimize(robot, checker, q_start, q_goal, Q0, *a, **k)
+        return real_optimize(run, Q0, q_goal)
 
-    def first_in_contact(robot, checker, Q, *a, **k):
+    def first_in_contact(run, Q):
         if len(seeds) == 1:  # the first optimized path: "a contact in segment 3, 40 % along"
-            return planner.PlanStatus.COLLISION, planner.PathCheck(False, 3, 0.4, 0.0, ("panda_hand", "x"), 0.0), None, "none"
-        return validate(robot, checker, Q, *a, **k)
+            return planner.Validation(planner.PlanStatus.COLLISION, planner.PathCheck(False, 3, 0.4, 0.0, ("panda_hand", "x"), 0.0))
+        return validate(run, Q)
 
     monkeypatch.setattr(planner, "_optimize", optimize)
-    monkeypatch.setattr(planner, "_validate_and_time", first_in_contact)
+    monkeypatch.setattr(planner, "_validate", first_in_contact)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(n_waypoints=10))
     assert res.success and res.diagnostics.attempts[0].init == "straight+repaired"
     assert len(seeds) == 2 and len(seeds[1]) == 11  # one waypoint more, at 40 % of the first result's segment 3
