@@ -23,12 +23,14 @@ from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
 from armopt.ik.target import pose_errors
+from armopt.rrt import resample, rrt_connect
 from armopt.sco import (
     CollisionTerm,
     JointAccelerationCost,
     JointVelocityCost,
     Layout,
     OptResult,
+    OptStatus,
     PoseGoalTerm,
     SQPParameters,
     TrajectoryProblem,
@@ -87,6 +89,8 @@ IK_ATTEMPTS = 250
 #: MotionBenchMaker's Fetch starts and goals at ±π sit 2.7e-6 rad outside its ±3.14159 roll limits.
 #: A joint goal may be outside by its own tolerance; it is then clamped.
 LIMIT_TOLERANCE = 1e-5
+#: Wall-clock budget of the sampled initialization [s] (at most half the plan's remaining time).
+RRT_TIME_LIMIT = 2.0
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
@@ -116,6 +120,9 @@ class PlanOptions:
             segment's two end poses misses the arc of a rotating link).
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
         max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
+        sampled_initialization: after the straight lines, an RRT-Connect path (:mod:`armopt.rrt`)
+            as an initialization, and as it is when its optimization does not validate (measured
+            on the MotionBenchMaker dev problems; see the README's figures).
         ik_solutions: distinct IK solutions used as goals for a pose goal: the first (LM from the
             start) at once, the others only once the straight line to it has failed.
         pose_goal: a :class:`PoseGoalMode`: ``"fixed_ik"`` (default; measured on the dev problems,
@@ -146,6 +153,7 @@ class PlanOptions:
     velocity_cost: float = 1.0
     acceleration_cost: float = 0.0
     max_initializations: int = 8
+    sampled_initialization: bool = True
     ik_solutions: int = 4
     pose_goal: PoseGoalMode = PoseGoalMode.FIXED_IK
     sqp: SQPParameters = field(default_factory=lambda: SQPParameters(min_approx_improve_frac=0.01, min_violation_decrease=0.01))
@@ -441,11 +449,13 @@ class Initialization:
         name: how it was made ("straight", "via1", ..., with "+repaired" / "+densified" suffixes).
         Q: (T, n) waypoints from the start to ``q_goal``.
         q_goal: (n,) the goal configuration it ends at (for a pose goal, one IK solution).
+        as_is: validate and time Q as it is, without optimizing it (a sampled path).
     """
 
     name: str
     Q: np.ndarray
     q_goal: np.ndarray
+    as_is: bool = False
 
 
 @dataclass(frozen=True)
@@ -646,10 +656,7 @@ def _all_initializations(run: _Run, goals: _Goals, Q_line):
     """Every initialization in the order tried: a path constraint's line first, then
     :func:`_initializations` (each also projected onto a pose path constraint)."""
     rng = np.random.default_rng(run.opts.seed)
-    inits = (
-        Initialization(name, Q, g)
-        for name, Q, g in _initializations(run.robot, run.checker, run.q_start, goals.joints, run.opts, rng, goals.more)
-    )
+    inits = _initializations(run, goals, rng)
     if Q_line is not None:
         inits = itertools.chain([Initialization("line", Q_line, Q_line[-1])], inits)
     if run.path:
@@ -681,7 +688,7 @@ def _attempt(run: _Run, init: Initialization) -> _Outcome:
 def _run_stages(run: _Run, init: Initialization) -> _Outcome:
     """Optimize → validate → time (→ prove path constraints on the timed motion) for one initialization."""
     t0 = time.perf_counter()
-    res = _optimize(run, init.Q, init.q_goal)
+    res = _as_is(init.Q) if init.as_is else _optimize(run, init.Q, init.q_goal)
     t1, timed = time.perf_counter(), run.times["timing"]
     run.times["optimize"] += t1 - t0
     run.diag.iterations += res.iterations
@@ -745,29 +752,57 @@ def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
     return ", ".join(names[:5])
 
 
-def _initializations(robot, checker, q_start, goals: list, opts: PlanOptions, rng, more_goals):
-    """Straight lines to every goal first, then lines through collision-free via points (made
-    lazily: most plans never need them). ``more_goals()`` supplies further goals (other IK
-    solutions) once the first goal's straight line has been tried; ``goals`` grows by them."""
-    T = opts.n_waypoints
-    yield "straight", np.linspace(q_start, goals[0], T), goals[0]
-    extra = more_goals()
-    goals.extend(extra)
+def _initializations(run: _Run, goals: _Goals, rng):
+    """Straight lines to every goal first, then a sampled path (:func:`_sampled`), then lines
+    through collision-free via points (each made lazily: most plans never need them). Further
+    goals (other IK solutions) are asked for once the first goal's straight line has been tried;
+    ``goals.joints`` grows by them."""
+    robot, checker, q_start, opts = run.robot, run.checker, run.q_start, run.opts
+    T, joints = opts.n_waypoints, goals.joints
+    yield Initialization("straight", np.linspace(q_start, joints[0], T), joints[0])
+    extra = goals.more()
+    joints.extend(extra)
     for g in extra:
-        yield "straight", np.linspace(q_start, g, T), g
+        yield Initialization("straight", np.linspace(q_start, g, T), g)
+    if opts.sampled_initialization and not run.path:
+        yield from _sampled(run, joints[0], rng)
     span = robot.upper - robot.lower
-    made, tries = len(goals), 0
+    made, tries = len(joints), 0
     while made < opts.max_initializations and tries < 50 * opts.max_initializations:
         tries += 1
-        g = goals[(made - len(goals)) % len(goals)]
+        g = joints[(made - len(joints)) % len(joints)]
         scale = 0.15 + 0.35 * rng.random()  # [fraction of each joint's range]
         via = np.clip((q_start + g) / 2 + rng.normal(size=robot.n) * scale * span / 2, robot.lower, robot.upper)
         if checker.in_collision(via):
             continue
         k = T // 2
         Q = np.vstack([np.linspace(q_start, via, k + 1)[:-1], np.linspace(via, g, T - k)])
-        yield f"via{made - len(goals) + 1}", Q, g
+        yield Initialization(f"via{made - len(joints) + 1}", Q, g)
         made += 1
+
+
+def _sampled(run: _Run, q_goal: np.ndarray, rng):
+    """The sampling stage: an RRT-Connect path to ``q_goal`` (:func:`armopt.rrt.rrt_connect`,
+    within :data:`RRT_TIME_LIMIT` and half the remaining time), resampled to at least
+    ``n_waypoints`` as the optimizer's start; if the optimized path does not validate, the sampled
+    path itself as it is (``as_is``: validated and timed, not optimized)."""
+    budget = min(RRT_TIME_LIMIT, 0.5 * (run.opts.time_limit - run.elapsed()))
+    if budget <= 0:
+        return
+    t0 = time.perf_counter()
+    found = rrt_connect(run.checker, run.q_start, q_goal, rng, time_limit=budget)
+    run.times["sample"] = run.times.get("sample", 0.0) + time.perf_counter() - t0
+    if found.path is None:
+        return
+    P = found.path
+    P[0], P[-1] = run.q_start, q_goal
+    yield Initialization("rrt", resample(P, run.opts.n_waypoints), q_goal)
+    yield Initialization("rrt (as sampled)", resample(P, 2), q_goal, as_is=True)
+
+
+def _as_is(Q: np.ndarray) -> OptResult:
+    """An initialization taken as the result, without optimizing it."""
+    return OptResult(Q, OptStatus.NOT_OPTIMIZED, 0, 0, {}, {}, 0.0)
 
 
 def _optimize(run: _Run, Q0: np.ndarray, q_goal: np.ndarray) -> OptResult:
@@ -783,7 +818,16 @@ def _optimize(run: _Run, Q0: np.ndarray, q_goal: np.ndarray) -> OptResult:
     pose_term_args = run.pose_term_args
     fixed = (0, T - 1) if pose_term_args is None else (0,)
     terms.append(
-        CollisionTerm(layout, run.checker, opts.d_safe, opts.d_check, opts.collision_coeff, substeps=opts.swept_substeps, fixed=fixed)
+        CollisionTerm(
+            layout,
+            run.checker,
+            opts.d_safe,
+            opts.d_check,
+            opts.collision_coeff,
+            substeps=opts.swept_substeps,
+            fixed=fixed,
+            self_substeps=True,
+        )
     )
     if pose_term_args is None:
         lower[-1] = upper[-1] = q_goal  # a joint goal is a hard bound

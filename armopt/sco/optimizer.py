@@ -67,6 +67,7 @@ class OptStatus(str, Enum):
     ITERATION_LIMIT = "iteration_limit"
     TIME_LIMIT = "time_limit"
     FAILED = "failed"  # a QP could not be solved (its solver's status is the last history record's qp_status)
+    NOT_OPTIMIZED = "not_optimized"  # no optimization ran: the initialization was validated as it was (the planner's sampled path)
 
 
 @dataclass(frozen=True)

@@ -194,6 +194,10 @@ class PoseGoalTerm:
         return Rows(G, np.r_[r - self.tol, -r - self.tol], np.full(m, self.coeff), Penalty.HINGE)
 
 
+_I0, _V0 = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+_NO_CONTACTS = Contacts(_I0, _I0, _I0, np.zeros(0, dtype=bool), np.zeros(0), _V0, _V0, _V0)
+
+
 class CollisionTerm:
     """max(0, d_safe − sd) for every pair closer than ``d_check``: discrete at every waypoint
     (obstacles and self-collision) and continuous over every segment (swept hulls, obstacles),
@@ -212,6 +216,12 @@ class CollisionTerm:
             of a segment's two end poses misses the arc a rotating link bulges out by (measured:
             fingers 25 mm past it on MotionBenchMaker shelves); two halves quarter that bulge.
             A hull's gradient goes to both waypoints by where its poses are on the segment.
+        self_substeps: also keep self-collision pairs apart at the segments' inner substep
+            configurations (u = i / substeps, 0 < i < substeps), asking for ``d_safe / 2`` there
+            (swept hulls are for obstacles only: without these rows the optimizer does not see two
+            links of the robot meet between waypoints; measured on the MotionBenchMaker Fetch dev
+            problems, where the gripper passes the base while the arm unfolds). A row's gradient
+            goes to both waypoints of its segment, (1 − u) and u.
     """
 
     name = "collision"
@@ -227,10 +237,12 @@ class CollisionTerm:
         swept: bool = True,
         substeps: int = 2,
         fixed: tuple[int, ...] = (),
+        self_substeps: bool = False,
     ):
         self.layout, self.checker = layout, checker
         self.d_safe, self.d_check, self.coeff, self.mode, self.swept = d_safe, d_check, coeff, mode, swept
         self.substeps = substeps
+        self.self_substeps = bool(self_substeps) and substeps > 1 and len(checker.self_pairs) > 0
         self.fixed = tuple(sorted({int(t) % layout.T for t in fixed}))
         self._fixed_mask = np.zeros(layout.T, dtype=bool)
         self._fixed_mask[list(self.fixed)] = True
@@ -243,8 +255,27 @@ class CollisionTerm:
     def distances(self, Q: np.ndarray):
         key = Q.tobytes()
         if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self.checker.trajectory_distances(Q, self.d_check, swept=self.swept, substeps=self.substeps))
+            td = self.checker.trajectory_distances(Q, self.d_check, swept=self.swept, substeps=self.substeps)
+            self._cache = (key, td, self._inner_self_contacts(Q))
         return self._cache[1]
+
+    def inner_self_contacts(self, Q: np.ndarray) -> Contacts:
+        """Self-collision pairs closer than ``d_check`` at the segments' inner substep
+        configurations; ``waypoint`` indexes :func:`substep_configurations` (Q, substeps) (empty
+        unless ``self_substeps``)."""
+        self.distances(Q)
+        return self._cache[2]
+
+    def _inner_self_contacts(self, Q: np.ndarray) -> Contacts:
+        k = self.substeps
+        if not self.self_substeps or len(Q) < 2:
+            return _NO_CONTACTS
+        Qs = substep_configurations(Q, k)
+        inner = np.flatnonzero(np.arange(len(Qs)) % k != 0)
+        c = self.checker.trajectory_distances(Qs[inner], self.d_check, swept=False).discrete
+        sel = np.flatnonzero(c.other_is_link)
+        c = Contacts(*(getattr(c, f.name)[sel] for f in dataclasses.fields(Contacts)))
+        return dataclasses.replace(c, waypoint=inner[c.waypoint])
 
     def _rows(self, Q: np.ndarray):
         """(distances, the discrete rows the variables can change, each swept row's target).
@@ -261,7 +292,9 @@ class CollisionTerm:
 
     def violations(self, Q: np.ndarray) -> np.ndarray:
         td, d_rows, target = self._rows(Q)
-        return np.maximum(np.concatenate([self.d_safe - td.discrete.distance[d_rows], target - td.swept.distance]), 0.0)
+        inner = self.inner_self_contacts(Q)
+        g = [self.d_safe - td.discrete.distance[d_rows], target - td.swept.distance, self.d_safe / 2 - inner.distance]
+        return np.maximum(np.concatenate(g), 0.0)
 
     def value(self, Q: np.ndarray) -> float:
         return float(self.coeff * self.violations(Q).sum())
@@ -317,8 +350,21 @@ class CollisionTerm:
             cols.append(c.ravel())
             vals.append(-np.concatenate([g_a, g_b], axis=1).ravel())
             g0.append(target - sw.distance)
+        inner = self.inner_self_contacts(Q)
+        h = len(inner)
+        if h:
+            # An inner configuration e of segment s = e // steps at u = (e mod steps) / steps.
+            grad = self._gradients(Ts, inner.waypoint, inner.link, inner.point, inner.normal)
+            grad -= self._gradients(Ts, inner.waypoint, inner.other, inner.other_point, inner.normal)
+            seg, sub = np.divmod(inner.waypoint, steps)
+            u = (sub / steps)[:, None]
+            rows.append(m + k + np.repeat(np.arange(h), 2 * n))
+            c = np.concatenate([L.index(seg[:, None], np.arange(n)[None]), L.index(seg[:, None] + 1, np.arange(n)[None])], axis=1)
+            cols.append(c.ravel())
+            vals.append(-np.concatenate([grad * (1 - u), grad * u], axis=1).ravel())
+            g0.append(self.d_safe / 2 - inner.distance)
         if not rows:
             return Rows(sp.csr_matrix((0, L.size)), np.zeros(0), np.zeros(0), Penalty.HINGE)
-        G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m + k, L.size))
+        G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m + k + h, L.size))
         g = np.concatenate(g0)
         return Rows(G, g, np.full(len(g), self.coeff), Penalty.HINGE)
