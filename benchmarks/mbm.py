@@ -33,6 +33,7 @@ def main() -> None:
     parser.add_argument("--problems", default=str(DEV_PROBLEMS))
     parser.add_argument("--goal", choices=["joints", "pose"], default="joints")
     parser.add_argument("--limit", type=int, default=0, help="first N problems per scene (0: all)")
+    parser.add_argument("--match", action="append", default=[], help="only problems whose path contains this (repeatable), e.g. cage/0003")
     parser.add_argument("--verbose", action="store_true", help="one line per problem")
     parser.add_argument("--qp-solver", default="osqp", help="the SQP's QP backend: osqp (default) or a qpsolvers name, e.g. piqp")
     args = parser.parse_args()
@@ -44,6 +45,8 @@ def main() -> None:
     except Exception as exc:
         print(f"peer Tesseract TrajOpt (tesseract-robotics-nanobind): not available here ({type(exc).__name__}: {str(exc)[:120]})")
     files = problem_files(args.problems)
+    if args.match:
+        files = [f for f in files if any(m in str(f) for m in args.match)]
     if args.limit:
         per = defaultdict(list)
         for f in files:
@@ -72,7 +75,8 @@ def main() -> None:
         )
         if args.verbose:
             print(
-                f"  {p.id:40} {r.status.value:18} {dt * 1e3:7.0f} ms  {r.diagnostics.iterations:3d} QPs  {len(r.diagnostics.attempts)} inits  {r.diagnostics.timing}"
+                f"  {p.id:40} {r.status.value:18} {dt * 1e3:7.0f} ms  {r.diagnostics.iterations:3d} QPs  {len(r.diagnostics.attempts)} inits  "
+                f"last: {r.diagnostics.attempts[-1].init if r.diagnostics.attempts else '-'}  {r.diagnostics.timing}"
             )
     print(f"armopt {armopt.__version__}: plan with {args.goal} goals, QP backend {args.qp_solver}, one core")
     print(f"{'scene':28} {'n':>3} {'success':>8} {'median':>8} {'p95':>8} {'path [rad]':>10} {'QPs':>5} {'inits':>5} {'duration':>8}")

@@ -216,3 +216,60 @@ def test_bad_input_raises(iiwa, kwargs, message):
     args.update(kwargs)
     with pytest.raises(armopt.ArmoptError, match=message):
         armopt.plan(iiwa, armopt.Scene(), args["start"], args["goal"], args["options"])
+
+
+def test_rrt_connect_finds_a_path_whose_edges_keep_the_margin(dev_problem_files):
+    from armopt.rrt import RRTOptions, rrt_connect
+
+    p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_tall/0001" in str(f)))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    assert checker.path_in_collision(np.vstack([p.start, p.goal_joints]))  # the straight line is blocked
+    o = RRTOptions(time_limit=20.0)
+    res = rrt_connect(checker, p.start, p.goal_joints, np.random.default_rng(0), o)
+    assert res.path is not None and res.samples > 0 and res.edges > 0
+    P = res.path
+    np.testing.assert_allclose(P[[0, -1]], [p.start, p.goal_joints])
+    for a, b in zip(P[:-1], P[1:]):
+        m = int(np.ceil(np.max(np.abs(b - a)) / o.resolution))
+        E = np.linspace(a, b, m + 1)
+        assert np.all(checker.trajectory_distances(E, o.margin, swept=False).min_waypoint > o.margin)
+
+
+def test_resample_keeps_the_vertices_and_adds_points_on_the_longer_segments():
+    from armopt.rrt import resample
+
+    P = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 1.0]])
+    R = resample(P, 6)
+    assert len(R) == 6
+    for v in P:
+        assert np.min(np.linalg.norm(R - v, axis=1)) < 1e-12
+    assert np.sum(R[:, 1] == 0.0) == 4  # of 3 points added, 2.25 -> 2 on the 3-long segment, 0.75 -> 1 on the other
+    assert len(resample(P, 2)) == 3  # never fewer than its own vertices
+
+
+def test_the_sampled_path_is_kept_as_it_is_when_optimizing_it_fails(dev_problem_files, monkeypatch):
+    """With an optimizer that always returns the (colliding) straight line, the RRT path,
+    validated by the exact check as it is, is the plan ("rrt (as sampled)")."""
+    import armopt.planner as planner
+
+    def unchanged(run, Q0, q_goal):
+        Q = np.linspace(Q0[0], Q0[-1], len(Q0))
+        return planner.OptResult(Q, planner.OptStatus.CONVERGED, 1, 1, {}, {}, 0.0)
+
+    from armopt.rrt import RRTOptions
+
+    real_rrt = planner.rrt_connect
+    fine = RRTOptions(resolution=0.005, margin=0.005, time_limit=30.0)  # fine enough for the exact check to pass
+    monkeypatch.setattr(planner, "_optimize", unchanged)
+    monkeypatch.setattr(planner, "RRT_TIME_LIMIT", 30.0)
+    monkeypatch.setattr(planner, "rrt_connect", lambda *a, **k: real_rrt(*a, options=fine, **k))
+    p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_tall/0001" in str(f)))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    opts = armopt.PlanOptions(max_initializations=1, time_limit=60.0)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts, checker=checker)
+    inits = [a.init for a in res.diagnostics.attempts]
+    assert inits[0].startswith("straight") and res.diagnostics.attempts[0].status is armopt.PlanStatus.COLLISION
+    assert any(i.startswith("rrt") for i in inits)
+    _assert_valid(res, p, checker)
+    np.testing.assert_allclose(res.waypoints[-1], p.goal_joints, atol=1e-3)
+    assert inits[-1] == "rrt (as sampled)" and res.diagnostics.attempts[-1].opt_status == "not_optimized"

@@ -282,3 +282,39 @@ def test_pose_goal_linearization_matches_finite_differences(panda, rng):
     G = rows.G.toarray()[:6, 14:21]
     np.testing.assert_allclose(G, fd, atol=1e-6)
     np.testing.assert_allclose(rows.g0[:6], r0 - term.tol)
+
+
+def test_inner_self_collision_rows_match_finite_differences(dev_problem_files):
+    """A self-collision row at a segment's inner substep q(u) = (1 − u) q_s + u q_{s+1} has the
+    pair's distance gradient at q(u), times (1 − u) on q_s and u on q_{s+1}."""
+    p = _bench_problem(dev_problem_files, "box/0003")
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    T, n = 5, p.robot.n
+    L = Layout(T, n)
+    term = CollisionTerm(L, checker, 0.02, 0.3, 1.0, substeps=2, self_substeps=True)
+    Q = np.linspace(p.start, p.goal_joints, T)
+    rows = term.convex(Q)
+    inner = term.inner_self_contacts(Q)
+    assert len(inner) > 3 and np.all(inner.other_is_link) and np.all(inner.waypoint % 2 == 1)
+    first = rows.G.shape[0] - len(inner)
+    h = 1e-6
+    for k in range(0, len(inner), max(1, len(inner) // 8)):
+        e, link, other = inner.waypoint[k], inner.link[k], inner.other[k]
+        s, u = divmod(int(e), 2)
+        u = u / 2
+
+        def pair_distance(Qv, link=link, other=other, s=s, u=u):
+            c = checker.distances((1 - u) * Qv[s] + u * Qv[s + 1], max_distance=1.0)
+            sel = (c.link == link) & (c.other == other) & c.other_is_link
+            return c.distance[sel][0]
+
+        G = rows.G[first + k].toarray().ravel()
+        for t in (s, s + 1):
+            fd = []
+            for j in range(n):
+                Qp, Qm = Q.copy(), Q.copy()
+                Qp[t, j] += h
+                Qm[t, j] -= h
+                fd.append((pair_distance(Qp) - pair_distance(Qm)) / (2 * h))
+            np.testing.assert_allclose(-G[t * n : (t + 1) * n], fd, atol=2e-4, err_msg=f"inner row {k}, waypoint {t}")
+    assert np.all(term.violations(Q)[-len(inner) :] == np.maximum(0.01 - inner.distance, 0.0))
