@@ -89,8 +89,13 @@ IK_ATTEMPTS = 250
 #: MotionBenchMaker's Fetch starts and goals at ±π sit 2.7e-6 rad outside its ±3.14159 roll limits.
 #: A joint goal may be outside by its own tolerance; it is then clamped.
 LIMIT_TOLERANCE = 1e-5
+#: A start or goal apart from everything by a gap below the contact tolerance is planned from, the
+#: motion then validated with this fraction of the gap as its contact tolerance.
+ENDPOINT_TOLERANCE_FRACTION = 0.5
 #: Wall-clock budget of the sampled initialization [s] (at most half the plan's remaining time).
 RRT_TIME_LIMIT = 2.0
+#: Self-collision rows at the segments' inner substeps (:class:`armopt.sco.CollisionTerm`).
+SELF_SUBSTEPS = True
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
@@ -541,6 +546,7 @@ class _Run:
     opts: PlanOptions
     callback: Callable | None
     t_start: float
+    tolerance: float = CONTACT_TOLERANCE  # [m] clearance below which the validator calls a contact
     path: list = field(default_factory=list)
     T_check: list | None = None
     pose_term_args: list | None = None
@@ -574,6 +580,8 @@ def _finish_success(run: _Run, outcome: _Outcome) -> PlanResult:
     run.diag.min_clearance = float(outcome.check.min_distance)
     run.diag.timing = timing.label
     message = f"validated after {len(run.diag.attempts)} initialization(s) ({outcome.init}); timing: {timing.label}"
+    if run.tolerance < CONTACT_TOLERANCE:
+        message += f"; contact tolerance {run.tolerance * 1000:.4f} mm (an endpoint is closer than {CONTACT_TOLERANCE * 1000:.1f} mm)"
     return _finish(run, PlanStatus.SUCCESS, message, outcome.opt.Q, timing.trajectory, outcome.opt)
 
 
@@ -581,9 +589,37 @@ def _screen_start(run: _Run) -> _Refusal | None:
     robot, q = run.robot, run.q_start
     if not robot.within_limits(q, LIMIT_TOLERANCE):
         return _Refusal(PlanStatus.START_OUT_OF_LIMITS, f"start is outside the joint limits: {_limit_report(robot, q)}")
-    if run.checker.in_collision(q, tolerance=CONTACT_TOLERANCE):
+    if not _admit_endpoint(run, q):
         return _Refusal(PlanStatus.START_IN_COLLISION, f"start is in collision: {_contact_report(run.checker, q)}")
     return None
+
+
+def _admit_endpoint(run: _Run, q: np.ndarray) -> bool:
+    """False if the start or goal q touches or penetrates something on the exact geometry. One
+    closer than the contact tolerance but apart (Baxter's MotionBenchMaker goal with its elbow
+    0.027 mm from its torso) is admitted, and the whole motion is then validated with
+    :data:`ENDPOINT_TOLERANCE_FRACTION` of that gap as its contact tolerance (still > 0: every
+    point of the motion is proven apart)."""
+    checker = run.checker
+    if not checker.in_collision(q, tolerance=CONTACT_TOLERANCE):
+        return True
+    gap = exact_gap(checker, q)
+    if gap <= 0.0:
+        return False
+    run.tolerance = min(run.tolerance, ENDPOINT_TOLERANCE_FRACTION * gap)
+    return True
+
+
+def exact_gap(checker: CollisionChecker, q: np.ndarray) -> float:
+    """Smallest exact surface distance [m] at q over the pairs within the contact tolerance
+    (0.0 if any touches or penetrates; ``inf`` with none that close)."""
+    c = checker.distances(q, CONTACT_TOLERANCE)
+    gap = float("inf")
+    for a, b, s in set(zip(c.link.tolist(), c.other.tolist(), c.other_is_link.tolist())):
+        other = checker.link_names[b] if s else checker.obstacle_names[b]
+        if checker.exact_clearance(q, checker.link_names[a], other, CONTACT_TOLERANCE) <= CONTACT_TOLERANCE:
+            gap = min(gap, checker.exact_clearance(q, checker.link_names[a], other, 0.0))
+    return gap
 
 
 def _goals(run: _Run, goal) -> _Goals | _Refusal:
@@ -597,7 +633,7 @@ def _goals(run: _Run, goal) -> _Goals | _Refusal:
         if not robot.within_limits(q_goal, goal.tolerance):
             return _Refusal(PlanStatus.GOAL_OUT_OF_LIMITS, f"goal is outside the joint limits: {_limit_report(robot, q_goal)}")
         q_goal = np.clip(q_goal, robot.lower, robot.upper)  # outside by less than its tolerance: the nearest goal inside
-        if checker.in_collision(q_goal, tolerance=CONTACT_TOLERANCE):
+        if not _admit_endpoint(run, q_goal):
             return _Refusal(PlanStatus.GOAL_IN_COLLISION, f"goal is in collision: {_contact_report(checker, q_goal)}")
         return _Goals([q_goal])
     if not (isinstance(goal, PoseGoal) or _is_pose_list(goal)):
@@ -744,12 +780,27 @@ def _limit_report(robot, q: np.ndarray) -> str:
 
 
 def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
-    c = checker.distances(q, 0.0)
-    names = [
-        f"{checker.link_names[a]}–{(checker.link_names[b] if s else checker.obstacle_names[b])} ({d * 1000:.1f} mm)"
-        for a, b, s, d in zip(c.link, c.other, c.other_is_link, c.distance)
-    ]
-    return ", ".join(names[:5])
+    """The pairs in contact at q, each with what the exact geometry says: its surfaces touch or
+    penetrate, or they are apart by less than the contact tolerance (the convex pieces' distance,
+    a lower bound, can be several mm below: Baxter's torso pieces against its elbow cylinder)."""
+    c = checker.distances(q, CONTACT_TOLERANCE)
+    out, seen = [], set()
+    for a, b, s, d in zip(c.link, c.other, c.other_is_link, c.distance):
+        pair = (checker.link_names[a], checker.link_names[b] if s else checker.obstacle_names[b])
+        if pair in seen:
+            continue
+        seen.add(pair)
+        exact = checker.exact_clearance(q, *pair, CONTACT_TOLERANCE)
+        if exact > CONTACT_TOLERANCE:
+            continue  # the pieces touch, the exact geometry does not
+        apart = checker.exact_clearance(q, *pair, 0.0)
+        what = (
+            f"exact surfaces {apart * 1000:.3f} mm apart, within the {CONTACT_TOLERANCE * 1000:.1f} mm contact tolerance"
+            if apart > 0.0
+            else "exact surfaces touch or penetrate"
+        )
+        out.append(f"{pair[0]}–{pair[1]} ({what}; convex pieces {d * 1000:.1f} mm)")
+    return ", ".join(out[:5])
 
 
 def _initializations(run: _Run, goals: _Goals, rng):
@@ -826,7 +877,7 @@ def _optimize(run: _Run, Q0: np.ndarray, q_goal: np.ndarray) -> OptResult:
             opts.collision_coeff,
             substeps=opts.swept_substeps,
             fixed=fixed,
-            self_substeps=True,
+            self_substeps=SELF_SUBSTEPS,
         )
     )
     if pose_term_args is None:
@@ -857,7 +908,7 @@ def _validate(run: _Run, Q: np.ndarray) -> Validation:
         for g, T in run.T_check:
             if not tasks.goal_reached(g, *pose_errors(robot.fk(Q[-1], g.frame), T)):
                 return Validation(PlanStatus.GOAL_NOT_REACHED, empty)
-    check = run.checker.check_path(Q, tolerance=CONTACT_TOLERANCE)
+    check = run.checker.check_path(Q, tolerance=run.tolerance)
     return Validation(PlanStatus.SUCCESS if check.collision_free else PlanStatus.COLLISION, check)
 
 
@@ -905,7 +956,7 @@ def _smooth_check(run: _Run, traj: TimedTrajectory) -> PathCheck | None:
     lo, hi = traj.position_bounds()
     if not (np.all(lo >= robot.lower - LIMIT_TOLERANCE) and np.all(hi <= robot.upper + LIMIT_TOLERANCE)):
         return None
-    checked = run.checker.check_trajectory(traj, tolerance=CONTACT_TOLERANCE)
+    checked = run.checker.check_trajectory(traj, tolerance=run.tolerance)
     return checked if checked.collision_free else None
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
 
 import armopt
+from armopt.planner import exact_gap
 
 
 def main() -> None:
@@ -64,7 +65,11 @@ def main() -> None:
         dt = time.perf_counter() - t0
         ok = r.success
         if ok:  # re-check independently of the planner's own verdict
-            ok = checker.check_path(r.waypoints).collision_free and checker.check_trajectory(r.trajectory).collision_free
+            # An endpoint apart by less than the contact tolerance: half its exact gap (as the planner).
+            gaps = [exact_gap(checker, q) for q in (p.start, r.waypoints[-1])]
+            tol = min(armopt.collision.CONTACT_TOLERANCE, 0.5 * min(gaps))
+            ok = checker.check_path(r.waypoints, tolerance=tol).collision_free
+            ok = ok and checker.check_trajectory(r.trajectory, tolerance=tol).collision_free
             ok = ok and np.max(np.abs(r.waypoints[0] - p.start)) <= 1e-6
             if args.goal == "joints":
                 ok = ok and np.max(np.abs(r.waypoints[-1] - p.goal_joints)) <= 1e-3

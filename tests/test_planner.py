@@ -273,3 +273,22 @@ def test_the_sampled_path_is_kept_as_it_is_when_optimizing_it_fails(dev_problem_
     _assert_valid(res, p, checker)
     np.testing.assert_allclose(res.waypoints[-1], p.goal_joints, atol=1e-3)
     assert inits[-1] == "rrt (as sampled)" and res.diagnostics.attempts[-1].opt_status == "not_optimized"
+
+
+@pytest.mark.parametrize("gap", [5e-5, 0.0])
+def test_a_goal_closer_than_the_contact_tolerance_is_planned_to_with_half_its_gap(gap):
+    """The slider's box (0.2 m, at x = 1 its face at 1.1) 0.05 mm from a wall: planned to, the motion
+    validated with a 0.025 mm tolerance; touching it: refused."""
+    robot = slider()
+    scene = armopt.Scene()
+    scene.add_box("wall", (0.1, 2.0, 2.0), position=(1.15 + gap, 0.0, 0.0))
+    res = armopt.plan(robot, scene, [-1.0], armopt.JointGoal([1.0]))
+    if gap == 0.0:
+        assert res.status is armopt.PlanStatus.GOAL_IN_COLLISION and "touch or penetrate" in res.message
+        return
+    assert res.success, res.message
+    assert "contact tolerance 0.0250 mm" in res.message
+    checker = armopt.CollisionChecker(robot, scene)
+    assert checker.in_collision(res.waypoints[-1])  # the default 0.1 mm tolerance calls the goal a contact
+    assert checker.check_path(res.waypoints, tolerance=2.5e-5).collision_free
+    assert checker.check_trajectory(res.trajectory, tolerance=2.5e-5).collision_free
