@@ -96,6 +96,10 @@ ENDPOINT_TOLERANCE_FRACTION = 0.5
 RRT_TIME_LIMIT = 2.0
 #: Self-collision rows at the segments' inner substeps (:class:`armopt.sco.CollisionTerm`).
 SELF_SUBSTEPS = True
+#: Deepest penetration [m] along a result that is still repaired: deeper, its optimizer failed to
+#: push the path out (a hull that misses a rotating link's arc misses it by less), and another
+#: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems.
+REPAIR_DEPTH = 0.01
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
@@ -125,7 +129,7 @@ class PlanOptions:
             segment's two end poses misses the arc of a rotating link).
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
         max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
-        sampled_initialization: after the straight lines, an RRT-Connect path (:mod:`armopt.rrt`)
+        sampled_initialization: after the straight lines and via points, an RRT-Connect path (:mod:`armopt.rrt`)
             as an initialization, and as it is when its optimization does not validate (measured
             on the MotionBenchMaker dev problems; see the README's figures).
         ik_solutions: distinct IK solutions used as goals for a pose goal: the first (LM from the
@@ -716,6 +720,8 @@ def _attempt(run: _Run, init: Initialization) -> _Outcome:
             continue
         if outcome.status is not PlanStatus.COLLISION or check.segment is None or run.out_of_time():
             break
+        if check.min_distance < -REPAIR_DEPTH:
+            break  # a deep penetration is the optimizer's own failure, not a contact its model missed
         Q0 = _insert_waypoint(Q, check.segment, check.fraction)
         outcome = _run_stages(run, Initialization(outcome.init + "+repaired", Q0, init.q_goal))
     return outcome
@@ -804,8 +810,8 @@ def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
 
 
 def _initializations(run: _Run, goals: _Goals, rng):
-    """Straight lines to every goal first, then a sampled path (:func:`_sampled`), then lines
-    through collision-free via points (each made lazily: most plans never need them). Further
+    """Straight lines to every goal first, then lines through collision-free via points, then a
+    sampled path (:func:`_sampled`; each made lazily: most plans never need them). Further
     goals (other IK solutions) are asked for once the first goal's straight line has been tried;
     ``goals.joints`` grows by them."""
     robot, checker, q_start, opts = run.robot, run.checker, run.q_start, run.opts
@@ -815,8 +821,6 @@ def _initializations(run: _Run, goals: _Goals, rng):
     joints.extend(extra)
     for g in extra:
         yield Initialization("straight", np.linspace(q_start, g, T), g)
-    if opts.sampled_initialization and not run.path:
-        yield from _sampled(run, joints[0], rng)
     span = robot.upper - robot.lower
     made, tries = len(joints), 0
     while made < opts.max_initializations and tries < 50 * opts.max_initializations:
@@ -830,6 +834,8 @@ def _initializations(run: _Run, goals: _Goals, rng):
         Q = np.vstack([np.linspace(q_start, via, k + 1)[:-1], np.linspace(via, g, T - k)])
         yield Initialization(f"via{made - len(joints) + 1}", Q, g)
         made += 1
+    if opts.sampled_initialization and not run.path:
+        yield from _sampled(run, joints[0], rng)
 
 
 def _sampled(run: _Run, q_goal: np.ndarray, rng):
