@@ -94,8 +94,6 @@ LIMIT_TOLERANCE = 1e-5
 ENDPOINT_TOLERANCE_FRACTION = 0.5
 #: Wall-clock budget of the sampled initialization [s] (at most half the plan's remaining time).
 RRT_TIME_LIMIT = 2.0
-#: Self-collision rows at the segments' inner substeps (:class:`armopt.sco.CollisionTerm`).
-SELF_SUBSTEPS = True
 #: Deepest penetration [m] along a result that is still repaired: deeper, its optimizer failed to
 #: push the path out (a hull that misses a rotating link's arc misses it by less), and another
 #: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems.
@@ -551,6 +549,7 @@ class _Run:
     callback: Callable | None
     t_start: float
     tolerance: float = CONTACT_TOLERANCE  # [m] clearance below which the validator calls a contact
+    self_substeps: bool = False  # self-collision rows between waypoints: on once a self contact was found
     path: list = field(default_factory=list)
     T_check: list | None = None
     pose_term_args: list | None = None
@@ -736,6 +735,12 @@ def _run_stages(run: _Run, init: Initialization) -> _Outcome:
     run.diag.iterations += res.iterations
     run.diag.convexifications += res.convexifications
     validation = _validate(run, res.Q)
+    bodies = validation.check.bodies
+    if validation.status is PlanStatus.COLLISION and bodies is not None and bodies[1] in run.checker.link_names:
+        # Two links met between waypoints, where the optimizer's swept hulls (obstacles only) do not
+        # look: from now on it keeps self pairs apart at the segments' inner substeps too. Not from
+        # the start: on the Panda dev problems the rows cost 18 % in median plan time, for no success.
+        run.self_substeps = True
     timing = None
     if validation.status is PlanStatus.SUCCESS:
         timing = _time(run, res.Q)
@@ -883,7 +888,7 @@ def _optimize(run: _Run, Q0: np.ndarray, q_goal: np.ndarray) -> OptResult:
             opts.collision_coeff,
             substeps=opts.swept_substeps,
             fixed=fixed,
-            self_substeps=SELF_SUBSTEPS,
+            self_substeps=run.self_substeps,
         )
     )
     if pose_term_args is None:
