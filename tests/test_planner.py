@@ -116,7 +116,7 @@ def test_optimizer_budget_too_small_never_reports_success(dev_problem_files, mon
     import armopt.planner as planner
 
     p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_thin/0001" in str(f)))
-    opts = armopt.PlanOptions(max_initializations=1, sqp=armopt.sco.SQPParameters(max_iterations=1))
+    opts = armopt.PlanOptions(max_initializations=1, sampled_initialization=False, sqp=armopt.sco.SQPParameters(max_iterations=1))
     monkeypatch.setattr(planner, "REPAIRS", 0)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts)
     assert not res.success and res.status is armopt.PlanStatus.COLLISION
