@@ -92,11 +92,13 @@ LIMIT_TOLERANCE = 1e-5
 #: A start or goal apart from everything by a gap below the contact tolerance is planned from, the
 #: motion then validated with this fraction of the gap as its contact tolerance.
 ENDPOINT_TOLERANCE_FRACTION = 0.5
-#: Wall-clock budget of the sampled initialization [s] (at most half the plan's remaining time).
+#: Wall-clock budget of the sampled initialization [s] (at most half the plan's remaining time;
+#: chosen by hand on Fetch dev problems, where its RRT mostly finds no path within 10 s in a cage).
 RRT_TIME_LIMIT = 2.0
 #: Deepest penetration [m] along a result that is still repaired: deeper, its optimizer failed to
 #: push the path out (a hull that misses a rotating link's arc misses it by less), and another
-#: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems.
+#: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems,
+#: together with the inner self-collision rows: 62.7 % → 80.6 % (not measured apart).
 REPAIR_DEPTH = 0.01
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
@@ -128,8 +130,9 @@ class PlanOptions:
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
         max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
         sampled_initialization: after the straight lines and via points, an RRT-Connect path (:mod:`armopt.rrt`)
-            as an initialization, and as it is when its optimization does not validate (measured
-            on the MotionBenchMaker dev problems; see the README's figures).
+            as an initialization, and as it is when its optimization does not validate (on the
+            MotionBenchMaker dev problems: 1 Fetch problem of 67 solved by it, table_pick/0010;
+            never reached on the Panda's).
         ik_solutions: distinct IK solutions used as goals for a pose goal: the first (LM from the
             start) at once, the others only once the straight line to it has failed.
         pose_goal: a :class:`PoseGoalMode`: ``"fixed_ik"`` (default; measured on the dev problems,

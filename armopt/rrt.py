@@ -22,7 +22,8 @@ from armopt.errors import InvalidInputError
 
 @dataclass(frozen=True)
 class RRTOptions:
-    """Parameters of :func:`rrt_connect` (each measured on the MotionBenchMaker dev problems).
+    """Parameters of :func:`rrt_connect` (chosen by hand on five Fetch and two Panda MotionBenchMaker
+    dev problems, not tuned: resolution 0.04 → 0.08 doubled the samples drawn in the same time).
 
     Attributes:
         step: longest edge a tree grows by towards a sample [rad] (Euclidean in joint space).

@@ -44,6 +44,7 @@ _BOUNDS: dict[tuple[str, str], Any] = {
     ("PlanOptions", "acceleration_cost"): Field(ge=0, le=1e6),
     ("PlanOptions", "max_initializations"): Field(ge=1, le=64),
     ("PlanOptions", "ik_solutions"): Field(ge=1, le=32),
+    ("PlanOptions", "sampled_initialization"): Field(description="an RRT-Connect path as a last initialization"),
     ("PlanOptions", "velocity_scaling"): Field(gt=0, le=1),
     ("PlanOptions", "acceleration_scaling"): Field(gt=0, le=1),
     ("PlanOptions", "time_limit"): Field(ge=L.MIN_TIME_LIMIT, le=L.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]"),
