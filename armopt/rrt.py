@@ -4,9 +4,11 @@ The planner's fallback when the straight-line and via-point initializations end 
 collision-free path found by sampling, shortcut, and handed to the SQP as its starting trajectory
 (and, exactly checked, kept as it is if the optimized path does not validate).
 
-Edges are checked in one batched call per edge (:meth:`CollisionChecker.trajectory_distances`:
-the configurations every ``resolution`` along it and the swept hulls between them, each required to
-keep ``margin`` from everything); the planner checks the final path with the exact continuous check.
+Edges are checked in a few batched calls (:meth:`CollisionChecker.trajectory_distances` of the
+configurations every ``resolution`` along the edge, from its start, each required to keep ``margin``
+from everything, convex pieces against obstacles and the robot itself). That is discrete: a contact
+between two checked configurations can be missed, so the planner validates whatever it makes of
+the path with the exact continuous check.
 """
 
 from __future__ import annotations
@@ -91,7 +93,7 @@ _CHUNK = 4  # configurations per batched check along an edge
 
 
 class _EdgeChecker:
-    """Batched, conservative-in-spirit edge checks with a clearance margin."""
+    """Discrete edge checks with a clearance margin, batched in chunks, counting the edges checked."""
 
     def __init__(self, checker: CollisionChecker, options: RRTOptions):
         self.checker, self.o, self.edges = checker, options, 0
