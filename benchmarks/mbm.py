@@ -28,6 +28,7 @@ import numpy as np
 from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
 
 import armopt
+from armopt.planner import exact_gap
 
 
 def main() -> None:
@@ -35,6 +36,7 @@ def main() -> None:
     parser.add_argument("--problems", default=str(DEV_PROBLEMS))
     parser.add_argument("--goal", choices=["joints", "pose"], default="joints")
     parser.add_argument("--limit", type=int, default=0, help="first N problems per scene (0: all)")
+    parser.add_argument("--match", action="append", default=[], help="only problems whose path contains this (repeatable), e.g. cage/0003")
     parser.add_argument("--verbose", action="store_true", help="one line per problem")
     parser.add_argument("--qp-solver", default="osqp", help="the SQP's QP backend: osqp (default) or a qpsolvers name, e.g. piqp")
     args = parser.parse_args()
@@ -46,6 +48,8 @@ def main() -> None:
     except Exception as exc:
         print(f"peer Tesseract TrajOpt (tesseract-robotics-nanobind): not available here ({type(exc).__name__}: {str(exc)[:120]})")
     files = problem_files(args.problems)
+    if args.match:
+        files = [f for f in files if any(m in str(f) for m in args.match)]
     if args.limit:
         per = defaultdict(list)
         for f in files:
@@ -63,7 +67,11 @@ def main() -> None:
         dt = time.perf_counter() - t0
         ok = r.success
         if ok:  # re-check independently of the planner's own verdict
-            ok = checker.check_path(r.waypoints).collision_free and checker.check_trajectory(r.trajectory).collision_free
+            # An endpoint apart by less than the contact tolerance: half its exact gap (as the planner).
+            gaps = [exact_gap(checker, q) for q in (p.start, r.waypoints[-1])]
+            tol = min(armopt.collision.CONTACT_TOLERANCE, 0.5 * min(gaps))
+            ok = checker.check_path(r.waypoints, tolerance=tol).collision_free
+            ok = ok and checker.check_trajectory(r.trajectory, tolerance=tol).collision_free
             ok = ok and np.max(np.abs(r.waypoints[0] - p.start)) <= 1e-6
             if args.goal == "joints":
                 ok = ok and np.max(np.abs(r.waypoints[-1] - p.goal_joints)) <= 1e-3
@@ -74,7 +82,8 @@ def main() -> None:
         )
         if args.verbose:
             print(
-                f"  {p.id:40} {r.status.value:18} {dt * 1e3:7.0f} ms  {r.diagnostics.iterations:3d} QPs  {len(r.diagnostics.attempts)} inits  {r.diagnostics.timing}"
+                f"  {p.id:40} {r.status.value:18} {dt * 1e3:7.0f} ms  {r.diagnostics.iterations:3d} QPs  {len(r.diagnostics.attempts)} inits  "
+                f"last: {r.diagnostics.attempts[-1].init if r.diagnostics.attempts else '-'}  {r.diagnostics.timing}"
             )
     print(f"armopt {armopt.__version__}: plan with {args.goal} goals, QP backend {args.qp_solver}, one core")
     print(f"{'scene':28} {'n':>3} {'success':>8} {'median':>8} {'p95':>8} {'path [rad]':>10} {'QPs':>5} {'inits':>5} {'duration':>8}")
