@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from multiprocessing import connection as mp_connection
 from pathlib import Path
 
+from armopt import schema
 from armopt.errors import ArmoptError, InvalidInputError
 
 #: Problems handed to each worker ahead of its current one, hiding the dispatch round trip.
@@ -54,7 +55,7 @@ class BatchResult:
         problem: the problem's key: its file's resolved path (or ``"#<index>"`` for a dict).
         index: its position in the input.
         record: the JSON-ready line ``armopt batch`` writes: ``problem``, ``id``, ``goal``, the
-            :meth:`armopt.PlanResult.to_dict` fields (``success``, ``status``, ``message``,
+            :class:`armopt.PlanResult`'s JSON fields (``armopt.schema.dump``: ``success``, ``status``, ``message``,
             ``waypoints``, ``trajectory``, ``duration``, ``diagnostics`` with its ``times``), and
             ``worker`` (pid and host) and ``attempts`` (times it was handed to a worker: more than 1
             when a worker died with it in hand, and it was planned again). A problem that could not be read has ``status`` ``"error"``
@@ -79,7 +80,7 @@ class BatchResult:
         """The :class:`armopt.PlanResult` (None for a problem that could not be read)."""
         from armopt.planner import PlanResult
 
-        return None if self.record.get("status") == "error" else PlanResult.from_dict(self.record)
+        return None if self.record.get("status") == "error" else schema.load(PlanResult, self.record)
 
 
 def problem_key(problem: str | Path | dict, index: int) -> str:
@@ -110,8 +111,7 @@ def plan_one(problem: str | Path | dict, goal: str = "joints", options=None, roo
         elif goal == "pose":
             if p.goal_pose is None:
                 raise InvalidInputError(f"problem {p.id} has no goal.pose; plan it with goal='joints'")
-            gp = p.goal_pose
-            g = armopt.PoseGoal(gp.get("frame"), gp["position"], gp["quaternion_wxyz"])
+            g = p.goal_pose
         else:
             raise InvalidInputError(f"goal must be 'joints' or 'pose'; got {goal!r}")
         result = armopt.plan(p.robot, p.scene, p.start, g, options)
@@ -130,7 +130,7 @@ def plan_one(problem: str | Path | dict, goal: str = "joints", options=None, roo
             "error": {"type": type(exc).__name__, "message": str(exc)},
             "worker": worker,
         }
-    return {"id": p.id, "goal": goal, **result.to_dict(), "worker": worker}
+    return {"id": p.id, "goal": goal, **schema.dump(result), "worker": worker}
 
 
 def plan_many(

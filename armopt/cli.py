@@ -266,7 +266,7 @@ def _view(args: argparse.Namespace) -> int:
 
         registry.add(RobotSpec(rid, str(p.robot.source), p.robot.srdf_source, tuple(str(d) for d in p.robot.package_dirs)))
         pid = uuid.uuid4().hex[:12]
-        store.put(pid, rid, {"obstacles": raw.get("obstacles", [])}, result.to_dict())
+        store.put(pid, rid, {"obstacles": raw.get("obstacles", [])}, armopt.schema.dump(result))
         viewer = Viewer("127.0.0.1", args.viewer_port, registry, store)
         viewer.show(pid)
         print(f"viewer: http://127.0.0.1:{viewer.port}/  (Ctrl-C to quit)")

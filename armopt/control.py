@@ -22,8 +22,10 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
+from armopt import schema
 from armopt._validate import as_float_array, positive_float
 from armopt.errors import InvalidInputError
+from armopt.schema import Array3, Matrix, Vector
 from armopt.timing.torque import Payload, _Dynamics, dynamics_model
 from armopt.timing.trajectory import TimedTrajectory
 
@@ -45,9 +47,11 @@ class TrackingGains:
         joint_names: the joints, in order.
     """
 
-    times: np.ndarray
-    K: np.ndarray
-    feedforward: np.ndarray
+    __pydantic_config__ = schema.LENIENT  # JSON: armopt.schema.dump_json / load (arrays as lists of floats)
+
+    times: Vector
+    K: Array3
+    feedforward: Matrix
     trajectory: TimedTrajectory
     joint_names: list[str]
 
@@ -66,29 +70,9 @@ class TrackingGains:
         qr, qdr, qddr = self.trajectory.sample(t)
         return dyn.rnea(qr, qdr, qddr) - self.gain(t) @ np.concatenate([q - qr, qd - qdr])
 
-    def to_dict(self) -> dict:
-        """JSON-ready: the schedule, the feedforward torques and the reference trajectory."""
-        return {
-            "joint_names": self.joint_names,
-            "times": self.times.tolist(),
-            "K": self.K.tolist(),
-            "feedforward": self.feedforward.tolist(),
-            "trajectory": self.trajectory.to_dict(),
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict) -> TrackingGains:
-        return cls(
-            np.asarray(data["times"], dtype=float),
-            np.asarray(data["K"], dtype=float),
-            np.asarray(data["feedforward"], dtype=float),
-            TimedTrajectory.from_dict(data["trajectory"]),
-            list(data["joint_names"]),
-        )
-
     def to_joint_trajectory(self) -> dict:
         """A ROS ``trajectory_msgs/JointTrajectory``-shaped dict at the schedule's times, each point with
-        positions, velocities, accelerations and ``effort`` (τ_ff); the gains stay in :meth:`to_dict`
+        positions, velocities, accelerations and ``effort`` (τ_ff); the gains stay in its JSON (``armopt.schema.dump``)
         (JointTrajectory has no field for them)."""
         q, qd, qdd = self.trajectory.sample(self.times)
         points = []

@@ -13,10 +13,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field, computed_field
 
-from armopt import tasks
+from armopt import schema, tasks
 from armopt._validate import as_positive_vector, positive_float
 from armopt.attached import robot_with
 from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
@@ -46,6 +48,7 @@ from armopt.timing import (
     point_to_point,
     torque_limited,
 )
+from armopt.schema import Clearance, JointVector, Matrix, Name, OrientationTolerance, PositionTolerance, Quaternion, Vec3
 from armopt.transforms import pose_to_matrix
 
 
@@ -53,8 +56,10 @@ from armopt.transforms import pose_to_matrix
 class JointGoal:
     """Reach the configuration ``q`` (within ``tolerance`` [rad] per joint)."""
 
-    q: object
-    tolerance: float = 1e-3
+    __pydantic_config__ = schema.STRICT
+
+    q: JointVector
+    tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-3
 
 
 @dataclass(frozen=True)
@@ -67,11 +72,13 @@ class PoseGoal:
     then solves with that component's weight 0).
     """
 
-    frame: str | None
-    position: object
-    quaternion_wxyz: object = (1.0, 0.0, 0.0, 0.0)
-    position_tolerance: float = 0.005
-    orientation_tolerance: float = 0.05
+    __pydantic_config__ = schema.STRICT
+
+    frame: Name | None
+    position: Vec3
+    quaternion_wxyz: Quaternion = (1.0, 0.0, 0.0, 0.0)
+    position_tolerance: PositionTolerance = 0.005
+    orientation_tolerance: OrientationTolerance = 0.05
 
 
 class PoseGoalMode(str, Enum):
@@ -138,25 +145,31 @@ class PlanOptions:
         seed: seed of the random via points and IK restarts.
     """
 
-    n_waypoints: int = 8
-    d_safe: float = 0.02
-    d_check: float = 0.06
-    collision_coeff: float = 20.0
-    swept_substeps: int = 2
-    velocity_cost: float = 1.0
-    acceleration_cost: float = 0.0
-    max_initializations: int = 8
-    ik_solutions: int = 4
+    __pydantic_config__ = schema.STRICT
+
+    n_waypoints: Annotated[int, Field(ge=3, le=schema.MAX_PLAN_WAYPOINTS)] = 8
+    d_safe: Annotated[float, Field(gt=0, le=1.0)] = 0.02
+    d_check: Annotated[float, Field(gt=0, le=2.0)] = 0.06
+    collision_coeff: Annotated[float, Field(gt=0, le=1e6)] = 20.0
+    swept_substeps: Annotated[int, Field(ge=1, le=16)] = 2
+    velocity_cost: Annotated[float, Field(ge=0, le=1e6)] = 1.0
+    acceleration_cost: Annotated[float, Field(ge=0, le=1e6)] = 0.0
+    max_initializations: Annotated[int, Field(ge=1, le=64)] = 8
+    ik_solutions: Annotated[int, Field(ge=1, le=32)] = 4
     pose_goal: PoseGoalMode = PoseGoalMode.FIXED_IK
     sqp: SQPParameters = field(default_factory=lambda: SQPParameters(min_approx_improve_frac=0.01, min_violation_decrease=0.01))
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
-    velocity_scaling: float = 1.0
-    acceleration_scaling: float = 1.0
-    jerk_limits: float | tuple[float, ...] | None = None
+    velocity_scaling: Annotated[float, Field(gt=0, le=1)] = 1.0
+    acceleration_scaling: Annotated[float, Field(gt=0, le=1)] = 1.0
+    jerk_limits: (
+        Annotated[float, Field(ge=schema.MIN_RATE, le=schema.MAX_RATE)]
+        | Annotated[tuple[Annotated[float, Field(ge=schema.MIN_RATE, le=schema.MAX_RATE)], ...], Field(max_length=schema.MAX_JOINTS)]
+        | None
+    ) = field(default=None, metadata={"description": "[rad/s³], one or one per joint"})
     payload: Payload | None = None
-    link_padding: dict[str, float] = field(default_factory=dict)
-    time_limit: float = 10.0
-    seed: int = 0
+    link_padding: Annotated[dict[Name, Annotated[float, Field(ge=0, le=1)]], Field(max_length=schema.MAX_LINKS)] = field(default_factory=dict)
+    time_limit: Annotated[float, Field(ge=schema.MIN_TIME_LIMIT, le=schema.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]")] = 10.0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 
 class PlanStatus(str, Enum):
@@ -179,11 +192,13 @@ class PlanStatus(str, Enum):
 class Attempt:
     """One initialization's run: its kind, the optimizer's status, and the validation verdict."""
 
+    __pydantic_config__ = schema.LENIENT
+
     init: str
     opt_status: str
     iterations: int
     status: PlanStatus
-    min_clearance: float
+    min_clearance: Clearance
     time: float
 
 
@@ -200,13 +215,15 @@ class PlanDiagnostics:
         times: seconds spent in "ik", "optimize", "validate", "timing", "total".
     """
 
+    __pydantic_config__ = schema.LENIENT
+
     attempts: list[Attempt] = field(default_factory=list)
     iterations: int = 0
     convexifications: int = 0
     costs: dict[str, float] = field(default_factory=dict)
     violations: dict[str, float] = field(default_factory=dict)
     path_length: float = 0.0
-    min_clearance: float = float("nan")
+    min_clearance: Clearance = float("nan")
     timing: str = "none"
     times: dict[str, float] = field(default_factory=dict)
 
@@ -222,92 +239,27 @@ class PlanResult:
         trajectory: the timed :class:`armopt.TimedTrajectory` (None unless ``success``).
         joint_names: the order of every joint vector.
         diagnostics: a :class:`PlanDiagnostics`.
+
+    JSON (the REST API's reply, batch output, the stores): ``armopt.schema.dump_json(result)``;
+    ``armopt.schema.load(PlanResult, data)`` reads it back. Arrays are lists of floats; a
+    non-finite clearance is ``null``.
     """
+
+    __pydantic_config__ = schema.LENIENT
 
     success: bool
     status: PlanStatus
     message: str
-    waypoints: np.ndarray | None
+    waypoints: Matrix | None
     trajectory: TimedTrajectory | None
     joint_names: list[str]
     diagnostics: PlanDiagnostics
 
+    @computed_field
     @property
     def duration(self) -> float:
+        """The timed trajectory's duration [s] (0 without one)."""
         return self.trajectory.duration if self.trajectory is not None else 0.0
-
-    def to_dict(self) -> dict:
-        """JSON-ready form (what the REST API returns); :meth:`from_dict` reads it back."""
-        d = self.diagnostics
-        return {
-            "success": self.success,
-            "status": self.status.value,
-            "message": self.message,
-            "joint_names": self.joint_names,
-            "waypoints": None if self.waypoints is None else self.waypoints.tolist(),
-            "trajectory": None if self.trajectory is None else self.trajectory.to_dict(),
-            "duration": self.duration,
-            "diagnostics": {
-                "attempts": [
-                    {
-                        "init": a.init,
-                        "opt_status": a.opt_status,
-                        "iterations": a.iterations,
-                        "status": a.status.value,
-                        "min_clearance": _finite(a.min_clearance),
-                        "time": a.time,
-                    }
-                    for a in d.attempts
-                ],
-                "iterations": d.iterations,
-                "convexifications": d.convexifications,
-                "costs": d.costs,
-                "violations": d.violations,
-                "path_length": d.path_length,
-                "min_clearance": _finite(d.min_clearance),
-                "timing": d.timing,
-                "times": d.times,
-            },
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict) -> PlanResult:
-        dd = data.get("diagnostics", {})
-        attempts = [
-            Attempt(a["init"], a["opt_status"], a["iterations"], PlanStatus(a["status"]), _inf(a["min_clearance"]), a["time"])
-            for a in dd.get("attempts", [])
-        ]
-        diag = PlanDiagnostics(
-            attempts,
-            dd.get("iterations", 0),
-            dd.get("convexifications", 0),
-            dd.get("costs", {}),
-            dd.get("violations", {}),
-            dd.get("path_length", 0.0),
-            _inf(dd.get("min_clearance")),
-            dd.get("timing", "none"),
-            dd.get("times", {}),
-        )
-        wp = data.get("waypoints")
-        traj = data.get("trajectory")
-        return cls(
-            bool(data["success"]),
-            PlanStatus(data["status"]),
-            data.get("message", ""),
-            None if wp is None else np.asarray(wp, dtype=float),
-            None if traj is None else TimedTrajectory.from_dict(traj),
-            list(data.get("joint_names", [])),
-            diag,
-        )
-
-
-def _finite(x: float) -> float | None:
-    """JSON has no inf/NaN: None stands for 'nothing measured / unbounded'."""
-    return float(x) if x is not None and np.isfinite(x) else None
-
-
-def _inf(x) -> float:
-    return float("inf") if x is None else float(x)
 
 
 def plan(

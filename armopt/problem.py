@@ -8,14 +8,22 @@ import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
+from armopt import schema
 from armopt._validate import as_float_array
 from armopt.errors import ArmoptError, InvalidInputError, ProblemFileError, UnknownNameError
 from armopt.groups import JointOrderError
+from armopt.planner import JointGoal, PoseGoal
 from armopt.robot import Robot
 from armopt.scene import Scene
+from armopt.schema import JointVector
+
+#: End effectors a pose goal may place at once (each arm of a multi-armed group its own pose).
+MAX_GOAL_FRAMES = 8
 
 _ROBOT_CACHE: dict[tuple, Robot] = {}
 _RESOLVED: dict[tuple, tuple] = {}  # load_robot's arguments -> their resolved paths
@@ -63,6 +71,43 @@ def load_robot(
 
 
 @dataclass(frozen=True)
+class GoalSpec:
+    """A goal in the bench format (problem files and the REST API's ``goal``): a joint goal
+    (``joints``, within ``tolerance`` [rad]) and/or a pose goal (``pose``, or ``poses``: one per end
+    effector of a multi-armed group; the first is also ``pose``). Where both are given, the
+    caller's goal kind picks one (:meth:`resolve`)."""
+
+    __pydantic_config__ = schema.STRICT
+
+    joints: JointVector | None = None
+    pose: PoseGoal | None = None
+    poses: Annotated[list[PoseGoal], Field(min_length=1, max_length=MAX_GOAL_FRAMES)] | None = Field(
+        default=None, description="one pose per end effector (multi-armed groups); the first is also 'pose'"
+    )
+    tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-3
+
+    def __post_init__(self):
+        if self.joints is None and self.pose is None and not self.poses:
+            raise InvalidInputError("goal needs 'joints' (a joint vector), 'pose' ({frame, position, quaternion_wxyz}) or 'poses'")
+
+    @property
+    def pose_goals(self) -> tuple[PoseGoal, ...]:
+        """Every end effector's pose goal (``poses``, else ``[pose]``)."""
+        return tuple(self.poses) if self.poses else (self.pose,) if self.pose is not None else ()
+
+    def kind(self, kind: str | None) -> str:
+        """``kind`` checked against what the goal holds (None: ``"joints"`` if it has joints, else ``"pose"``)."""
+        kind = kind or ("joints" if self.joints is not None else "pose")
+        if kind == "joints" and self.joints is None:
+            raise InvalidInputError("goal_kind is 'joints' but the goal has no 'joints'")
+        if kind == "pose" and not self.pose_goals:
+            raise InvalidInputError("goal_kind is 'pose' but the goal has no 'pose' or 'poses'")
+        if kind not in ("joints", "pose"):
+            raise InvalidInputError(f"kind must be 'joints' or 'pose'; got {kind!r}")
+        return kind
+
+
+@dataclass(frozen=True)
 class Problem:
     """One planning problem.
 
@@ -72,10 +117,11 @@ class Problem:
         scene: the obstacles.
         start: (n,) start configuration, in ``robot.joint_names`` order.
         goal_joints: (n,) goal configuration, or None.
-        goal_pose: the file's ``goal.pose`` dict (``frame``, ``position``, ``quaternion_wxyz``), or None.
+        goal_pose: the file's ``goal.pose`` (a :class:`PoseGoal`), or None.
         path: the file it was read from.
         goal_poses: every end effector's goal pose (``goal.poses``; ``[goal_pose]`` when the file
-            gives one), as dicts like ``goal_pose``.
+            gives one).
+        goal_tolerance: the joint goal's tolerance [rad].
     """
 
     id: str
@@ -83,24 +129,22 @@ class Problem:
     scene: Scene
     start: np.ndarray
     goal_joints: np.ndarray | None
-    goal_pose: dict | None
+    goal_pose: PoseGoal | None
     path: Path | None = None
-    goal_poses: tuple[dict, ...] = ()
+    goal_poses: tuple[PoseGoal, ...] = ()
+    goal_tolerance: float = 1e-3
 
     def goal(self, kind: str = "joints"):
         """The problem's goal for :func:`armopt.plan`: ``"joints"`` (a :class:`JointGoal`) or
         ``"pose"`` (a :class:`PoseGoal`, or a list of them, one per end effector)."""
-        from armopt.planner import JointGoal, PoseGoal
-
         if kind == "joints":
             if self.goal_joints is None:
                 raise ProblemFileError(f"problem {self.id} has no goal.joints")
-            return JointGoal(self.goal_joints)
+            return JointGoal(self.goal_joints, self.goal_tolerance)
         if kind == "pose":
             if not self.goal_poses:
                 raise ProblemFileError(f"problem {self.id} has no goal.pose")
-            goals = [PoseGoal(g.get("frame"), g["position"], g["quaternion_wxyz"]) for g in self.goal_poses]
-            return goals[0] if len(goals) == 1 else goals
+            return self.goal_poses[0] if len(self.goal_poses) == 1 else list(self.goal_poses)
         raise InvalidInputError(f"kind must be 'joints' or 'pose'; got {kind!r}")
 
 
@@ -154,29 +198,35 @@ def problem_from_dict(data: dict, root: str | Path | None = None, source: Path |
                 robot = load(joints=exc.tree_order)
         except ArmoptError as exc:
             raise ProblemFileError(f"{where}: {exc}") from exc
+    goal = data["goal"]
+    if not isinstance(goal, dict) or not ({"joints", "pose", "poses"} & set(goal)):
+        raise ProblemFileError(f"{where}: 'goal' must hold 'joints' and/or 'pose' (or 'poses')")
     try:
-        start = _reorder(robot, data.get("joint_names"), data["start"], "start")
-        goal = data["goal"]
-        if not isinstance(goal, dict) or not ({"joints", "pose", "poses"} & set(goal)):
-            raise ProblemFileError(f"{where}: 'goal' must hold 'joints' and/or 'pose' (or 'poses')")
-        goal_joints = _reorder(robot, data.get("joint_names"), goal["joints"], "goal.joints") if "joints" in goal else None
-        poses = goal.get("poses")
-        if poses is None:
-            poses = [goal["pose"]] if goal.get("pose") is not None else []
-        if not isinstance(poses, list):
-            raise ProblemFileError(f"{where}: goal.poses must be a list of poses")
-        for pose in poses:
-            if not isinstance(pose, dict) or not {"position", "quaternion_wxyz"} <= set(pose):
-                raise ProblemFileError(f"{where}: goal.pose needs 'position' and 'quaternion_wxyz' (and 'frame')")
-            robot.frame_id(pose.get("frame"))
-        goal_pose = goal.get("pose", poses[0] if poses else None)
-        scene = Scene.from_obstacles(data.get("obstacles", []))
+        goal = schema.load(GoalSpec, goal)
+    except InvalidInputError as exc:
+        raise ProblemFileError(f"{where}: goal: {exc}") from None
+    pid = str(data.get("id", source.stem if source else "problem"))
+    try:
+        return build_problem(pid, robot, data["start"], goal, Scene.from_obstacles(data.get("obstacles", [])), data.get("joint_names"), source)
     except ProblemFileError:
         raise
     except ArmoptError as exc:
         raise ProblemFileError(f"{where}: {exc}") from exc
-    pid = str(data.get("id", source.stem if source else "problem"))
-    return Problem(pid, robot, scene, start, goal_joints, goal_pose, source, tuple(poses))
+
+
+def build_problem(
+    pid: str, robot: Robot, start, goal: GoalSpec, scene: Scene, joint_names: list[str] | None = None, source: Path | None = None
+) -> Problem:
+    """A :class:`Problem` from an already validated goal: ``start`` and ``goal.joints`` (in
+    ``joint_names`` order, default the robot's) reordered to the robot's joints, every pose goal's
+    frame checked on the robot."""
+    start = _reorder(robot, joint_names, start, "start")
+    goal_joints = _reorder(robot, joint_names, goal.joints, "goal.joints") if goal.joints is not None else None
+    poses = goal.pose_goals
+    for pose in poses:
+        robot.frame_id(pose.frame)
+    goal_pose = goal.pose if goal.pose is not None else (poses[0] if poses else None)
+    return Problem(pid, robot, scene, start, goal_joints, goal_pose, source, poses, goal.tolerance)
 
 
 def _reorder(robot: Robot, names, values, what: str) -> np.ndarray:

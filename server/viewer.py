@@ -157,7 +157,7 @@ class Viewer:
             self.plan_id = plan_id
             if plan_id in self.plan_dropdown.options:
                 self.plan_dropdown.value = plan_id
-            result = armopt.PlanResult.from_dict(record)
+            result = armopt.schema.load(armopt.PlanResult, record)
             self._traj = result.trajectory
             if result.waypoints is not None:
                 self._path(robot, result.trajectory, result.waypoints)

@@ -30,8 +30,8 @@ def test_example_scenes_are_valid_problems(name):
     checker = armopt.CollisionChecker(p.robot, p.scene)
     for q in (p.start, p.goal_joints):
         assert p.robot.within_limits(q) and not checker.in_collision(q)
-    T = p.robot.fk(p.goal_joints, p.goal_pose["frame"])
-    np.testing.assert_allclose(T[:3, 3], p.goal_pose["position"], atol=1e-5)
+    T = p.robot.fk(p.goal_joints, p.goal_pose.frame)
+    np.testing.assert_allclose(T[:3, 3], p.goal_pose.position, atol=1e-5)
     # The straight line is blocked, so a planner has something to do.
     assert checker.path_in_collision(np.vstack([p.start, p.goal_joints]))
 

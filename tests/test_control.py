@@ -74,7 +74,7 @@ def test_closed_loop_tracks_from_a_perturbed_start(iiwa, reference):
 
 def test_export_json_and_ros_with_efforts(iiwa, reference):
     gains = tracking_gains(iiwa, reference, 1e3, 1.0, dt=0.05)
-    back = TrackingGains.from_dict(json.loads(json.dumps(gains.to_dict())))
+    back = armopt.schema.load(TrackingGains, json.loads(json.dumps(armopt.schema.dump(gains), allow_nan=False)))
     np.testing.assert_allclose(back.K, gains.K)
     assert back.trajectory.duration == pytest.approx(reference.duration)
     msg = gains.to_joint_trajectory()

@@ -51,5 +51,5 @@ def test_plan_request_takes_the_new_timings(base):
         assert r.status_code == 200, r.text
         out = r.json()
         assert out["success"] and out["diagnostics"]["timing"].startswith(method), out["message"]
-        traj = armopt.TimedTrajectory.from_dict(out["trajectory"])
+        traj = armopt.schema.load(armopt.TimedTrajectory, out["trajectory"])
         assert traj.max_violation(p.robot.velocity_limits, p.robot.acceleration_limits, 50.0 if method == "jerk_limited" else None) == 0.0

@@ -47,10 +47,10 @@ def test_bench_problem_pose_goal(dev_problem_files):
     p = armopt.load_problem(next(f for f in dev_problem_files if "table_pick/0006" in str(f)))
     g = p.goal_pose
     checker = armopt.CollisionChecker(p.robot, p.scene)
-    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), checker=checker)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g.frame, g.position, g.quaternion_wxyz), checker=checker)
     _assert_valid(res, p, checker)
-    T = armopt.pose_to_matrix(g["position"], g["quaternion_wxyz"])
-    ep, er = pose_errors(p.robot.fk(res.waypoints[-1], g["frame"]), T)
+    T = armopt.pose_to_matrix(g.position, g.quaternion_wxyz)
+    ep, er = pose_errors(p.robot.fk(res.waypoints[-1], g.frame), T)
     assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
 
 
@@ -74,7 +74,7 @@ def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_pro
     p = armopt.load_problem(next(f for f in dev_problem_files if "table_pick/0006" in str(f)))
     g = p.goal_pose
     checker = armopt.CollisionChecker(p.robot, p.scene)
-    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), checker=checker)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g.frame, g.position, g.quaternion_wxyz), checker=checker)
     _assert_valid(res, p, checker)
     assert asked == ([1, armopt.PlanOptions().ik_solutions] if more else [1])
     assert (len(res.diagnostics.attempts) > 1) == more
@@ -85,9 +85,9 @@ def test_pose_goal_as_a_constraint_term(iiwa):
     g = p.goal_pose
     opts = armopt.PlanOptions(pose_goal="constraint")
     checker = armopt.CollisionChecker(p.robot, p.scene)
-    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g["frame"], g["position"], g["quaternion_wxyz"]), opts, checker=checker)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.PoseGoal(g.frame, g.position, g.quaternion_wxyz), opts, checker=checker)
     _assert_valid(res, p, checker)
-    ep, er = pose_errors(p.robot.fk(res.waypoints[-1], g["frame"]), armopt.pose_to_matrix(g["position"], g["quaternion_wxyz"]))
+    ep, er = pose_errors(p.robot.fk(res.waypoints[-1], g.frame), armopt.pose_to_matrix(g.position, g.quaternion_wxyz))
     assert np.linalg.norm(ep) <= 0.005 and np.linalg.norm(er) <= 0.05
 
 

@@ -14,9 +14,9 @@ def test_load_problem_fields(dev_problem_files):
     assert p.id == raw["id"]
     np.testing.assert_allclose(p.start, raw["start"])
     np.testing.assert_allclose(p.goal_joints, raw["goal"]["joints"])
-    assert p.goal_pose["frame"] == "panda_grasptarget"
-    T = p.robot.fk(p.goal_joints, p.goal_pose["frame"])
-    np.testing.assert_allclose(T[:3, 3], p.goal_pose["position"], atol=1e-6)
+    assert p.goal_pose.frame == "panda_grasptarget"
+    T = p.robot.fk(p.goal_joints, p.goal_pose.frame)
+    np.testing.assert_allclose(T[:3, 3], p.goal_pose.position, atol=1e-6)
     # Robots are cached by path: every problem shares one Robot.
     assert armopt.load_problem(dev_problem_files[-1]).robot is p.robot
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+import armopt
 from armopt.batch import plan_many, plan_one
 from armopt.client import Client
 from tests.conftest import DEV_PROBLEMS, PANDA_DIR, need_bench
@@ -70,7 +71,7 @@ def test_service_on_ray_plans_with_a_robot_registered_over_http(cluster, tmp_pat
     shipped = list((Path(tempfile.gettempdir()) / "armopt-ray-robots").glob(f"{rid}-*/robot.urdf"))
     assert shipped, "the registered robot's files never reached an actor"
     local = plan_one(str(DEV_PROBLEMS / "box/0004.json"))
-    assert _bytes({"waypoints": again.waypoints.tolist(), "trajectory": again.trajectory.to_dict()}) == _bytes(local)
+    assert _bytes({"waypoints": again.waypoints.tolist(), "trajectory": armopt.schema.dump(again.trajectory)}) == _bytes(local)
 
 
 def test_cli_batch_on_ray(cluster, tmp_path, capsys):

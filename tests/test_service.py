@@ -505,8 +505,8 @@ def test_two_armed_group_over_http_and_registration_that_names_what_is_missing(s
     for plan in (both, poses):
         assert checker.check_path(plan.waypoints).collision_free and checker.check_trajectory(plan.trajectory).collision_free
     for g in p.goal_poses:
-        T = p.robot.fk(poses.waypoints[-1], g["frame"])
-        assert np.linalg.norm(T[:3, 3] - g["position"]) <= 5e-3
+        T = p.robot.fk(poses.waypoints[-1], g.frame)
+        assert np.linalg.norm(T[:3, 3] - g.position) <= 5e-3
     # A visual mesh left out of the upload.
     urdf = (BENCH / "robots" / "panda_mbm" / "panda.urdf").read_text()
     from armopt.robot_files import referenced_files

@@ -203,7 +203,7 @@ def test_ros_joint_trajectory_and_round_trip():
     np.testing.assert_allclose(last["positions"], [0.2, 1.0], atol=1e-12)
     knots = t.to_joint_trajectory(["a", "b"], dt=None)
     assert len(knots["points"]) == len(t.breaks)
-    again = TimedTrajectory.from_dict(t.to_dict())
+    again = armopt.schema.load(TimedTrajectory, armopt.schema.dump(t))
     np.testing.assert_allclose(again.sample(0.37)[0], t.sample(0.37)[0])
     with pytest.raises(armopt.InvalidInputError, match="2 joint names"):
         t.to_joint_trajectory(["a"])

@@ -13,12 +13,14 @@ from enum import Enum
 
 import numpy as np
 
+from armopt import schema
 from armopt.errors import InvalidInputError
 from armopt.ik import multi
 from armopt.ik.batch import BatchIKResult, solve_batch
 from armopt.ik.seeds import seed_table
 from armopt.ik.solvers import DEFAULT_ITERATIONS, IKOptions, Method, PoseProblem, SeedResult
 from armopt.ik.target import PoseTarget, left_jacobian_inverse, pose_errors, residual_and_jacobian
+from armopt.schema import Vector
 
 #: Stored configurations tried as seeds (nearest first) before random ones.
 NEAREST_SEEDS = 4
@@ -46,46 +48,18 @@ class IKResult:
         time: wall time [s].
     """
 
+    __pydantic_config__ = schema.LENIENT  # JSON: armopt.schema.dump_json / load (arrays as lists of floats)
+
     success: bool
-    q: np.ndarray
+    q: Vector
     position_error: float
     orientation_error: float
     iterations: int
     method: str
     status: IKStatus
     attempts: int = 1
-    solutions: list[np.ndarray] = field(default_factory=list)
+    solutions: list[Vector] = field(default_factory=list)
     time: float = 0.0
-
-    def to_dict(self) -> dict:
-        """JSON-ready form (what the REST API returns); :meth:`from_dict` reads it back."""
-        return {
-            "success": self.success,
-            "q": self.q.tolist(),
-            "position_error": self.position_error,
-            "orientation_error": self.orientation_error,
-            "iterations": self.iterations,
-            "method": self.method,
-            "status": self.status.value,
-            "attempts": self.attempts,
-            "solutions": [s.tolist() for s in self.solutions],
-            "time": self.time,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict) -> IKResult:
-        return cls(
-            bool(d["success"]),
-            np.asarray(d["q"], dtype=float),
-            float(d["position_error"]),
-            float(d["orientation_error"]),
-            int(d["iterations"]),
-            d["method"],
-            IKStatus(d["status"]),
-            int(d.get("attempts", 1)),
-            [np.asarray(s, dtype=float) for s in d.get("solutions", [])],
-            float(d.get("time", 0.0)),
-        )
 
 
 def solve_ik(

@@ -8,12 +8,15 @@ iterate: each step is projected onto the limit box. The loops themselves are com
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
-from armopt import kernels
+from armopt import kernels, schema
 from armopt.ik.target import PoseTarget
 
 
@@ -40,13 +43,15 @@ class IKOptions:
         distinct: two solutions are distinct when they differ by more than this in some joint [rad].
     """
 
-    position_tolerance: float = 1e-4
-    orientation_tolerance: float = 1e-3
-    max_iterations: int | None = None
-    max_attempts: int = 50
-    lm_damping: float = 1e-3
-    max_step: float = 0.5
-    distinct: float = 0.1
+    __pydantic_config__ = schema.STRICT  # the bounds below apply where it crosses a boundary (armopt.schema)
+
+    position_tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-4
+    orientation_tolerance: Annotated[float, Field(gt=0, le=math.pi)] = 1e-3
+    max_iterations: Annotated[int, Field(ge=1, le=10_000)] | None = None
+    max_attempts: Annotated[int, Field(ge=1, le=1000)] = 50
+    lm_damping: Annotated[float, Field(gt=0, le=1e6)] = 1e-3
+    max_step: Annotated[float, Field(gt=0, le=10)] = 0.5
+    distinct: Annotated[float, Field(ge=0, le=10)] = 0.1
 
 
 DEFAULT_ITERATIONS = {"lm": 30, "gauss_newton": 30, "gradient": 3000}

@@ -13,10 +13,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Annotated
 
 import numpy as np
 import scipy.sparse as sp
+from pydantic import Field
 
+from armopt import schema
+from armopt.schema import NonFinite
 from armopt.sco.qp import ConvexQP, check_solver
 from armopt.sco.terms import Layout, Mode, Quadratic
 
@@ -44,21 +48,23 @@ class SQPParameters:
         qp_solver: "osqp" or a ``qpsolvers`` backend name (see :mod:`armopt.sco.qp`).
     """
 
-    improve_ratio_threshold: float = 0.25
-    min_trust_box_size: float = 1e-4
-    min_approx_improve: float = 1e-4
-    min_approx_improve_frac: float = -np.inf
-    max_iterations: int = 50
-    trust_shrink_ratio: float = 0.1
-    trust_expand_ratio: float = 1.5
-    cnt_tolerance: float = 1e-4
-    max_merit_coeff_increases: int = 5
-    merit_coeff_increase_ratio: float = 10.0
-    min_violation_decrease: float = -np.inf
-    initial_trust_box_size: float = 0.1
-    initial_merit_error_coeff: float = 10.0
-    max_time: float | None = None
-    qp_solver: str = "osqp"
+    __pydantic_config__ = schema.STRICT  # the bounds below apply where it crosses a boundary (armopt.schema)
+
+    improve_ratio_threshold: Annotated[float, Field(ge=0, le=1)] = 0.25
+    min_trust_box_size: Annotated[float, Field(gt=0, le=10)] = 1e-4
+    min_approx_improve: Annotated[float, Field(ge=0, le=schema.MAX_FLOAT)] = 1e-4
+    min_approx_improve_frac: NonFinite(-1, 1) = -np.inf
+    max_iterations: Annotated[int, Field(ge=1, le=1000)] = 50
+    trust_shrink_ratio: Annotated[float, Field(gt=0, lt=1)] = 0.1
+    trust_expand_ratio: Annotated[float, Field(ge=1, le=100)] = 1.5
+    cnt_tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-4
+    max_merit_coeff_increases: Annotated[int, Field(ge=0, le=20)] = 5
+    merit_coeff_increase_ratio: Annotated[float, Field(gt=1, le=1000)] = 10.0
+    min_violation_decrease: NonFinite(-1, 1) = -np.inf
+    initial_trust_box_size: Annotated[float, Field(gt=0, le=100)] = 0.1
+    initial_merit_error_coeff: Annotated[float, Field(gt=0, le=1e6)] = 10.0
+    max_time: Annotated[float, Field(gt=0, le=schema.MAX_TIME_LIMIT)] | None = None
+    qp_solver: Annotated[str, Field(max_length=schema.MAX_NAME)] = "osqp"
 
 
 class OptStatus(str, Enum):

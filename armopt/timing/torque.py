@@ -28,11 +28,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pinocchio as pin
 from numba import njit
+from pydantic import Field
 
+from armopt import schema
 from armopt._validate import as_float_array, positive_float
 from armopt.errors import InvalidInputError, RobotModelError
 from armopt.timing.jerk import TimingError
@@ -79,6 +82,11 @@ INNER_CHECK_SLACK = 0.02
 MAX_STRETCH_ROUNDS = 5
 
 
+_Com = Annotated[float, Field(ge=-10, le=10)]
+_Inertia = Annotated[float, Field(ge=-1e4, le=1e4)]
+_Row = tuple[_Inertia, _Inertia, _Inertia]
+
+
 @dataclass(frozen=True)
 class Payload:
     """A rigid load carried by the arm: a point mass (and optional inertia) fixed to a frame.
@@ -91,10 +99,12 @@ class Payload:
             (``None``: a point mass).
     """
 
-    mass: float
-    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame: str | None = None
-    inertia: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None = None
+    __pydantic_config__ = schema.STRICT  # the bounds below apply where it crosses a boundary (armopt.schema)
+
+    mass: Annotated[float, Field(ge=0, le=1e4, description="[kg]")]
+    com: Annotated[tuple[_Com, _Com, _Com], Field(description="centre of mass in the frame [m]")] = (0.0, 0.0, 0.0)
+    frame: schema.Name | None = None
+    inertia: Annotated[tuple[_Row, _Row, _Row], Field(description="about the centre of mass [kg m²]")] | None = None
 
 
 def dynamics_model(robot, payload: Payload | None = None) -> pin.Model:

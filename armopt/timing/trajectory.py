@@ -5,9 +5,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from typing_extensions import NotRequired, TypedDict
 
 from armopt._validate import as_float_array, as_positive_vector, positive_float
 from armopt.errors import InvalidInputError
+from armopt.schema import Array3, Vector
+
+
+class TrajectoryData(TypedDict):
+    """A :class:`TimedTrajectory` as JSON: piece boundaries (K + 1,) [s] and cubic coefficients (K, 4, n)."""
+
+    breaks: Vector
+    coefficients: Array3
+    joint_names: NotRequired[list[str] | None]
 
 
 class TimedTrajectory:
@@ -173,13 +183,26 @@ class TimedTrajectory:
             )
         return {"joint_names": names, "points": points}
 
-    def to_dict(self) -> dict:
-        """Breaks and coefficients, for storage; :meth:`from_dict` reads it back."""
-        return {"breaks": self.breaks.tolist(), "coefficients": self.coefficients.tolist(), "joint_names": self.joint_names}
-
     @classmethod
-    def from_dict(cls, data: dict) -> TimedTrajectory:
-        return cls(np.asarray(data["breaks"]), np.asarray(data["coefficients"]), data.get("joint_names"))
+    def __get_pydantic_core_schema__(cls, source, handler):
+        """Its boundary form (:mod:`armopt.schema`): ``{"breaks", "coefficients", "joint_names"}``,
+        arrays as lists of floats; validating it builds (and checks) a TimedTrajectory."""
+        from pydantic_core import core_schema
+
+        wire = handler.generate_schema(TrajectoryData)
+
+        def build(d: dict) -> TimedTrajectory:
+            return cls(d["breaks"], d["coefficients"], d.get("joint_names"))
+
+        def parts(t: TimedTrajectory) -> dict:
+            return {"breaks": t.breaks, "coefficients": t.coefficients, "joint_names": t.joint_names}
+
+        from_wire = core_schema.no_info_after_validator_function(build, wire)
+        return core_schema.json_or_python_schema(
+            json_schema=from_wire,
+            python_schema=core_schema.union_schema([core_schema.is_instance_schema(cls), from_wire]),
+            serialization=core_schema.plain_serializer_function_ser_schema(parts, return_schema=wire),
+        )
 
     def __repr__(self) -> str:
         return f"TimedTrajectory(duration={self.duration:.3f} s, pieces={len(self.coefficients)}, joints={self.n_joints})"
