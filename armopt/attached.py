@@ -17,17 +17,31 @@ padding from the link's convex pieces, which contain its mesh).
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import trimesh
+from pydantic import Field, PlainValidator
+from pydantic.json_schema import SkipJsonSchema
 
+from armopt import schema
 from armopt._validate import positive_float
 from armopt.collision.geometry import ConvexGeometry, primitive_points
 from armopt.collision.robot_geometry import ExactGeometry, LinkCollision
 from armopt.errors import InvalidInputError, UnknownNameError
 
 _SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
+
+
+def _no_mesh(v):
+    if v is not None:
+        raise ValueError("a mesh file cannot be sent; send its convex hull's 'vertices' (armopt.client does)")
+    return v
+
+
+#: A mesh (file or Trimesh) stays in Python: at a boundary only its hull's vertices cross.
+_NoMesh = Annotated[SkipJsonSchema[Any], PlainValidator(_no_mesh), Field(exclude=True)]
 
 
 @dataclass(frozen=True)
@@ -45,17 +59,19 @@ class AttachedObject:
         touch_links: links it may touch (the fingers holding it).
     """
 
-    name: str
-    link: str
-    shape: str
-    size: object = None
-    radius: float | None = None
-    length: float | None = None
-    mesh: object = None
-    vertices: object = None
-    position: object = (0.0, 0.0, 0.0)
-    quaternion_wxyz: object = (1.0, 0.0, 0.0, 0.0)
-    touch_links: tuple = ()
+    __pydantic_config__ = schema.STRICT  # JSON: a mesh crosses a boundary as its hull's vertices
+
+    name: schema.Name
+    link: schema.Name
+    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
+    size: schema.Size3 | None = None
+    radius: schema.Length | None = None
+    length: schema.Length | None = None
+    mesh: _NoMesh = field(default=None, repr=False)
+    vertices: schema.Points | None = None
+    position: schema.Vec3 = (0.0, 0.0, 0.0)
+    quaternion_wxyz: schema.Quaternion = (1.0, 0.0, 0.0, 0.0)
+    touch_links: Annotated[tuple[schema.Name, ...], Field(max_length=schema.MAX_LINKS)] = ()
 
 
 def _object_body(robot, a: AttachedObject, index: int) -> LinkCollision:

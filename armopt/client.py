@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
-import enum
 import json as _json
-import math
 from pathlib import Path
 from urllib.parse import urlencode
 
@@ -20,9 +18,12 @@ import numpy as np
 import orjson
 import urllib3
 
+from armopt import schema
+from armopt.attached import AttachedObject
 from armopt.errors import ArmoptError, InvalidInputError
 from armopt.ik import IKResult
 from armopt.planner import JointGoal, PlanOptions, PlanResult, PoseGoal
+from armopt.problem import GoalSpec
 from armopt.timing import TimedTrajectory
 
 
@@ -103,7 +104,8 @@ class Client:
         self.close()
 
     # ----------------------------------------------------------------- transport
-    def _request(self, method: str, path: str, json=None, params: dict | None = None):
+    def _request(self, method: str, path: str, json=None, params: dict | None = None, decode=None):
+        """Send a request; the reply's JSON, or ``decode`` (a boundary type) validated from it."""
         body = None
         if json is not None:
             try:  # the standard encoder: orjson would send NaN as null, which an optional field takes as "default"
@@ -131,6 +133,8 @@ class Client:
                 message = text
             cls = {401: AuthenticationError, 404: NotFoundError}.get(r.status, BadRequestError if r.status < 500 else ServerError)
             raise cls(r.status, str(message))
+        if decode is not None:
+            return schema.load(decode, r.data)
         return orjson.loads(r.data)
 
     # ----------------------------------------------------------------- API
@@ -199,30 +203,30 @@ class Client:
         places several frames at once; ``constraints`` are :class:`armopt.PoseConstraint` /
         :class:`armopt.LinearMotion` path constraints; ``attached`` :class:`armopt.AttachedObject`
         list, ``allowed_contacts`` pairs of links / objects that may touch."""
-        body = {"robot": robot, "start": np.asarray(start, dtype=float).tolist(), "goal": _goal(goal), "obstacles": obstacles or []}
+        body = {"robot": robot, "start": np.asarray(start, dtype=float).tolist(), "goal": _goal(goal), "obstacles": _data(obstacles or [])}
         if joint_names is not None:
             body["joint_names"] = list(joint_names)
         if fixed_joints is not None:
             body["fixed_joints"] = {str(k): float(v) for k, v in fixed_joints.items()}
         if options is not None:
-            body["options"] = _jsonable(options)
+            body["options"] = _data(options)
         if constraints:
-            body["constraints"] = [_constraint(c) for c in constraints]
+            body["constraints"] = [_data(c) for c in constraints]
         if attached:
             body["attached"] = [_attached(a) for a in attached]
         if allowed_contacts:
             body["allowed_contacts"] = [list(p) for p in allowed_contacts]
-        return _remote(self._request("POST", "/v1/plan", json=body))
+        return self._request("POST", "/v1/plan", json=body, decode=RemotePlan)
 
     def plan_problem(self, problem: dict, robot: str, goal_kind: str = "joints", options: PlanOptions | dict | None = None) -> RemotePlan:
         """Send a bench-format problem dict with its robot swapped for the server's ``robot`` id."""
         body = {**problem, "robot": robot, "goal_kind": goal_kind}
         if options is not None:
-            body["options"] = _jsonable(options)
-        return _remote(self._request("POST", "/v1/plan", json=body))
+            body["options"] = _data(options)
+        return self._request("POST", "/v1/plan", json=body, decode=RemotePlan)
 
     def get_plan(self, plan_id: str) -> RemotePlan:
-        return _remote(self._request("GET", f"/v1/plans/{plan_id}"))
+        return self._request("GET", f"/v1/plans/{plan_id}", decode=RemotePlan)
 
     def plans(self, limit: int = 20, offset: int = 0) -> dict:
         return self._request("GET", "/v1/plans", params={"limit": limit, "offset": offset})
@@ -230,28 +234,24 @@ class Client:
     def ik(
         self, robot: str, position, quaternion_wxyz=(1.0, 0.0, 0.0, 0.0), frame: str | None = None, method: str = "lm", **kw
     ) -> IKResult:
-        target = {
-            "position": np.asarray(position, float).tolist(),
-            "quaternion_wxyz": np.asarray(quaternion_wxyz, float).tolist(),
-            "frame": frame,
-        }
-        body = {"robot": robot, "target": target, "method": method, **{k: _jsonable(v) for k, v in kw.items() if k != "attached"}}
+        target = PoseGoal(frame, position, quaternion_wxyz)
+        body = {"robot": robot, "target": _data(target), "method": method, **{k: _data(v) for k, v in kw.items() if k != "attached"}}
         if kw.get("attached"):
             body["attached"] = [_attached(a) for a in kw["attached"]]
-        return IKResult.from_dict(self._request("POST", "/v1/ik", json=body))
+        return self._request("POST", "/v1/ik", json=body, decode=IKResult)
 
     def time_parameterize(
         self, waypoints, *, robot: str | None = None, vmax=None, amax=None, method: str = "spline", **kw
     ) -> TimedTrajectory:
-        body = {"waypoints": np.asarray(waypoints, float).tolist(), "robot": robot, "method": method, **kw}
+        body = {"waypoints": np.asarray(waypoints, float).tolist(), "robot": robot, "method": method, **_data(kw)}
         if vmax is not None:
             body["vmax"] = np.asarray(vmax, float).tolist()
         if amax is not None:
             body["amax"] = np.asarray(amax, float).tolist()
-        return TimedTrajectory.from_dict(self._request("POST", "/v1/timing", json=body)["trajectory"])
+        return schema.load(TimedTrajectory, self._request("POST", "/v1/timing", json=body)["trajectory"])
 
     def check(self, robot: str, *, q=None, path=None, obstacles: list[dict] | None = None, attached: list | None = None) -> dict:
-        body = {"robot": robot, "obstacles": obstacles or []}
+        body = {"robot": robot, "obstacles": _data(obstacles or [])}
         if attached:
             body["attached"] = [_attached(a) for a in attached]
         if q is not None:
@@ -268,102 +268,39 @@ class Client:
         return self._request("POST", f"/v1/viewer/show/{plan_id}")
 
 
-def _remote(d: dict) -> RemotePlan:
-    base = PlanResult.from_dict(d)
-    return RemotePlan(
-        **{f.name: getattr(base, f.name) for f in dataclasses.fields(PlanResult)},
-        id=d.get("id", ""),
-        created=d.get("created", 0.0),
-        robot=d.get("robot", ""),
-    )
-
-
 def _goal(goal) -> dict:
+    """The request's ``goal``: a :class:`GoalSpec` in its JSON form."""
     if isinstance(goal, dict):
         return goal
     if isinstance(goal, JointGoal):
-        return {"joints": np.asarray(goal.q, float).tolist(), "tolerance": goal.tolerance}
-    if isinstance(goal, PoseGoal):
-        return {"pose": _pose(goal)}
-    if isinstance(goal, (list, tuple)) and goal and all(isinstance(g, PoseGoal) for g in goal):
-        return {"poses": [_pose(g) for g in goal]}
-    raise InvalidInputError(f"goal must be a JointGoal, a PoseGoal, a list of PoseGoals or a dict; got {type(goal).__name__}")
+        spec = GoalSpec(joints=goal.q, tolerance=goal.tolerance)
+    elif isinstance(goal, PoseGoal):
+        spec = GoalSpec(pose=goal)
+    elif isinstance(goal, (list, tuple)) and goal and all(isinstance(g, PoseGoal) for g in goal):
+        spec = GoalSpec(poses=list(goal))
+    else:
+        raise InvalidInputError(f"goal must be a JointGoal, a PoseGoal, a list of PoseGoals or a dict; got {type(goal).__name__}")
+    return schema.dump(spec)
 
 
-def _pose(goal: PoseGoal) -> dict:
-    return {
-        "frame": goal.frame,
-        "position": np.asarray(goal.position, float).tolist(),
-        "quaternion_wxyz": np.asarray(goal.quaternion_wxyz, float).tolist(),
-        "position_tolerance": _tolerance(goal.position_tolerance),
-        "orientation_tolerance": _tolerance(goal.orientation_tolerance),
-    }
-
-
-def _tolerance(v):
-    """A scalar tolerance, or per-axis ones with inf (free) as null (JSON has no inf)."""
-    if np.ndim(v) == 0:
-        return float(v)
-    return [float(x) if math.isfinite(x) else None for x in np.asarray(v, dtype=float)]
-
-
-def _constraint(c) -> dict:
-    from armopt.constraints import LinearMotion, PoseConstraint
-
-    if isinstance(c, PoseConstraint):
-        out = {"kind": "pose", "frame": c.frame}
-        for k in ("position", "quaternion_wxyz"):
-            if getattr(c, k) is not None:
-                out[k] = np.asarray(getattr(c, k), dtype=float).tolist()
-        return {**out, "position_tolerance": _tolerance(c.position_tolerance), "orientation_tolerance": _tolerance(c.orientation_tolerance)}
-    if isinstance(c, LinearMotion):
-        return {
-            "kind": "linear",
-            "frame": c.frame,
-            "tolerance": c.tolerance,
-            "orientation_tolerance": c.orientation_tolerance,
-            "spacing": c.spacing,
-        }
-    if isinstance(c, dict):
-        return c
-    raise InvalidInputError(f"constraints must be armopt.PoseConstraint / armopt.LinearMotion (or dicts); got {type(c).__name__}")
-
-
-def _attached(a) -> dict:
-    """An :class:`armopt.AttachedObject` as the service takes it (a mesh as its vertices)."""
-    from armopt.attached import AttachedObject
-
-    if isinstance(a, dict):
-        return a
-    if not isinstance(a, AttachedObject):
-        raise InvalidInputError(f"attached must hold armopt.AttachedObject (or dicts); got {type(a).__name__}")
-    out = {"name": a.name, "link": a.link, "shape": a.shape, "touch_links": list(a.touch_links)}
-    out["position"] = np.asarray(a.position, float).tolist()
-    out["quaternion_wxyz"] = np.asarray(a.quaternion_wxyz, float).tolist()
-    for k in ("size", "radius", "length", "vertices"):
-        if getattr(a, k) is not None:
-            out[k] = np.asarray(getattr(a, k), float).tolist()
-    if a.mesh is not None:
+def _attached(a):
+    """An :class:`armopt.AttachedObject` as it crosses the boundary: a mesh as its hull's vertices."""
+    if isinstance(a, AttachedObject) and a.mesh is not None:
         import trimesh
 
         mesh = a.mesh if isinstance(a.mesh, trimesh.Trimesh) else trimesh.load(str(a.mesh), force="mesh")
-        out["vertices"] = np.asarray(mesh.convex_hull.vertices, float).tolist()
-    return out
+        a = dataclasses.replace(a, mesh=None, vertices=np.asarray(mesh.convex_hull.vertices, float))
+    return _data(a)
 
 
-def _jsonable(v):
+def _data(v):
+    """Request data: a library boundary type in its one JSON form (:mod:`armopt.schema`), arrays as lists."""
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        return {
-            f.name: _jsonable(getattr(v, f.name))
-            for f in dataclasses.fields(v)
-            if not (isinstance(getattr(v, f.name), float) and not math.isfinite(getattr(v, f.name)))
-        }
-    if isinstance(v, enum.Enum):
-        return v.value
+        return schema.dump(v)
     if isinstance(v, np.ndarray):
         return v.tolist()
     if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
+        return {k: _data(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
+        return [_data(x) for x in v]
     return v

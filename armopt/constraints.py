@@ -23,10 +23,13 @@ an interval's ends and rate bound r, the error inside is at most (e_a + e_b + r 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Discriminator, Field, Tag
 
+from armopt import schema
 from armopt._validate import as_float_array, positive_float
 from armopt.errors import InvalidInputError
 from armopt.ik.target import pose_errors
@@ -51,11 +54,14 @@ class PoseConstraint:
         orientation_tolerance: (3,) per-axis tolerances of log(R_t⁻¹ R) [rad]; ``inf`` frees an axis.
     """
 
-    frame: str | None = None
-    position: object = None
-    quaternion_wxyz: object = None
-    position_tolerance: object = (INF, INF, INF)
-    orientation_tolerance: object = (INF, INF, INF)
+    __pydantic_config__ = schema.STRICT
+
+    frame: schema.Name | None = None
+    position: schema.Vec3 | None = None
+    quaternion_wxyz: schema.Quaternion | None = None
+    position_tolerance: schema.AxisTolerances = (INF, INF, INF)
+    orientation_tolerance: schema.AxisTolerances = (INF, INF, INF)
+    kind: Literal["pose"] = field(default="pose", repr=False)  # its tag at a boundary (a path constraint's kind)
 
 
 @dataclass(frozen=True)
@@ -70,10 +76,26 @@ class LinearMotion:
         spacing: waypoint spacing along the line [m] (and 0.05 rad of the slerp at most).
     """
 
-    frame: str | None = None
-    tolerance: float = 0.001
-    orientation_tolerance: float = 0.01
-    spacing: float = 0.01
+    __pydantic_config__ = schema.STRICT
+
+    frame: schema.Name | None = None
+    tolerance: Annotated[float, Field(gt=0, le=1)] = 0.001
+    orientation_tolerance: Annotated[float, Field(gt=0, le=np.pi)] = 0.01
+    spacing: Annotated[float, Field(ge=1e-3, le=10)] = 0.01
+    kind: Literal["linear"] = field(default="linear", repr=False)  # its tag at a boundary
+
+
+def _kind(v) -> str:
+    if isinstance(v, dict):
+        return v.get("kind", "pose")
+    return getattr(v, "kind", "pose")
+
+
+#: A path constraint at a boundary: ``kind`` ``"pose"`` (the default) or ``"linear"``.
+PathConstraint = Annotated[
+    Annotated[PoseConstraint, Tag("pose")] | Annotated[LinearMotion, Tag("linear")],
+    Discriminator(_kind, custom_error_type="invalid_kind", custom_error_message="kind must be 'pose' or 'linear'"),
+]
 
 
 def _axis_tolerances(value: object, name: str) -> np.ndarray:

@@ -25,6 +25,7 @@ from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
 from armopt.ik.target import pose_errors
+from armopt.schema import Clearance, JointVector, Matrix, Name, OrientationTolerance, PositionTolerance, Quaternion, Vec3
 from armopt.sco import (
     CollisionTerm,
     JointAccelerationCost,
@@ -48,7 +49,6 @@ from armopt.timing import (
     point_to_point,
     torque_limited,
 )
-from armopt.schema import Clearance, JointVector, Matrix, Name, OrientationTolerance, PositionTolerance, Quaternion, Vec3
 from armopt.transforms import pose_to_matrix
 
 
@@ -74,7 +74,7 @@ class PoseGoal:
 
     __pydantic_config__ = schema.STRICT
 
-    frame: Name | None
+    frame: Annotated[Name | None, Field(default=None, description="a robot frame (null: the tip link)")]
     position: Vec3
     quaternion_wxyz: Quaternion = (1.0, 0.0, 0.0, 0.0)
     position_tolerance: PositionTolerance = 0.005
@@ -167,8 +167,12 @@ class PlanOptions:
         | None
     ) = field(default=None, metadata={"description": "[rad/s³], one or one per joint"})
     payload: Payload | None = None
-    link_padding: Annotated[dict[Name, Annotated[float, Field(ge=0, le=1)]], Field(max_length=schema.MAX_LINKS)] = field(default_factory=dict)
-    time_limit: Annotated[float, Field(ge=schema.MIN_TIME_LIMIT, le=schema.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]")] = 10.0
+    link_padding: Annotated[dict[Name, Annotated[float, Field(ge=0, le=1)]], Field(max_length=schema.MAX_LINKS)] = field(
+        default_factory=dict
+    )
+    time_limit: Annotated[
+        float, Field(ge=schema.MIN_TIME_LIMIT, le=schema.MAX_TIME_LIMIT, description="wall-clock budget of the plan [s]")
+    ] = 10.0
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 

@@ -207,7 +207,9 @@ def problem_from_dict(data: dict, root: str | Path | None = None, source: Path |
         raise ProblemFileError(f"{where}: goal: {exc}") from None
     pid = str(data.get("id", source.stem if source else "problem"))
     try:
-        return build_problem(pid, robot, data["start"], goal, Scene.from_obstacles(data.get("obstacles", [])), data.get("joint_names"), source)
+        return build_problem(
+            pid, robot, data["start"], goal, Scene.from_obstacles(data.get("obstacles", [])), data.get("joint_names"), source
+        )
     except ProblemFileError:
         raise
     except ArmoptError as exc:

@@ -7,10 +7,13 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import Annotated, Literal
 
 import numpy as np
 import trimesh
+from pydantic import Field
 
+from armopt import schema
 from armopt._validate import as_float_array, as_float_list, positive_float
 from armopt.errors import ArmoptError, SceneError, UnknownNameError
 from armopt.transforms import matrix_to_pose, pose_to_matrix
@@ -91,6 +94,39 @@ class Obstacle:
         if self.padding:
             out["padding"] = self.padding
         return out
+
+
+Face = Annotated[list[Annotated[int, Field(ge=0, lt=schema.MAX_MESH_VERTICES)]], Field(min_length=3, max_length=3)]
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One obstacle in the bench format (problem files, the REST API): ``shape`` and its dimensions
+    (box: ``size``; sphere: ``radius``; cylinder, capsule: ``radius`` and ``length``; mesh:
+    ``vertices``, its convex hull is used), at ``position`` with orientation ``quaternion_wxyz`` [m].
+    :meth:`Scene.add` takes it (or the same keys as a dict)."""
+
+    __pydantic_config__ = schema.STRICT
+
+    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
+    name: schema.Name | None = None
+    size: schema.Size3 | None = None
+    radius: schema.Length | None = None
+    length: schema.Length | None = None
+    vertices: schema.Points | None = None
+    faces: Annotated[list[Face], Field(max_length=2 * schema.MAX_MESH_VERTICES)] | None = None
+    position: schema.Vec3 = (0.0, 0.0, 0.0)
+    quaternion_wxyz: schema.Quaternion = (1.0, 0.0, 0.0, 0.0)
+    padding: Annotated[float, Field(ge=0, le=1, description="margin the robot keeps from it beyond d_safe [m]")] = 0.0
+
+    def __post_init__(self):
+        missing = [k for k in _NEEDS[self.shape] if getattr(self, k) is None]
+        if missing:
+            raise SceneError(f"a {self.shape} needs {', '.join(_NEEDS[self.shape])}; missing {', '.join(missing)}")
+
+    def fields(self) -> dict:
+        """The bench-format keys it sets (unset dimensions left out)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
 
 
 class Scene:
@@ -253,7 +289,7 @@ class Scene:
 
     # ------------------------------------------------------------------ bench format
     @classmethod
-    def from_obstacles(cls, obstacles: Iterable[Mapping]) -> Scene:
+    def from_obstacles(cls, obstacles: Iterable[Mapping | ObstacleSpec]) -> Scene:
         """A scene from the bench format's obstacle list (``shared/bench/README.md``).
 
         Each entry: ``name``, ``shape`` (box | sphere | cylinder | capsule | mesh), its dimensions
@@ -267,9 +303,11 @@ class Scene:
             scene.add(ob, index=i)
         return scene
 
-    def add(self, ob: Mapping, *, index: int | None = None) -> Obstacle:
-        """Add one obstacle given as a bench-format dict."""
+    def add(self, ob: Mapping | ObstacleSpec, *, index: int | None = None) -> Obstacle:
+        """Add one obstacle given as an :class:`ObstacleSpec` or a bench-format dict."""
         where = f"obstacle #{index}" if index is not None else "obstacle"
+        if isinstance(ob, ObstacleSpec):
+            ob = ob.fields()
         if not isinstance(ob, Mapping):
             raise SceneError(f"{where} must be an object with name, shape, position, ...; got {type(ob).__name__}")
         name = ob.get("name", f"obstacle_{index if index is not None else len(self)}")

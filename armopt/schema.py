@@ -137,7 +137,12 @@ JointVector = Annotated[
     PlainValidator(lambda v: np.asarray(_JOINTS.validate_python(v), dtype=float)),
     PlainSerializer(_floats, return_type=list),
     WithJsonSchema(
-        {"type": "array", "items": {"type": "number", "minimum": -MAX_COORDINATE, "maximum": MAX_COORDINATE}, "minItems": 1, "maxItems": MAX_JOINTS}
+        {
+            "type": "array",
+            "items": {"type": "number", "minimum": -MAX_COORDINATE, "maximum": MAX_COORDINATE},
+            "minItems": 1,
+            "maxItems": MAX_JOINTS,
+        }
     ),
 ]
 _JOINTS = TypeAdapter(Annotated[list[Coordinate], Field(min_length=1, max_length=MAX_JOINTS)], config=STRICT)
@@ -227,6 +232,8 @@ Clearance = Annotated[
     WithJsonSchema({"anyOf": [_NUMBER, {"type": "null"}], "description": "[m]; null: nothing measured or nothing within range"}),
     Field(json_schema_extra=_null_default),
 ]
+
+
 #: An option whose library default is non-finite (TrajOpt's ``-inf``: "disabled"): JSON ``null``
 #: is that default.
 def NonFinite(low: float, high: float) -> Any:  # noqa: N802  (a type factory)
@@ -238,7 +245,6 @@ def NonFinite(low: float, high: float) -> Any:  # noqa: N802  (a type factory)
         ),
         Field(json_schema_extra=_null_default),
     ]
-
 
 
 # ------------------------------------------------------------------------------------ adapters

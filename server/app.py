@@ -42,8 +42,9 @@ from armopt_server.models import (
 from armopt_server.pool import CallFailed, ProcessPool, SolveTimeout, WorkerDied
 from armopt_server.registry import RobotExists, RobotRegistry, robot_info
 from armopt_server.store import PlanStore, open_store
-from fastapi import FastAPI, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -75,9 +76,10 @@ PlanId = Annotated[str, PathParam(max_length=64, description="a plan id (from PO
 
 
 def _json(data: dict) -> Response:
-    """Encode once with orjson: the library's to_dict() is already JSON-ready, and FastAPI's
-    jsonable_encoder would walk every float of a trajectory again (measured: several ms a plan)."""
-    return Response(orjson.dumps(data, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
+    """Encode once with orjson: the worker's reply is already JSON-ready data (``armopt.schema.dump``
+    of the declared response type), and FastAPI's jsonable_encoder would walk every float of a
+    trajectory again (measured: several ms a plan)."""
+    return Response(orjson.dumps(data), media_type="application/json")
 
 
 def token_matches(token: str, offered: bytes | str | None) -> bool:
@@ -261,6 +263,10 @@ class Service:
         except (TimeoutError, RuntimeError) as exc:
             raise HTTPException(503, f"the viewer is not answering: {exc}") from None
 
+    async def spec(self, robot_id: str):
+        """The registered robot's spec (a registry miss reads the disk or the shared store: off the loop)."""
+        return await run_in_threadpool(self.registry.get, robot_id)
+
     def remember(self, robot_id: str, robot: armopt.Robot) -> None:
         self._robots[robot_id] = robot
 
@@ -311,21 +317,169 @@ class Service:
         reply is sent, so every plan whose reply arrived can be fetched, also after a restart.
         """
         t0, arrived = time.perf_counter(), time.monotonic()
-        spec = self.registry.get(req.robot)
+        spec = await self.spec(req.robot)
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + limits.TIME_LIMIT_MARGIN
         # The solver sends its iterates to the viewer (from local processes only, not from Ray actors).
         live = self.viewer is not None and self.viewer.alive and getattr(self.pool, "local", True)
         out = await self.run(worker.plan, spec, req, plan_id, live, arrived, timeout=timeout)
         created = time.time()
-        self.store.put(
-            plan_id, req.robot, req.model_dump_json(), out["json"].decode(), success=out["success"], status=out["status"], created=created
+        await run_in_threadpool(
+            self.store.put,
+            plan_id,
+            req.robot,
+            req.model_dump_json(),
+            out["json"].decode(),
+            success=out["success"],
+            status=out["status"],
+            created=created,
         )
         if self.viewer is not None:
             self.viewer.new_plan(plan_id)
         head = orjson.dumps({"id": plan_id, "created": created, "robot": req.robot})
         times = {"solve": time.perf_counter() - t0, "worker": out["worker_time"], "plan": out["plan_time"]}
         return b"".join((head[:-1], b",", memoryview(out["json"])[1:])), times
+
+
+# ------------------------------------------------------------------------------------ routes
+
+
+def service(request: Request) -> Service:
+    """The app's :class:`Service` (a dependency of every route)."""
+    return request.app.state.service
+
+
+Svc = Annotated[Service, Depends(service)]
+
+system = APIRouter(prefix="/v1", tags=["service"])
+robots = APIRouter(prefix="/v1/robots", tags=["robots"])
+plans = APIRouter(prefix="/v1", tags=["plans"])
+tools = APIRouter(prefix="/v1", tags=["kinematics, timing and collision"])
+viewer = APIRouter(prefix="/v1/viewer", tags=["viewer"])
+
+
+@system.get("/health", response_model=Health, responses=_responses(400, 413))
+async def health(svc: Svc):
+    """Liveness and the solver pool's state; never needs the token. ``status`` is "degraded"
+    while a solver process is down."""
+    return svc.health()
+
+
+@robots.get("", response_model=list[RobotInfo], responses=_responses(*_ALL))
+async def list_robots(svc: Svc):
+    """Bundled and registered robots with their joint names and limits."""
+    return await run_in_threadpool(lambda: [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()])
+
+
+@robots.post("", status_code=201, response_model=RobotInfo, responses=_responses(*_ALL, 409))
+async def register_robot(reg: RobotRegistration, svc: Svc):
+    """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
+    spec, robot = await run_in_threadpool(
+        svc.registry.register, reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link, reg.derive_srdf
+    )
+    svc.remember(spec.id, robot)
+    return robot_info(spec, robot)
+
+
+@plans.post("/plan", response_model=PlanReply, responses=_responses(*_ALL))
+async def plan(req: PlanRequest, svc: Svc):
+    """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``).
+    ``options`` is :class:`armopt.PlanOptions`: what it leaves out keeps the library's defaults.
+    The reply comes once the plan is stored."""
+    body, times = await svc.plan(req)
+    timing = ", ".join(f"{k};dur={v * 1000:.2f}" for k, v in times.items())
+    return Response(body, media_type="application/json", headers={"Server-Timing": timing})
+
+
+@plans.get("/plans/{plan_id}", response_model=StoredPlan, responses=_responses(*_ALL))
+async def get_plan(plan_id: PlanId, svc: Svc):
+    """A stored plan with its request."""
+    record = await run_in_threadpool(svc.store.get, plan_id)
+    if record is None:
+        raise HTTPException(404, f"no plan with id {plan_id!r}; GET /v1/plans lists them")
+    return _json(record)
+
+
+@plans.get("/plans", response_model=PlanList, responses=_responses(*_ALL))
+async def list_plans(
+    svc: Svc,
+    limit: int = Query(20, ge=1, le=limits.MAX_PAGE, description="plans per page"),
+    offset: int = Query(0, ge=0, le=limits.MAX_OFFSET, description="plans to skip (newest first)"),
+):
+    """Stored plans, newest first."""
+    items, total = await run_in_threadpool(svc.store.list, limit, offset)
+    return {"items": items, "total": total, "limit": limit, "offset": offset}
+
+
+@tools.post("/ik", response_model=IKReply, responses=_responses(*_ALL))
+async def ik(req: IKRequest, svc: Svc):
+    """Inverse kinematics for a pose of a frame (default: the tip link)."""
+    return _json(await svc.run(worker.ik, await svc.spec(req.robot), req, timeout=limits.ROUTE_TIME_LIMIT))
+
+
+@tools.post("/timing", response_model=TimingReply, responses=_responses(*_ALL))
+async def timing(req: TimingRequest, svc: Svc):
+    """Time-parameterize a joint path within velocity and acceleration limits."""
+    spec = await svc.spec(req.robot) if req.robot is not None else None
+    return _json(await svc.run(worker.timing, spec, req, timeout=limits.ROUTE_TIME_LIMIT))
+
+
+@tools.post("/check", response_model=CheckReply, responses=_responses(*_ALL))
+async def check(req: CheckRequest, svc: Svc):
+    """Collision check of a configuration (distances, contacts) or of a path (continuous)."""
+    return _json(await svc.run(worker.check, await svc.spec(req.robot), req, timeout=limits.ROUTE_TIME_LIMIT))
+
+
+@viewer.get("", response_model=ViewerState, responses=_responses(*_ALL))
+async def viewer_state(svc: Svc):
+    """What the viewer shows (for scripts and tests); it reflects every plan answered before."""
+    return await svc.viewer_call("state")
+
+
+@viewer.post("/show/{plan_id}", response_model=ViewerState, responses=_responses(*_ALL))
+async def viewer_show(plan_id: PlanId, svc: Svc):
+    """Show a stored plan in the viewer."""
+    state = await svc.viewer_call("show", plan_id)
+    if state is None:
+        raise HTTPException(404, f"no plan with id {plan_id!r}")
+    return state
+
+
+# ------------------------------------------------------------------------------------ errors
+
+
+async def _invalid(request: Request, exc: RequestValidationError):
+    msgs = [f"{where}: {msg}" if where else msg for where, msg in _messages(exc.errors())]
+    # Only location, message and type: the offending input itself may not be JSON (NaN, bytes).
+    errors = [{"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg")), "type": str(e.get("type"))} for e in exc.errors()[:20]]
+    return JSONResponse({"detail": "; ".join(msgs[:10]) or "invalid request", "errors": errors}, status_code=422)
+
+
+async def _http_error(request: Request, exc: StarletteHTTPException):
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405:  # every method of the path (Starlette names only its first route's)
+        methods = sorted(
+            {
+                m
+                for r in request.app.routes
+                if getattr(r, "path", None) and r.matches(request.scope)[0].name != "NONE"
+                for m in r.methods or ()
+            }
+        )
+        headers["Allow"] = ", ".join(methods)
+    return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
+
+
+async def _exists(request: Request, exc: RobotExists):
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
+async def _unknown(request: Request, exc: UnknownNameError):
+    return JSONResponse({"detail": str(exc)}, status_code=404 if exc.kind == "robot" else 422)
+
+
+async def _armopt_error(request: Request, exc: ArmoptError):
+    return JSONResponse({"detail": f"{type(exc).__name__}: {exc}"}, status_code=422)
 
 
 def create_app(
@@ -377,117 +531,14 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.service = svc
-
     app.add_middleware(_Guard, service=svc)
-
-    @app.exception_handler(RequestValidationError)
-    async def invalid(request: Request, exc: RequestValidationError):
-        msgs = [f"{where}: {msg}" if where else msg for where, msg in _messages(exc.errors())]
-        # Only location, message and type: the offending input itself may not be JSON (NaN, bytes).
-        errors = [
-            {"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg")), "type": str(e.get("type"))} for e in exc.errors()[:20]
-        ]
-        return JSONResponse({"detail": "; ".join(msgs[:10]) or "invalid request", "errors": errors}, status_code=422)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def http_error(request: Request, exc: StarletteHTTPException):
-        headers = dict(exc.headers or {})
-        if exc.status_code == 405:  # every method of the path (Starlette names only its first route's)
-            methods = sorted(
-                {m for r in app.routes if getattr(r, "path", None) and r.matches(request.scope)[0].name != "NONE" for m in r.methods or ()}
-            )
-            headers["Allow"] = ", ".join(methods)
-        return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
-
-    @app.exception_handler(RobotExists)
-    async def exists(request: Request, exc: RobotExists):
-        return JSONResponse({"detail": str(exc)}, status_code=409)
-
-    @app.exception_handler(UnknownNameError)
-    async def unknown(request: Request, exc: UnknownNameError):
-        return JSONResponse({"detail": str(exc)}, status_code=404 if exc.kind == "robot" else 422)
-
-    @app.exception_handler(ArmoptError)
-    async def armopt_error(request: Request, exc: ArmoptError):
-        return JSONResponse({"detail": f"{type(exc).__name__}: {exc}"}, status_code=422)
-
-    async def off_loop(fn, *args):
-        return await asyncio.get_running_loop().run_in_executor(None, fn, *args)
-
-    @app.get("/v1/health", response_model=Health, responses=_responses(400, 413))
-    async def health():
-        """Liveness and the solver pool's state; never needs the token. ``status`` is "degraded"
-        while a solver process is down."""
-        return svc.health()
-
-    @app.get("/v1/robots", response_model=list[RobotInfo], responses=_responses(*_ALL))
-    async def robots():
-        """Bundled and registered robots with their joint names and limits."""
-        return await off_loop(lambda: [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()])
-
-    @app.post("/v1/robots", status_code=201, response_model=RobotInfo, responses=_responses(*_ALL, 409))
-    async def register(reg: RobotRegistration):
-        """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
-        spec, robot = await off_loop(
-            lambda: svc.registry.register(reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link, reg.derive_srdf)
-        )
-        svc.remember(spec.id, robot)
-        return robot_info(spec, robot)
-
-    @app.post("/v1/plan", response_model=PlanReply, responses=_responses(*_ALL))
-    async def plan(req: PlanRequest):
-        """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``).
-        The reply comes once the plan is stored."""
-        body, times = await svc.plan(req)
-        timing = ", ".join(f"{k};dur={v * 1000:.2f}" for k, v in times.items())
-        return Response(body, media_type="application/json", headers={"Server-Timing": timing})
-
-    @app.get("/v1/plans/{plan_id}", response_model=StoredPlan, responses=_responses(*_ALL))
-    async def get_plan(plan_id: PlanId):
-        """A stored plan with its request."""
-        record = svc.store.get(plan_id)
-        if record is None:
-            raise HTTPException(404, f"no plan with id {plan_id!r}; GET /v1/plans lists them")
-        return _json(record)
-
-    @app.get("/v1/plans", response_model=PlanList, responses=_responses(*_ALL))
-    async def list_plans(
-        limit: int = Query(20, ge=1, le=limits.MAX_PAGE, description="plans per page"),
-        offset: int = Query(0, ge=0, le=limits.MAX_OFFSET, description="plans to skip (newest first)"),
-    ):
-        """Stored plans, newest first."""
-        items, total = svc.store.list(limit, offset)
-        return {"items": items, "total": total, "limit": limit, "offset": offset}
-
-    @app.post("/v1/ik", response_model=IKReply, responses=_responses(*_ALL))
-    async def ik(req: IKRequest):
-        """Inverse kinematics for a pose of a frame (default: the tip link)."""
-        return _json(await svc.run(worker.ik, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
-
-    @app.post("/v1/timing", response_model=TimingReply, responses=_responses(*_ALL))
-    async def timing(req: TimingRequest):
-        """Time-parameterize a joint path within velocity and acceleration limits."""
-        spec = svc.registry.get(req.robot) if req.robot is not None else None
-        return _json(await svc.run(worker.timing, spec, req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
-
-    @app.post("/v1/check", response_model=CheckReply, responses=_responses(*_ALL))
-    async def check(req: CheckRequest):
-        """Collision check of a configuration (distances, contacts) or of a path (continuous)."""
-        return _json(await svc.run(worker.check, svc.registry.get(req.robot), req.model_dump(mode="json"), timeout=limits.ROUTE_TIME_LIMIT))
-
-    @app.get("/v1/viewer", response_model=ViewerState, responses=_responses(*_ALL))
-    async def viewer_state():
-        """What the viewer shows (for scripts and tests); it reflects every plan answered before."""
-        return await svc.viewer_call("state")
-
-    @app.post("/v1/viewer/show/{plan_id}", response_model=ViewerState, responses=_responses(*_ALL))
-    async def viewer_show(plan_id: PlanId):
-        """Show a stored plan in the viewer."""
-        state = await svc.viewer_call("show", plan_id)
-        if state is None:
-            raise HTTPException(404, f"no plan with id {plan_id!r}")
-        return state
-
+    app.add_exception_handler(RequestValidationError, _invalid)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RobotExists, _exists)
+    app.add_exception_handler(UnknownNameError, _unknown)
+    app.add_exception_handler(ArmoptError, _armopt_error)
+    for router in (system, robots, plans, tools, viewer):
+        app.include_router(router)
     return app
 
 

@@ -1,24 +1,25 @@
-"""What the solver processes run. Every function takes and returns plain data; an ArmoptError
+"""What the solver processes run. Every function takes a request (validated once, by the service)
+and returns plain data; an ArmoptError
 comes back as ``{"error": {...}}`` (so it crosses the process boundary intact) and becomes a 4xx."""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import signal
 import threading
 import time
 
 import numpy as np
-import orjson
 from armopt_server.limits import MAX_SAMPLES, ROUTE_TIME_LIMIT
-from armopt_server.models import CheckRequest, IKRequest, PlanRequest, TimingRequest, attached_objects, obstacle_dicts, to_dataclass
+from armopt_server.models import CheckRequest, IKReply, IKRequest, PlanRequest, TimingRequest
 from armopt_server.registry import RobotSpec
 
 import armopt
+from armopt import schema
 from armopt.errors import ArmoptError, UnknownNameError
-from armopt.ik import IKOptions
-from armopt.problem import problem_from_dict
+from armopt.problem import build_problem
 from armopt.timing import cubic_spline, default_jerk_limits, inverse_dynamics, jerk_limited, point_to_point, torque_limited
 
 
@@ -120,24 +121,11 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
     try:
         req = body if isinstance(body, PlanRequest) else PlanRequest.model_validate(body)
         robot = _group_robot(spec, req.joint_names, req.fixed_joints)
-        goal_kind = req.goal_kind or ("joints" if req.goal.joints is not None else "pose")
-        data = {"start": req.start, "joint_names": req.joint_names, "obstacles": obstacle_dicts(req.obstacles), "goal": {}}
-        poses = req.goal.poses or ([req.goal.pose] if req.goal.pose is not None else [])
-        if goal_kind == "joints":
-            if req.goal.joints is None:
-                raise armopt.InvalidInputError("goal_kind is 'joints' but the goal has no 'joints'")
-            data["goal"]["joints"] = req.goal.joints
-        elif poses:
-            data["goal"]["poses"] = [p.model_dump() for p in poses]
-        else:
-            raise armopt.InvalidInputError("goal_kind is 'pose' but the goal has no 'pose' or 'poses'")
-        problem = problem_from_dict(data, robot=robot)
-        if goal_kind == "joints":
-            goal = armopt.JointGoal(problem.goal_joints, req.goal.tolerance)
-        else:
-            goals = [p.to_goal() for p in poses]
-            goal = goals[0] if len(goals) == 1 else goals
-        options = to_dataclass(armopt.PlanOptions, req.options)
+        kind = req.goal.kind(req.goal_kind)
+        # The request was validated once, at the service; here it is only put in the robot's joint order.
+        problem = build_problem(req.id or plan_id, robot, req.start, req.goal, armopt.Scene.from_obstacles(req.obstacles), req.joint_names)
+        goal = problem.goal(kind)
+        options = req.options
         callback = None
         if progress is not None:
             last = [0.0]
@@ -153,7 +141,6 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
         try:
             frac, fixed = REPLY_RESERVE
             with deadline(arrived + options.time_limit * (1.0 - frac) - fixed - time.monotonic()):
-                constraints = [c.to_library() for c in req.constraints] or None
                 result = armopt.plan(
                     robot,
                     problem.scene,
@@ -161,8 +148,8 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
                     goal,
                     options,
                     callback=callback,
-                    constraints=constraints,
-                    attached=attached_objects(req.attached),
+                    constraints=list(req.constraints) or None,
+                    attached=list(req.attached),
                     allowed_contacts=[tuple(p) for p in req.allowed_contacts],
                 )
         except Deadline:
@@ -172,13 +159,12 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
             result = armopt.PlanResult(False, armopt.PlanStatus.TIME_LIMIT, message, None, None, list(robot.joint_names), diagnostics)
         if progress is not None:
             progress.put(("progress", {"plan_id": plan_id, "robot": spec.id, "done": True}))
-        out = result.to_dict()
-        # Encoded here, once: the service sends these bytes as the response and stores them.
-        text = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
+        # Encoded here, once (armopt.schema: the one encoding): the service sends these bytes as the
+        # response and stores them.
         return {
-            "success": out["success"],
-            "status": out["status"],
-            "json": text,
+            "success": result.success,
+            "status": result.status.value,
+            "json": schema.dump_json(result),
             "worker_time": time.perf_counter() - t0,
             "plan_time": result.diagnostics.times["total"],
         }
@@ -186,7 +172,7 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
         return _error(exc)
 
 
-def ik(spec: RobotSpec, body: dict) -> dict:
+def ik(spec: RobotSpec, body: dict | IKRequest) -> dict:
     try:
         with deadline(ROUTE_TIME_LIMIT):
             return _ik(spec, body)
@@ -194,12 +180,11 @@ def ik(spec: RobotSpec, body: dict) -> dict:
         return _over_time("the IK request")
 
 
-def _ik(spec: RobotSpec, body: dict) -> dict:
+def _ik(spec: RobotSpec, body: dict | IKRequest) -> dict:
     try:
-        req = IKRequest.model_validate(body)
-        robot = armopt.attached.robot_with(spec.load(), attached_objects(req.attached))
-        scene = armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)) if req.obstacles or req.attached else None
-        opts = to_dataclass(IKOptions, req.options)
+        req = body if isinstance(body, IKRequest) else IKRequest.model_validate(body)
+        robot = armopt.attached.robot_with(spec.load(), list(req.attached))
+        scene = armopt.Scene.from_obstacles(req.obstacles or ()) if req.obstacles or req.attached else None
         t = req.target
         res = armopt.solve_ik(
             robot,
@@ -209,15 +194,20 @@ def _ik(spec: RobotSpec, body: dict) -> dict:
             req.q0,
             scene,
             n_solutions=req.n_solutions,
-            weights=req.weights if req.weights is not None else armopt.tasks.ik_weights([t.to_goal()]),
-            options=opts,
+            weights=req.weights if req.weights is not None else armopt.tasks.ik_weights([t]),
+            options=req.options,
         )
-        return {**res.to_dict(), "joint_names": robot.joint_names, "frame": t.frame or robot.tip_link}
+        reply = IKReply(
+            **{f.name: getattr(res, f.name) for f in dataclasses.fields(res)},
+            joint_names=robot.joint_names,
+            frame=t.frame or robot.tip_link,
+        )
+        return schema.dump(reply)
     except ArmoptError as exc:
         return _error(exc)
 
 
-def timing(spec: RobotSpec | None, body: dict) -> dict:
+def timing(spec: RobotSpec | None, body: dict | TimingRequest) -> dict:
     try:
         with deadline(ROUTE_TIME_LIMIT):
             return _timing(spec, body)
@@ -225,9 +215,9 @@ def timing(spec: RobotSpec | None, body: dict) -> dict:
         return _over_time("the timing request")
 
 
-def _timing(spec: RobotSpec | None, body: dict) -> dict:
+def _timing(spec: RobotSpec | None, body: dict | TimingRequest) -> dict:
     try:
-        req = TimingRequest.model_validate(body)
+        req = body if isinstance(body, TimingRequest) else TimingRequest.model_validate(body)
         W = np.asarray(req.waypoints, dtype=float)
         names = None
         if spec is not None:
@@ -249,7 +239,7 @@ def _timing(spec: RobotSpec | None, body: dict) -> dict:
         elif req.method == "torque_limited":
             if spec is None:
                 raise armopt.InvalidInputError("torque_limited needs 'robot' (its inertias and effort limits)")
-            payload = None if req.payload is None else to_dataclass(armopt.Payload, req.payload)
+            payload = req.payload
             traj = torque_limited(robot, W, vmax, amax, payload)
         elif req.method == "spline":
             traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions)
@@ -259,7 +249,7 @@ def _timing(spec: RobotSpec | None, body: dict) -> dict:
         out = {
             "method": req.method,
             "duration": traj.duration,
-            "trajectory": traj.to_dict(),
+            "trajectory": schema.dump(traj),
             "max_violation": traj.max_violation(vmax, amax, jmax),
         }
         if jmax is not None:
@@ -281,7 +271,7 @@ def _timing(spec: RobotSpec | None, body: dict) -> dict:
         return _error(exc)
 
 
-def check(spec: RobotSpec, body: dict) -> dict:
+def check(spec: RobotSpec, body: dict | CheckRequest) -> dict:
     try:
         with deadline(ROUTE_TIME_LIMIT):
             return _check(spec, body)
@@ -289,11 +279,11 @@ def check(spec: RobotSpec, body: dict) -> dict:
         return _over_time("the check request")
 
 
-def _check(spec: RobotSpec, body: dict) -> dict:
+def _check(spec: RobotSpec, body: dict | CheckRequest) -> dict:
     try:
-        req = CheckRequest.model_validate(body)
-        robot = armopt.attached.robot_with(spec.load(), attached_objects(req.attached))
-        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(obstacle_dicts(req.obstacles)))
+        req = body if isinstance(body, CheckRequest) else CheckRequest.model_validate(body)
+        robot = armopt.attached.robot_with(spec.load(), list(req.attached))
+        checker = armopt.CollisionChecker(robot, armopt.Scene.from_obstacles(req.obstacles))
         if req.q is not None:
             q = robot.check_configuration(req.q, "q")
             c = checker.distances(q, req.max_distance)

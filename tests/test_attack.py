@@ -22,7 +22,6 @@ from pathlib import Path
 import httpx
 import pytest
 from armopt_server import limits
-from armopt_server.models import _BOUNDS
 
 import armopt
 from armopt.assets import scene_path
@@ -55,16 +54,29 @@ def _urdf_chain(n_links: int, axis: str = "0 0 1") -> str:
 
 
 def test_every_option_field_has_explicit_bounds():
-    import dataclasses
-
+    """Every number of PlanOptions, SQPParameters, IKOptions and Payload is bounded where it crosses
+    the boundary (its annotation in the library: armopt.schema builds the request schema from it)."""
+    from armopt import schema
     from armopt.ik import IKOptions
-    from armopt.sco import SQPParameters
 
-    for cls in (armopt.PlanOptions, SQPParameters, IKOptions):
-        for f in dataclasses.fields(cls):
-            if not dataclasses.is_dataclass(f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default):
-                if f.name not in ("pose_goal", "time_parameterization"):  # enums
-                    assert (cls.__name__, f.name) in _BOUNDS, f"{cls.__name__}.{f.name} has no bound in server/models.py _BOUNDS"
+    doc = schema.adapter(schema.options(armopt.PlanOptions)).json_schema()
+    defs = {**doc.pop("$defs"), "PlanOptions": doc}
+    defs["IKOptions"] = schema.adapter(IKOptions).json_schema()
+
+    def numbers(s):
+        if s.get("type") in ("number", "integer"):
+            yield s
+        for key in ("anyOf", "prefixItems"):
+            for x in s.get(key, ()):
+                yield from numbers(x)
+        for key in ("items", "additionalProperties"):
+            if isinstance(s.get(key), dict):
+                yield from numbers(s[key])
+
+    for cls in ("PlanOptions", "SQPParameters", "IKOptions", "Payload"):
+        for name, prop in defs[cls]["properties"].items():
+            for n in numbers(prop):
+                assert {"minimum", "exclusiveMinimum"} & set(n) and {"maximum", "exclusiveMaximum"} & set(n), f"{cls}.{name} is unbounded: {prop}"
 
 
 def test_json_depth_is_measured_without_recursion():
