@@ -3,7 +3,7 @@
 The public API is what this module exports; see ``__all__``.
 """
 
-from armopt import control, ik, sco, timing  # noqa: E402  (subpackages)
+from armopt import control, ik, schema, sco, timing  # noqa: E402  (subpackages)
 from armopt.attached import AttachedObject
 from armopt.batch import BatchResult, plan_many
 from armopt.collision import CollisionChecker, Contacts, LinkGeometry, PathCheck, SweptContacts, TrajectoryDistances
@@ -29,6 +29,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "sco",
+    "schema",
     "AttachedObject",
     "ConstraintCheck",
     "LinearMotion",

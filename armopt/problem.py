@@ -81,9 +81,17 @@ class GoalSpec:
 
     joints: JointVector | None = None
     pose: PoseGoal | None = None
-    poses: Annotated[list[PoseGoal], Field(min_length=1, max_length=MAX_GOAL_FRAMES)] | None = Field(
-        default=None, description="one pose per end effector (multi-armed groups); the first is also 'pose'"
-    )
+    poses: (
+        Annotated[
+            list[PoseGoal],
+            Field(
+                min_length=1,
+                max_length=MAX_GOAL_FRAMES,
+                description="one pose per end effector (multi-armed groups); the first is also 'pose'",
+            ),
+        ]
+        | None
+    ) = None
     tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-3
 
     def __post_init__(self):

@@ -76,24 +76,23 @@ class Obstacle:
                 out["length"] = self.length + 2 * p
         return dataclasses.replace(self, **out)
 
-    def to_dict(self) -> dict:
-        """The obstacle in the bench problem format (meshes carry their hull's vertices and faces)."""
+    def spec(self) -> ObstacleSpec:
+        """The obstacle as the bench format describes it (a mesh by its hull's vertices and faces);
+        its JSON is ``armopt.schema.dump(obstacle.spec())``."""
         position, quat = matrix_to_pose(self.T_world_obstacle)
-        out: dict = {"name": self.name, "shape": self.shape.value}
-        if self.size is not None:
-            out["size"] = self.size.tolist()
-        if self.radius is not None:
-            out["radius"] = self.radius
-        if self.length is not None:
-            out["length"] = self.length
-        if self.vertices is not None and self.faces is not None:
-            out["vertices"] = self.vertices.tolist()
-            out["faces"] = self.faces.tolist()
-        out["position"] = position.tolist()
-        out["quaternion_wxyz"] = quat.tolist()
-        if self.padding:
-            out["padding"] = self.padding
-        return out
+        mesh = self.vertices is not None and self.faces is not None
+        return ObstacleSpec(
+            self.shape.value,
+            self.name,
+            None if self.size is None else tuple(self.size.tolist()),
+            self.radius,
+            self.length,
+            self.vertices if mesh else None,
+            self.faces.tolist() if mesh else None,
+            tuple(position.tolist()),
+            tuple(quat.tolist()),
+            self.padding,
+        )
 
 
 Face = Annotated[list[Annotated[int, Field(ge=0, lt=schema.MAX_MESH_VERTICES)]], Field(min_length=3, max_length=3)]
@@ -334,7 +333,7 @@ class Scene:
 
     def to_obstacles(self) -> list[dict]:
         """The scene as a bench-format obstacle list (round-trips through :meth:`from_obstacles`)."""
-        return [ob.to_dict() for ob in self._obstacles.values()]
+        return [schema.dump(ob.spec(), exclude_none=True) for ob in self._obstacles.values()]
 
     def __repr__(self) -> str:
         return f"Scene({len(self)} obstacles: {self.names[:8]}{'...' if len(self) > 8 else ''})"

@@ -261,9 +261,10 @@ def dump_json(value: Any, tp: Any = None) -> bytes:
     return adapter(tp if tp is not None else type(value)).dump_json(value)
 
 
-def dump(value: Any, tp: Any = None) -> Any:
-    """``value`` as JSON-ready Python data (lists, dicts, floats, None)."""
-    return adapter(tp if tp is not None else type(value)).dump_python(value, mode="json")
+def dump(value: Any, tp: Any = None, **kw) -> Any:
+    """``value`` as JSON-ready Python data (lists, dicts, floats, None); ``kw`` as for pydantic's
+    ``dump_python`` (e.g. ``exclude_none=True``)."""
+    return adapter(tp if tp is not None else type(value)).dump_python(value, mode="json", **kw)
 
 
 def load(tp: Any, data: Any) -> Any:

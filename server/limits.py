@@ -9,37 +9,39 @@ limits" table lists them.
 
 from __future__ import annotations
 
+# The bounds of the library's own types where they cross a boundary (joint vectors, coordinates,
+# names, meshes, PlanOptions.n_waypoints and time_limit, rates) are defined once, with the types.
+from armopt.problem import MAX_GOAL_FRAMES  # noqa: F401
+from armopt.schema import (  # noqa: F401
+    MAX_COORDINATE,
+    MAX_FLOAT,
+    MAX_JOINTS,
+    MAX_LINKS,
+    MAX_MESH_VERTICES,
+    MAX_NAME,
+    MAX_PLAN_WAYPOINTS,
+    MAX_RATE,
+    MAX_TIME_LIMIT,
+    MIN_RATE,
+    MIN_TIME_LIMIT,
+)
+
 #: Largest request body [bytes], counted as it streams in (chunked bodies too). Robot registration
 #: carries its meshes base64-encoded.
 MAX_BODY = 200 * 1024 * 1024
 #: Deepest nesting of JSON arrays/objects anywhere in a request body (the deepest legitimate one,
 #: a mesh obstacle's vertex list inside a plan request, is 5).
 MAX_DEPTH = 16
-#: Joints of a robot, and entries of any joint vector [1].
-MAX_JOINTS = 64
-#: End effectors a pose goal may place at once (each arm of a multi-armed group its own pose).
-MAX_GOAL_FRAMES = 8
-#: Links of a registered robot (URDF ``<link>`` elements) [1].
-MAX_LINKS = 256
 #: Waypoints of a path given to /v1/timing or /v1/check [1].
 MAX_PATH_WAYPOINTS = 10_000
-#: ``options.n_waypoints`` of a plan [1]: one SQP iteration over 256 waypoints and the largest scene
-#: takes well under a second here, so the time limit is checked often enough to hold.
-MAX_PLAN_WAYPOINTS = 256
 #: Path constraints of one plan request [1].
 MAX_CONSTRAINTS = 16
 #: Attached (grasped) objects of one request [1].
 MAX_ATTACHED = 16
 #: Obstacles of one request [1].
 MAX_OBSTACLES = 256
-#: Vertices of one mesh obstacle, and of all mesh obstacles of a request together [1].
-MAX_MESH_VERTICES = 10_000
-#: Range of ``options.time_limit`` of a plan [s]. A plan still running at its time limit is
-#: interrupted and answered ``status: "time_limit"`` (server/worker.py ``deadline``); below 0.1 s the
-#: fixed costs (building the problem, the reply) would be more than 10 % of it.
-MIN_TIME_LIMIT, MAX_TIME_LIMIT = 0.1, 300.0
 #: Seconds a solve may overrun its own time limit before its solver process is killed and the
-#: request answered 504 (a backstop: the interrupt above comes first).
+#: request answered 504 (a backstop: a plan still running at its time limit is interrupted first, server/worker.py ``deadline``).
 TIME_LIMIT_MARGIN = 10.0
 #: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s]: interrupted then, 422
 #: (the heaviest IK the bounds allow, 32 solutions x 1000 attempts x 10,000 iterations, ~10-15 s here).
@@ -47,14 +49,6 @@ ROUTE_TIME_LIMIT = 30.0
 #: Samples of a /v1/timing reply (``duration / sample_period + 1``) [1]: 4 arrays of
 #: 20,000 x joints numbers, ~10 MB of JSON for 7 joints.
 MAX_SAMPLES = 20_000
-#: Absolute value of any joint value, position or coordinate [rad or m].
-MAX_COORDINATE = 1e4
-#: Range of velocity / acceleration limits given to /v1/timing [rad/s, rad/s^2].
-MIN_RATE, MAX_RATE = 1e-6, 1e6
-#: Absolute value of any other float of a request (costs, coefficients, tolerances) [1].
-MAX_FLOAT = 1e9
-#: Length of names (robot ids, frames, obstacle names, joint names) [characters].
-MAX_NAME = 64
 #: Length of a URDF or SRDF text [characters].
 MAX_ROBOT_TEXT = 5_000_000
 #: Files of one registered robot [1]; their total decoded size [bytes].

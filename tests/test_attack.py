@@ -76,7 +76,9 @@ def test_every_option_field_has_explicit_bounds():
     for cls in ("PlanOptions", "SQPParameters", "IKOptions", "Payload"):
         for name, prop in defs[cls]["properties"].items():
             for n in numbers(prop):
-                assert {"minimum", "exclusiveMinimum"} & set(n) and {"maximum", "exclusiveMaximum"} & set(n), f"{cls}.{name} is unbounded: {prop}"
+                assert {"minimum", "exclusiveMinimum"} & set(n) and {"maximum", "exclusiveMaximum"} & set(n), (
+                    f"{cls}.{name} is unbounded: {prop}"
+                )
 
 
 def test_json_depth_is_measured_without_recursion():

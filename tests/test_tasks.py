@@ -298,8 +298,9 @@ def test_link_and_obstacle_padding_keep_their_margins(panda):
     assert not armopt.CollisionChecker(panda, scene).in_collision(HOME)
     scene.add_sphere("ball", 0.03, tip + [0.0, 0.17, 0.0], replace=True, padding=exact + 0.005)
     assert armopt.CollisionChecker(panda, scene).in_collision(HOME)
-    assert scene["ball"].to_dict()["padding"] == pytest.approx(exact + 0.005)
-    assert armopt.Scene.from_obstacles([scene["ball"].to_dict()])["ball"].padding == pytest.approx(exact + 0.005)
+    assert scene["ball"].spec().padding == pytest.approx(exact + 0.005)
+    assert armopt.Scene.from_obstacles([scene["ball"].spec()])["ball"].padding == pytest.approx(exact + 0.005)
+    assert armopt.Scene.from_obstacles(scene.to_obstacles())["ball"].padding == pytest.approx(exact + 0.005)
 
 
 @pytest.mark.parametrize(
