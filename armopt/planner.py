@@ -25,7 +25,7 @@ from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
 from armopt.ik import IKOptions, solve_ik
 from armopt.ik.target import pose_errors
-from armopt.schema import Clearance, JointVector, Matrix, Name, OrientationTolerance, PositionTolerance, Quaternion, Vec3
+from armopt.schema import Clearance, JointVector, Matrix, Measured, Name, OrientationTolerance, PositionTolerance, Quaternion, Vec3
 from armopt.sco import (
     CollisionTerm,
     JointAccelerationCost,
@@ -161,11 +161,12 @@ class PlanOptions:
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
     velocity_scaling: Annotated[float, Field(gt=0, le=1)] = 1.0
     acceleration_scaling: Annotated[float, Field(gt=0, le=1)] = 1.0
-    jerk_limits: (
+    jerk_limits: Annotated[
         Annotated[float, Field(ge=schema.MIN_RATE, le=schema.MAX_RATE)]
         | Annotated[tuple[Annotated[float, Field(ge=schema.MIN_RATE, le=schema.MAX_RATE)], ...], Field(max_length=schema.MAX_JOINTS)]
-        | None
-    ) = field(default=None, metadata={"description": "[rad/s³], one or one per joint"})
+        | None,
+        Field(description="[rad/s³], one or one per joint"),
+    ] = None
     payload: Payload | None = None
     link_padding: Annotated[dict[Name, Annotated[float, Field(ge=0, le=1)]], Field(max_length=schema.MAX_LINKS)] = field(
         default_factory=dict
@@ -224,8 +225,8 @@ class PlanDiagnostics:
     attempts: list[Attempt] = field(default_factory=list)
     iterations: int = 0
     convexifications: int = 0
-    costs: dict[str, float] = field(default_factory=dict)
-    violations: dict[str, float] = field(default_factory=dict)
+    costs: dict[str, Measured] = field(default_factory=dict)
+    violations: dict[str, Measured] = field(default_factory=dict)
     path_length: float = 0.0
     min_clearance: Clearance = float("nan")
     timing: str = "none"
