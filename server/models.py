@@ -285,14 +285,26 @@ class IKReply(IKResult):
     frame: str = ""
 
 
+class TimingSamples(BaseModel):
+    """The trajectory sampled every ``sample_period``: times (k,) [s] and (k, n) joint values."""
+
+    times: schema.Vector
+    positions: schema.Matrix
+    velocities: schema.Matrix
+    accelerations: schema.Matrix
+    jerks: schema.Matrix
+    efforts: schema.Matrix | None = Field(None, description="inverse dynamics [N m] (torque_limited only)")
+
+
 class TimingReply(BaseModel):
-    model_config = _OPEN
+    """A timed path: the trajectory (piecewise cubic), its largest limit violation, and samples if asked."""
+
     method: str
     duration: float
     trajectory: TimedTrajectory
-    max_violation: float
-    jmax: list[float] | None = None
-    samples: dict[str, list[Any]] | None = None
+    max_violation: schema.Measured
+    jmax: schema.Vector | float | None = Field(None, description="the jerk limits used (jerk_limited) [rad/s³]")
+    samples: TimingSamples | None = None
 
 
 class CheckReply(BaseModel):

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 from armopt_server.limits import MAX_SAMPLES, ROUTE_TIME_LIMIT
-from armopt_server.models import CheckRequest, IKReply, IKRequest, PlanRequest, TimingRequest
+from armopt_server.models import CheckRequest, IKReply, IKRequest, PlanRequest, TimingReply, TimingRequest, TimingSamples
 from armopt_server.registry import RobotSpec
 
 import armopt
@@ -246,14 +246,7 @@ def _timing(spec: RobotSpec | None, body: dict | TimingRequest) -> dict:
         else:
             traj = point_to_point(W, vmax, amax)
         traj.joint_names = names
-        out = {
-            "method": req.method,
-            "duration": traj.duration,
-            "trajectory": schema.dump(traj),
-            "max_violation": traj.max_violation(vmax, amax, jmax),
-        }
-        if jmax is not None:
-            out["jmax"] = jmax.tolist()
+        samples = None
         if req.sample_period is not None:
             if traj.duration / req.sample_period + 1 > MAX_SAMPLES:
                 raise armopt.InvalidInputError(
@@ -262,11 +255,17 @@ def _timing(spec: RobotSpec | None, body: dict | TimingRequest) -> dict:
                     f"{traj.duration / (MAX_SAMPLES - 1):.3g} s)"
                 )
             t, q, qd, qdd = traj.resample(req.sample_period)
-            out["samples"] = {"times": t.tolist(), "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist()}
-            out["samples"]["jerks"] = traj.sample_jerk(t).tolist()
-            if req.method == "torque_limited":
-                out["samples"]["efforts"] = inverse_dynamics(robot, traj, t, payload).tolist()
-        return out
+            efforts = inverse_dynamics(robot, traj, t, payload) if req.method == "torque_limited" else None
+            samples = TimingSamples(times=t, positions=q, velocities=qd, accelerations=qdd, jerks=traj.sample_jerk(t), efforts=efforts)
+        reply = TimingReply(
+            method=req.method,
+            duration=traj.duration,
+            trajectory=traj,
+            max_violation=traj.max_violation(vmax, amax, jmax),
+            jmax=None if jmax is None else jmax if np.ndim(jmax) else float(jmax),
+            samples=samples,
+        )
+        return reply.model_dump(mode="json", exclude_none=True)
     except ArmoptError as exc:
         return _error(exc)
 
