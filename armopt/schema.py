@@ -16,7 +16,7 @@ The JSON encodings, one each:
 
 Options given partially (``{"sqp": {"qp_solver": "piqp"}}``) merge over the *library's* defaults —
 the defaults of the enclosing object (``PlanOptions().sqp``, not ``SQPParameters()``) — in one
-place, :func:`merge_over`, used by :data:`Options`.
+place, :func:`merge_over`, which :func:`over_defaults` / :func:`options` apply.
 
 This module imports no other armopt module (every library module may import it).
 """
@@ -153,9 +153,9 @@ _Vec3List = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 _QuatList = Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1e3, le=1e3)]], Field(min_length=4, max_length=4)]
 
 
-def _fixed(items: type, n: int, description: str):
+def _fixed(items: Any, n: int, description: str):
     """``n`` numbers (a tuple of floats; any array-like in Python), JSON a list."""
-    check = TypeAdapter(items, config=STRICT)
+    check: TypeAdapter[Any] = TypeAdapter(items, config=STRICT)
     return Annotated[
         Any,
         PlainValidator(lambda v: tuple(check.validate_python(_floats(v) if isinstance(v, np.ndarray) else v))),
@@ -271,14 +271,18 @@ def adapter(tp: Any) -> TypeAdapter:
 def dump_json(value: Any, tp: Any = None) -> bytes:
     """``value`` as JSON (its type's one encoding): the adapter's Python form, arrays written by
     orjson (a third faster than pydantic's own JSON for a plan's thousands of floats, same text)."""
-    data = adapter(tp if tp is not None else type(value)).dump_python(value)
+    data = adapter(_type(value, tp)).dump_python(value)
     return orjson.dumps(data, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def dump(value: Any, tp: Any = None, **kw) -> Any:
     """``value`` as JSON-ready Python data (lists, dicts, floats, None); ``kw`` as for pydantic's
     ``dump_python`` (e.g. ``exclude_none=True``)."""
-    return adapter(tp if tp is not None else type(value)).dump_python(value, mode="json", **kw)
+    return adapter(_type(value, tp)).dump_python(value, mode="json", **kw)
+
+
+def _type(value: Any, tp: Any) -> Any:
+    return tp if tp is not None else type(value)
 
 
 def load(tp: Any, data: Any) -> Any:
@@ -335,7 +339,11 @@ def merge_over(default, given: dict, validated):
     return dataclasses.replace(default, **changes)
 
 
-def _merging(default_factory):
+def over_defaults(default_factory) -> WrapValidator:
+    """The validator of an options field: a JSON object given for it is merged over
+    ``default_factory()`` (:func:`merge_over`); an instance is taken as it is. Use it as
+    ``Annotated[PlanOptions, over_defaults(PlanOptions)]``."""
+
     def validate(value, handler):
         if not isinstance(value, dict):
             return handler(value)
@@ -349,4 +357,4 @@ def _merging(default_factory):
 def options(cls: type, default_factory=None) -> Any:
     """``cls`` (an options dataclass) as a boundary type whose partial input merges over
     ``default_factory()`` (default: ``cls()``)."""
-    return Annotated[cls, _merging(default_factory or cls)]
+    return Annotated[cls, over_defaults(default_factory or cls)]

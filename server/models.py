@@ -32,9 +32,6 @@ RobotId = Annotated[str, Field(pattern=L.ROBOT_ID_PATTERN, description="a robot 
 Vector = Annotated[list[Coordinate], Field(min_length=1, max_length=L.MAX_JOINTS)]
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-#: ``options`` of a plan request: the library's PlanOptions, partial input over its defaults.
-PlanOptionsIn = schema.options(armopt.PlanOptions)
-IKOptionsIn = schema.options(IKOptions)
 
 Constraints = Annotated[
     list[PathConstraint],
@@ -102,7 +99,8 @@ class PlanRequest(BaseModel):
     constraints: Constraints = []
     attached: Attached = []
     allowed_contacts: AllowedContacts = []
-    options: PlanOptionsIn = Field(default_factory=armopt.PlanOptions)
+    #: The library's PlanOptions; what the request leaves out keeps the library's defaults.
+    options: Annotated[armopt.PlanOptions, schema.over_defaults(armopt.PlanOptions)] = Field(default_factory=armopt.PlanOptions)
 
     @model_validator(mode="after")
     def _sizes(self):
@@ -122,7 +120,7 @@ class IKRequest(BaseModel):
     attached: Attached = []
     n_solutions: int = Field(1, ge=1, le=32)
     weights: Annotated[list[Annotated[float, Field(ge=0, le=1e6)]], Field(min_length=6, max_length=6)] | None = None
-    options: IKOptionsIn = Field(default_factory=IKOptions)
+    options: Annotated[IKOptions, schema.over_defaults(IKOptions)] = Field(default_factory=IKOptions)
 
     @model_validator(mode="after")
     def _sizes(self):
