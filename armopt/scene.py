@@ -7,10 +7,13 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import Annotated, Literal
 
 import numpy as np
 import trimesh
+from pydantic import Field
 
+from armopt import schema
 from armopt._validate import as_float_array, as_float_list, positive_float
 from armopt.errors import ArmoptError, SceneError, UnknownNameError
 from armopt.transforms import matrix_to_pose, pose_to_matrix
@@ -73,24 +76,56 @@ class Obstacle:
                 out["length"] = self.length + 2 * p
         return dataclasses.replace(self, **out)
 
-    def to_dict(self) -> dict:
-        """The obstacle in the bench problem format (meshes carry their hull's vertices and faces)."""
+    def spec(self) -> ObstacleSpec:
+        """The obstacle as the bench format describes it (a mesh by its hull's vertices and faces);
+        its JSON is ``armopt.schema.dump(obstacle.spec())``."""
         position, quat = matrix_to_pose(self.T_world_obstacle)
-        out: dict = {"name": self.name, "shape": self.shape.value}
-        if self.size is not None:
-            out["size"] = self.size.tolist()
-        if self.radius is not None:
-            out["radius"] = self.radius
-        if self.length is not None:
-            out["length"] = self.length
-        if self.vertices is not None and self.faces is not None:
-            out["vertices"] = self.vertices.tolist()
-            out["faces"] = self.faces.tolist()
-        out["position"] = position.tolist()
-        out["quaternion_wxyz"] = quat.tolist()
-        if self.padding:
-            out["padding"] = self.padding
-        return out
+        mesh = self.vertices is not None and self.faces is not None
+        return ObstacleSpec(
+            self.shape.value,
+            self.name,
+            None if self.size is None else tuple(self.size.tolist()),
+            self.radius,
+            self.length,
+            self.vertices if mesh else None,
+            self.faces.tolist() if mesh else None,
+            tuple(position.tolist()),
+            tuple(quat.tolist()),
+            self.padding,
+        )
+
+
+Face = Annotated[list[Annotated[int, Field(ge=0, lt=schema.MAX_MESH_VERTICES)]], Field(min_length=3, max_length=3)]
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One obstacle in the bench format (problem files, the REST API): ``shape`` and its dimensions
+    (box: ``size``; sphere: ``radius``; cylinder, capsule: ``radius`` and ``length``; mesh:
+    ``vertices``, its convex hull is used), at ``position`` with orientation ``quaternion_wxyz`` [m].
+    :meth:`Scene.add` takes it (or the same keys as a dict)."""
+
+    __pydantic_config__ = schema.STRICT
+
+    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
+    name: schema.Name | None = None
+    size: schema.Size3 | None = None
+    radius: schema.Length | None = None
+    length: schema.Length | None = None
+    vertices: schema.Points | None = None
+    faces: Annotated[list[Face], Field(max_length=2 * schema.MAX_MESH_VERTICES)] | None = None
+    position: schema.Vec3 = (0.0, 0.0, 0.0)
+    quaternion_wxyz: schema.Quaternion = (1.0, 0.0, 0.0, 0.0)
+    padding: Annotated[float, Field(ge=0, le=1, description="margin the robot keeps from it beyond d_safe [m]")] = 0.0
+
+    def __post_init__(self):
+        missing = [k for k in _NEEDS[self.shape] if getattr(self, k) is None]
+        if missing:
+            raise SceneError(f"a {self.shape} needs {', '.join(_NEEDS[self.shape])}; missing {', '.join(missing)}")
+
+    def fields(self) -> dict:
+        """The bench-format keys it sets (unset dimensions left out)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
 
 
 class Scene:
@@ -253,7 +288,7 @@ class Scene:
 
     # ------------------------------------------------------------------ bench format
     @classmethod
-    def from_obstacles(cls, obstacles: Iterable[Mapping]) -> Scene:
+    def from_obstacles(cls, obstacles: Iterable[Mapping | ObstacleSpec]) -> Scene:
         """A scene from the bench format's obstacle list (``shared/bench/README.md``).
 
         Each entry: ``name``, ``shape`` (box | sphere | cylinder | capsule | mesh), its dimensions
@@ -267,9 +302,11 @@ class Scene:
             scene.add(ob, index=i)
         return scene
 
-    def add(self, ob: Mapping, *, index: int | None = None) -> Obstacle:
-        """Add one obstacle given as a bench-format dict."""
+    def add(self, ob: Mapping | ObstacleSpec, *, index: int | None = None) -> Obstacle:
+        """Add one obstacle given as an :class:`ObstacleSpec` or a bench-format dict."""
         where = f"obstacle #{index}" if index is not None else "obstacle"
+        if isinstance(ob, ObstacleSpec):
+            ob = ob.fields()
         if not isinstance(ob, Mapping):
             raise SceneError(f"{where} must be an object with name, shape, position, ...; got {type(ob).__name__}")
         name = ob.get("name", f"obstacle_{index if index is not None else len(self)}")
@@ -296,7 +333,7 @@ class Scene:
 
     def to_obstacles(self) -> list[dict]:
         """The scene as a bench-format obstacle list (round-trips through :meth:`from_obstacles`)."""
-        return [ob.to_dict() for ob in self._obstacles.values()]
+        return [schema.dump(ob.spec(), exclude_none=True) for ob in self._obstacles.values()]
 
     def __repr__(self) -> str:
         return f"Scene({len(self)} obstacles: {self.names[:8]}{'...' if len(self) > 8 else ''})"

@@ -10,7 +10,6 @@ and its files are in place under ``robots/<id>/``; or "failed" with the reason, 
 
 from __future__ import annotations
 
-import asyncio
 import base64
 import binascii
 import functools
@@ -203,17 +202,6 @@ class RobotRegistry:
             shutil.rmtree(staging, ignore_errors=True)
         self._specs[robot_id] = spec
         return spec
-
-    async def ready(self, robot_id: str, timeout: float) -> RobotSpec:
-        """The robot's spec once its geometry is built, waiting at most ``timeout`` s (then RobotBuilding)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                return self.get(robot_id)
-            except RobotBuilding:
-                if time.monotonic() >= deadline:
-                    raise
-                await asyncio.sleep(0.1)
 
     def describe(self, robot_id: str, load) -> dict:
         """:func:`robot_info` with the geometry's state: ``geometry`` "building", "ready" or "failed"
