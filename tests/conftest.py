@@ -21,6 +21,15 @@ def need_bench() -> None:
         pytest.skip(f"benchmark data not found at {BENCH} (shared/ must sit beside the repository)")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile (or load from numba's cache) every kernel once, before the first test: a fresh clone
+    has no numba cache, and no test's time limit should be spent compiling."""
+    from armopt.kernels import warm_up
+
+    warm_up()
+
+
 @pytest.fixture(scope="session")
 def panda() -> armopt.Robot:
     need_bench()
