@@ -540,8 +540,7 @@ def test_refining_only_the_bounds_that_widen_the_step_gives_the_step_of_refining
         raw = _probe(checker, Q, speed, pc.PROBE_CUTOFF)
         steps, values = [], []
         for selective in (False, True):
-            narrow = NarrowPhase(m)  # fresh coal functors for each way
-            narrow.set_obstacles(checker.obstacles)
+            narrow = NarrowPhase(m, checker.obstacles)  # fresh coal functors for each way
             validator = pc.PathValidator(m, narrow)
             T, A1, B2 = raw.T, raw.lin, raw.quad
             d_obs, d_self = raw.d_obs.copy(), raw.d_self.copy()

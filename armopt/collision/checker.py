@@ -93,9 +93,8 @@ class CollisionChecker:
         self.max_distance = positive_float(max_distance, "max_distance", allow_zero=True)
         self.model: CollisionModel = collision_model(robot, self_collision)
         # Per checker: coal's distance functors keep state between calls, and the swept hulls are scratch.
-        self._narrow = NarrowPhase(self.model)
+        self._narrow = NarrowPhase(self.model, ObstacleSet.of(scene))
         self._validator = PathValidator(self.model, self._narrow)
-        self._sync_scene()
 
     # ------------------------------------------------------------------ setup
     @property
@@ -124,7 +123,7 @@ class CollisionChecker:
 
     def _sync_scene(self) -> ObstacleSet:
         obs = self._narrow.obstacles
-        if obs is None or obs.version != self.scene.version:
+        if obs.version != self.scene.version:
             obs = ObstacleSet.of(self.scene)
             self._narrow.set_obstacles(obs)
         return obs

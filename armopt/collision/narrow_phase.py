@@ -118,7 +118,7 @@ class NarrowPhase:
     """coal queries for one checker: functors per body–obstacle pair (rebuilt with the obstacles),
     per self pair, and the scratch swept hulls (their points are rewritten per segment)."""
 
-    def __init__(self, model: CollisionModel):
+    def __init__(self, model: CollisionModel, obstacles: ObstacleSet):
         self.model = model
         self._swept: list = [None] * model.n_bodies  # (hull, its points as a writable view), made on first use
         self._pair_fn: dict = {}  # (id, id) -> (functor, shape, shape): the shapes kept alive with it
@@ -130,8 +130,7 @@ class NarrowPhase:
         # its own pair's calls either way.
         self._self_fn: list = [None] * len(model.pair_list)
         self._self_index = {pair: k for k, pair in enumerate(model.pair_list)}
-        self.obstacles: ObstacleSet | None = None
-        self._obstacle_fn: list = []
+        self.set_obstacles(obstacles)
 
     def swept_hull(self, l: int):
         """Body l's scratch swept hull (its reduced hull at two poses, rounded by its margin) and
@@ -139,7 +138,7 @@ class NarrowPhase:
         entry = self._swept[l]
         if entry is None:
             red = self.model.reduced_padded[l]
-            hull = coal_convex(np.vstack([red, red]), [(0, 1, 2)])
+            hull = coal_convex(np.vstack([red, red]), np.array([(0, 1, 2)]))
             hull.setSweptSphereRadius(float(self.model.reduced_margin[l]))
             entry = self._swept[l] = (hull, hull.points())
         return entry
@@ -295,7 +294,7 @@ class NarrowPhase:
         ex_o = self.model.exact[o] if other_is_link else None
         if ex is None or (other_is_link and ex_o is None):
             return self.body_body(T, l, o) if other_is_link else self.body_obstacle(T[l], l, o)
-        if other_is_link:
+        if ex_o is not None:
             others = [(shape, T[o] @ T_le) for shape, T_le in ex_o.shapes()]
         else:
             others = [(self.obstacles.shapes[o], self.obstacles.obstacles[o].T_world_obstacle)]
@@ -303,7 +302,7 @@ class NarrowPhase:
         if surfaces_within(shapes, others, margin):
             return 0.0
         # No surface contact: still a collision if one body lies wholly inside the other.
-        if other_is_link:
+        if ex_o is not None:
             inside = ex.contains_point(_inv_apply(T[l], _apply(T[o], ex_o.reference_point()))) or ex_o.contains_point(
                 _inv_apply(T[o], _apply(T[l], ex.reference_point()))
             )

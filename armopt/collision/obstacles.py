@@ -44,10 +44,11 @@ class ObstacleSet:
         params = np.zeros((O, 4))  # box: half sizes; round shapes: radius, half length; mesh: centre, radius
         for i, ob in enumerate(obs):
             if ob.shape is Shape.BOX:
-                params[i, :3] = ob.size / 2.0
+                params[i, :3] = np.asarray(ob.size) / 2.0
             elif ob.shape is Shape.MESH:
-                c = (ob.vertices.min(axis=0) + ob.vertices.max(axis=0)) / 2.0
-                params[i] = [*c, np.max(np.linalg.norm(ob.vertices - c, axis=1))]
+                V = np.asarray(ob.vertices)  # a mesh obstacle always has them (Scene.add_mesh)
+                c = (V.min(axis=0) + V.max(axis=0)) / 2.0
+                params[i] = [*c, np.max(np.linalg.norm(V - c, axis=1))]
             else:
                 params[i, 0] = ob.radius
                 params[i, 1] = (ob.length or 0.0) / 2.0
@@ -61,7 +62,7 @@ class ObstacleSet:
         ob = self.obstacles[o]
         T = ob.T_world_obstacle
         if ob.shape is Shape.MESH:
-            return T[:3, :3] @ ob.vertices[0] + T[:3, 3]
+            return T[:3, :3] @ np.asarray(ob.vertices)[0] + T[:3, 3]
         return T[:3, 3].copy()
 
 
@@ -75,4 +76,4 @@ def coal_shape(ob: Obstacle):
         return coal.Cylinder(ob.radius, ob.length)
     if ob.shape is Shape.CAPSULE:
         return coal.Capsule(ob.radius, ob.length)
-    return coal_convex(ob.vertices, ob.faces)
+    return coal_convex(np.asarray(ob.vertices), np.asarray(ob.faces))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -24,9 +25,10 @@ def _install_locators() -> None:
         from numba.core import caching
     except ImportError:  # pragma: no cover
         return
-    bases = [getattr(caching, n, None) for n in ("UserProvidedCacheLocator", "InTreeCacheLocator")]
+    found = [getattr(caching, n, None) for n in ("UserProvidedCacheLocator", "InTreeCacheLocator")]
     impl = getattr(caching, "CacheImpl", None)
-    if impl is None or not all(bases) or not hasattr(impl, "_locator_classes"):  # pragma: no cover - another numba
+    bases = [b for b in found if b is not None]
+    if impl is None or len(bases) < len(found) or not hasattr(impl, "_locator_classes"):  # pragma: no cover - another numba
         return
     new = []
     for base in bases:
@@ -50,4 +52,4 @@ def _install_locators() -> None:
 _install_locators()
 
 #: Options of every armopt kernel.
-JIT = dict(cache=True, nogil=True)
+JIT: dict[str, Any] = dict(cache=True, nogil=True)
