@@ -74,7 +74,7 @@ def derive_disabled_pairs(robot, samples: int = DEFAULT_SAMPLES, rng: np.random.
     checker = CollisionChecker(whole, Scene())
     names = checker.link_names
     out = DisabledPairs(samples=samples)
-    checked = {tuple(sorted((names[a], names[b]))) for a, b in checker._self_pairs.tolist()}
+    checked = {tuple(sorted(p)) for p in checker.self_pairs}
     for a in range(len(names)):
         for b in range(a + 1, len(names)):
             p = tuple(sorted((names[a], names[b])))
