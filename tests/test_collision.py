@@ -560,3 +560,35 @@ def test_refining_only_the_bounds_that_widen_the_step_gives_the_step_of_refining
         np.testing.assert_allclose(steps[1], steps[0], rtol=1e-9, atol=0)
         assert np.all(values[1][0] <= values[0][0] + 1e-9) and np.all(values[1][1] <= values[0][1] + 1e-9)
     assert skipped > 20  # the selection left near bounds unrefined (79 here)
+
+
+def test_a_path_called_free_keeps_the_tolerance_everywhere_between_its_waypoints():
+    """check_path's tolerance is a clearance the whole motion keeps, not only its probes. The steps
+    used to be sized by the full clearance: at tolerance 0.1 m this segment was called free though
+    it comes 87 mm from the ball (found among 400 random segments). Dense samples of it and of
+    random segments called free stay at least ``tolerance`` away."""
+    from tests.test_any_arm import _two_arms
+
+    robot = armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder", "left_elbow", "right_shoulder", "right_elbow"])
+    scene = armopt.Scene()
+    scene.add_sphere("ball", 0.08, position=(0.5, 0.0, 0.0))
+    scene.add_box("wall", (0.05, 2.0, 0.5), position=(0.9, 0.0, 0.0))
+    checker = armopt.CollisionChecker(robot, scene)
+    tol = 0.1
+    a, b = np.array([1.4598, 1.8972, 1.5215, -1.5395]), np.array([1.9519, 1.4328, 0.8417, -1.7436])
+    closest = min(checker.min_distance(a + t * (b - a)) for t in np.linspace(0, 1, 401))
+    assert closest < tol and min(checker.min_distance(a), checker.min_distance(b)) > tol
+    assert not checker.check_path(np.vstack([a, b]), tolerance=tol).collision_free
+    rng, free = np.random.default_rng(1), 0
+    for _ in range(60):
+        a = rng.uniform(robot.lower, robot.upper)
+        b = np.clip(a + rng.normal(0, 0.6, robot.n), robot.lower, robot.upper)
+        if (
+            min(checker.min_distance(a), checker.min_distance(b)) <= tol
+            or not checker.check_path(np.vstack([a, b]), tolerance=tol).collision_free
+        ):
+            continue
+        free += 1
+        closest = min(checker.min_distance(a + t * (b - a)) for t in np.linspace(0, 1, 101))
+        assert closest >= tol - 1e-9, f"segment {a} -> {b} called free comes {closest:.4f} m from a collision"
+    assert free > 10  # the property was exercised

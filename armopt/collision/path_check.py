@@ -123,7 +123,7 @@ class PathValidator:
             # Radius δ each probe clears (per body the larger of the two bounds' solutions) and its
             # smallest clearance, compiled: Baxter has 3437 self pairs per probe.
             radius, row_min = np.empty(len(idx)), np.empty(len(idx))
-            ck.step_radii(d_obs, d_self, idx, speed_obs, speed_self, A1, B2, radius, row_min)
+            ck.step_radii(d_obs, d_self, idx, speed_obs, speed_self, A1, B2, tol, radius, row_min)
             if len(row_min):
                 min_seen = min(min_seen, float(row_min.min()))
             at_front = u <= covered[idx]

@@ -109,5 +109,5 @@ def warm_up() -> None:
     swept_sphere_bounds(T, links.sphere_centers, one, tree, obstacles, 0.05, np.empty((1, 1, 1)))
     point_distances(np.zeros((1, 3)), obstacles, np.empty((1, 1)))
     idx = np.zeros(1, dtype=np.int64)
-    step_radii(np.ones((1, 1, 1)), np.ones((1, 0)), idx, one, np.ones((1, 0)), one, one, np.empty(1), np.empty(1))
+    step_radii(np.ones((1, 1, 1)), np.ones((1, 0)), idx, one, np.ones((1, 0)), one, one, 1e-4, np.empty(1), np.empty(1))
     support_points(T, np.zeros((1, 3)), np.array([0, 1]), idx, idx, np.ones((1, 3)), np.empty((1, 3)), np.empty((1, 3)))

@@ -369,11 +369,13 @@ def support_points(T, vertices, offsets, segment, body, normal, p0, p1):
 
 
 @njit(**JIT)
-def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, radius, row_min):
+def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, margin, radius, row_min):
     """Per probe a (rows[a] its piece): the parameter radius its clearances clear, radius[a], and
     its smallest clearance, row_min[a]. Body l with clearance d (its smallest over the obstacles)
-    clears the larger of d / speed_obs and the root of A1 δ + B2 δ² / 2 = d; a self pair with
-    clearance d clears d / speed_self (speeds: (S, L) and (S, P) per piece; zero speed: inf)."""
+    may use up d − margin: it clears the larger of (d − margin) / speed_obs and the root of
+    A1 δ + B2 δ² / 2 = d − margin; a self pair with clearance d clears (d − margin) / speed_self
+    (speeds: (S, L) and (S, P) per piece; zero speed: inf). ``margin`` is the check's contact
+    tolerance, so no point of the cleared interval comes closer than it."""
     A, L, O = d_obs.shape
     P = d_self.shape[1]
     for a in range(A):
@@ -385,7 +387,7 @@ def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, radius, row_m
             for o in range(O):
                 d = min(d, d_obs[a, l, o])
             best_d = min(best_d, d)
-            dl = max(d, 0.0)
+            dl = max(d - margin, 0.0)
             sp = speed_obs[s, l]
             r_lever = dl / sp if sp > 0 else np.inf
             disc = math.sqrt(A1[a, l] * A1[a, l] + 2.0 * B2[a, l] * dl)
@@ -397,6 +399,6 @@ def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, radius, row_m
             best_d = min(best_d, d)
             sp = speed_self[s, p]
             if sp > 0:
-                best_r = min(best_r, max(d, 0.0) / sp)
+                best_r = min(best_r, max(d - margin, 0.0) / sp)
         radius[a] = best_r
         row_min[a] = best_d
