@@ -34,6 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import connection as mp_connection
 from pathlib import Path
+from typing import Any
 
 from armopt import schema
 from armopt.errors import ArmoptError, InvalidInputError
@@ -109,6 +110,7 @@ def plan_one(problem: str | Path | dict, goal: str = "joints", options=None, roo
             p = problem_from_dict(problem, root=root)
         else:
             p = load_problem(problem, root=root)
+        g: object
         if goal == "joints":
             if p.goal_joints is None:
                 raise InvalidInputError(f"problem {p.id} has no goal.joints; plan it with goal='pose'")
@@ -281,12 +283,13 @@ def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchRe
     pool = [_Worker(ctx, args) for _ in range(workers)]
     todo = deque(items)
     deaths = 0
-    t0 = None
+    t0 = 0.0
+    started = False
     try:
-        while todo or any(w.held for w in pool) or t0 is None:
-            if t0 is None and all(w.ready for w in pool):
-                t0 = time.perf_counter()  # every process warm: dispatch starts
-            if t0 is not None:
+        while todo or any(w.held for w in pool) or not started:
+            if not started and all(w.ready for w in pool):
+                t0, started = time.perf_counter(), True  # every process warm: dispatch starts
+            if started:
                 for w in pool:
                     while w.ready and todo and len(w.held) < (1 + AHEAD if len(todo) > workers else 1):
                         item = todo.popleft()
@@ -296,7 +299,7 @@ def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchRe
             for conn in mp_connection.wait(list(by_conn)):
                 w = by_conn[conn]
                 try:
-                    msg = conn.recv()
+                    msg = w.conn.recv()
                 except (EOFError, OSError):  # the process died: its problems go to the others, and a new one starts
                     todo.extendleft(reversed(w.held))
                     w.held.clear()
@@ -313,7 +316,8 @@ def _run_processes(items, workers: int, goal, options, root) -> Iterator[BatchRe
                     continue
                 item = w.held.popleft()
                 deaths = 0
-                yield BatchResult(item[1], item[0], {"problem": item[1], **msg[1], "attempts": item[3]}, time.perf_counter() - t0)
+                record: dict = msg[1]
+                yield BatchResult(item[1], item[0], {"problem": item[1], **record, "attempts": item[3]}, time.perf_counter() - t0)
     finally:
         for w in pool:
             w.stop()
@@ -331,7 +335,7 @@ def ray_connect(address: str | None, cpus: int | None):
         raise ArmoptError("the Ray backend needs Ray: pip install 'armopt[ray]'") from None
     if ray.is_initialized():
         return ray, False
-    kwargs = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
     # ray.init replaces the SIGTERM handler with one that exits at once; keep the caller's (the
     # service's shuts down gracefully through uvicorn).
     main = threading.current_thread() is threading.main_thread()

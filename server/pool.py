@@ -59,6 +59,7 @@ def _serve(conn: Connection, initializers: list[tuple[Callable, tuple]]) -> None
             data = conn.recv_bytes()
         except (EOFError, OSError):
             return
+        reply: tuple[bool, object]
         try:
             fn, args = pickle.loads(data)
         except Exception as exc:

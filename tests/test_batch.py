@@ -36,6 +36,11 @@ def _files(names=SAMPLE):
     return [str((DEV_PROBLEMS / f"{n}.json").resolve()) for n in names]
 
 
+#: A wall-clock budget no loaded machine reaches: a plan cut short by its time limit (the default
+#: 10 s, e.g. while this process compiles the kernels on a cold cache) is not reproducible.
+UNHURRIED = armopt.PlanOptions(time_limit=300.0)
+
+
 def _bytes(record: dict) -> bytes:
     """The deterministic part of a result: waypoints and the timed trajectory, as float64 bytes."""
     traj = record["trajectory"] or {}
@@ -47,7 +52,7 @@ def _bytes(record: dict) -> bytes:
 @pytest.fixture(scope="module")
 def reference() -> dict[str, bytes]:
     """Every sample problem planned once in this process, before anything else below."""
-    return {f: _bytes(plan_one(f)) for f in _files()}
+    return {f: _bytes(plan_one(f, options=UNHURRIED)) for f in _files()}
 
 
 def test_same_problem_same_bytes_after_many_other_plans_and_queries(reference):
@@ -62,12 +67,15 @@ def test_same_problem_same_bytes_after_many_other_plans_and_queries(reference):
             checker.min_distance(q)
             checker.distances(q, 0.2)
             checker.check_path(np.linspace(p.start, q, 4))
-    assert _bytes(plan_one(first)) == reference[first]
+    assert _bytes(plan_one(first, options=UNHURRIED)) == reference[first]
 
 
 def test_same_bytes_in_a_fresh_process(reference):
     first = _files()[0]
-    code = "import sys, json; from armopt.batch import plan_one; print(json.dumps(plan_one(sys.argv[1])))"
+    code = (
+        "import sys, json, armopt; from armopt.batch import plan_one; "
+        "print(json.dumps(plan_one(sys.argv[1], options=armopt.PlanOptions(time_limit=300.0))))"
+    )
     out = subprocess.run([sys.executable, "-c", code, first], capture_output=True, text=True, timeout=300, check=True)
     assert _bytes(json.loads(out.stdout)) == reference[first]
 
@@ -75,7 +83,7 @@ def test_same_bytes_in_a_fresh_process(reference):
 def test_plan_many_on_processes_survives_a_killed_worker_and_gives_every_result_once_and_identical(reference):
     files = _files()
     seen, killed = {}, None
-    for r in plan_many(files, workers=2, backend="processes"):
+    for r in plan_many(files, workers=2, backend="processes", options=UNHURRIED):
         assert r.problem not in seen
         seen[r.problem] = r
         assert r.record["problem"] == r.problem and r.elapsed >= 0
