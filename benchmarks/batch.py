@@ -22,8 +22,7 @@ The machine is shared: the load average (``os.getloadavg``) is printed beside ev
 so is the share of time the workers were runnable but waiting for a CPU (``/proc/PID/schedstat``).
 A second worker can only be faster by the CPU the machine has free: the workers' CPU time per
 problem shows whether they slow each other (they should not), the wait whether the machine had
-the second core to give (Linux's autogroup scheduling shares the CPUs between sessions, not
-processes: with other sessions busy, a second worker in this one only splits its share). What else a 2-worker run loses against 2x is printed beside it: the
+the second core to give. What else a 2-worker run loses against 2x is printed beside it: the
 parent's CPU time per problem (``plan_many`` and this loop: it competes with the workers for the
 2 cores), the workers' idle time (neither running nor waiting for a CPU: starved of work), and the
 tail (from the first worker's last result to the last result).
