@@ -202,6 +202,7 @@ class Service:
         self.pool: ProcessPool | None = None
         self.viewer = None
         self._robots: dict[str, armopt.Robot] = {}
+        self._specs: dict = {}
 
     async def start(self) -> None:
         self.store = open_store(self.data_dir, self.store_url)
@@ -263,9 +264,19 @@ class Service:
         except (TimeoutError, RuntimeError) as exc:
             raise HTTPException(503, f"the viewer is not answering: {exc}") from None
 
+    async def stored(self, fn, *args, **kw):
+        """A call to the plan store (SQLite or PostgreSQL: file or network I/O), in a worker thread."""
+        return await run_in_threadpool(fn, *args, **kw)
+
     async def spec(self, robot_id: str):
-        """The registered robot's spec (a registry miss reads the disk or the shared store: off the loop)."""
-        return await run_in_threadpool(self.registry.get, robot_id)
+        """The registered robot's spec. The registry's first lookup of an id may read the disk or
+        the shared store, so it runs off the loop; a spec once found does not change (an id cannot
+        be registered twice) and is kept here, so later requests pay no thread hop."""
+        spec = self._specs.get(robot_id)
+        if spec is None:
+            spec = await run_in_threadpool(self.registry.get, robot_id)
+            self._specs[robot_id] = spec
+        return spec
 
     def remember(self, robot_id: str, robot: armopt.Robot) -> None:
         self._robots[robot_id] = robot
@@ -324,7 +335,7 @@ class Service:
         live = self.viewer is not None and self.viewer.alive and getattr(self.pool, "local", True)
         out = await self.run(worker.plan, spec, req, plan_id, live, arrived, timeout=timeout)
         created = time.time()
-        await run_in_threadpool(
+        await self.stored(
             self.store.put,
             plan_id,
             req.robot,
@@ -344,8 +355,9 @@ class Service:
 # ------------------------------------------------------------------------------------ routes
 
 
-def service(request: Request) -> Service:
-    """The app's :class:`Service` (a dependency of every route)."""
+async def service(request: Request) -> Service:
+    """The app's :class:`Service` (a dependency of every route). ``async``: FastAPI runs a plain
+    function dependency in a worker thread, a hop measured at 0.3-2.5 ms a request here."""
     return request.app.state.service
 
 
@@ -394,7 +406,7 @@ async def plan(req: PlanRequest, svc: Svc):
 @plans.get("/plans/{plan_id}", response_model=StoredPlan, responses=_responses(*_ALL))
 async def get_plan(plan_id: PlanId, svc: Svc):
     """A stored plan with its request."""
-    record = await run_in_threadpool(svc.store.get, plan_id)
+    record = await svc.stored(svc.store.get, plan_id)
     if record is None:
         raise HTTPException(404, f"no plan with id {plan_id!r}; GET /v1/plans lists them")
     return _json(record)
@@ -407,7 +419,7 @@ async def list_plans(
     offset: int = Query(0, ge=0, le=limits.MAX_OFFSET, description="plans to skip (newest first)"),
 ):
     """Stored plans, newest first."""
-    items, total = await run_in_threadpool(svc.store.list, limit, offset)
+    items, total = await svc.stored(svc.store.list, limit, offset)
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 
