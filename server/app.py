@@ -39,8 +39,8 @@ from armopt_server.models import (
     TimingRequest,
     ViewerState,
 )
-from armopt_server.pool import CallFailed, ProcessPool, SolveTimeout, WorkerDied
-from armopt_server.registry import RobotExists, RobotRegistry, robot_info
+from armopt_server.pool import CallFailed, ProcessPool, ShuttingDown, SolveTimeout, WorkerDied
+from armopt_server.registry import RobotBuilding, RobotExists, RobotRegistry
 from armopt_server.store import PlanStore, open_store
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
@@ -59,10 +59,10 @@ _ERRORS = {
     400: "the body is not JSON the service can read",
     401: "missing or wrong bearer token (when the service has ARMOPT_TOKEN)",
     404: "no such robot or plan",
-    409: "a robot with this id exists already",
+    409: "a robot with this id exists already, or its collision geometry is still building",
     413: f"the request body exceeds {MAX_BODY} bytes",
     422: "the request is invalid: detail says which field and why",
-    503: "the solver process died during the request (it was replaced; retry) or the viewer is not answering",
+    503: "the solver process died during the request (it was replaced; retry), the service is shutting down, or the viewer is not answering",
     504: "the solve overran its time limit (its process was replaced)",
 }
 
@@ -268,15 +268,26 @@ class Service:
         """A call to the plan store (SQLite or PostgreSQL: file or network I/O), in a worker thread."""
         return await run_in_threadpool(fn, *args, **kw)
 
-    async def spec(self, robot_id: str):
-        """The registered robot's spec. The registry's first lookup of an id may read the disk or
-        the shared store, so it runs off the loop; a spec once found does not change (an id cannot
-        be registered twice) and is kept here, so later requests pay no thread hop."""
+    async def spec(self, robot_id: str, wait: float = 0.0):
+        """The registered robot's spec. The registry's lookup may read the disk or the shared
+        store, so it runs off the loop; a spec once found does not change (an id is registered once;
+        only a failed build, never returned, frees it) and is kept here, so later requests pay no
+        thread hop. A robot whose collision geometry is still building is waited for up to
+        ``wait`` s, then :class:`RobotBuilding` (a 409)."""
         spec = self._specs.get(robot_id)
-        if spec is None:
-            spec = await run_in_threadpool(self.registry.get, robot_id)
+        if spec is not None:
+            return spec
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                spec = await run_in_threadpool(self.registry.get, robot_id)
+            except RobotBuilding:
+                if time.monotonic() >= deadline:
+                    raise
+                await asyncio.sleep(0.1)
+                continue
             self._specs[robot_id] = spec
-        return spec
+            return spec
 
     def remember(self, robot_id: str, robot: armopt.Robot) -> None:
         self._robots[robot_id] = robot
@@ -300,6 +311,8 @@ class Service:
                 504,
                 f"the solve did not finish within {timeout:.0f} s (its process was restarted); lower options.time_limit or simplify the request",
             ) from None
+        except ShuttingDown as exc:
+            raise HTTPException(503, str(exc), headers={"Retry-After": "5"}) from None
         except WorkerDied:
             raise HTTPException(
                 503, "the solver process died during this request; it has been restarted, so the request can be retried"
@@ -328,7 +341,7 @@ class Service:
         reply is sent, so every plan whose reply arrived can be fetched, also after a restart.
         """
         t0, arrived = time.perf_counter(), time.monotonic()
-        spec = await self.spec(req.robot)
+        spec = await self.spec(req.robot, wait=req.options.time_limit)  # a robot still building: waited for
         plan_id = uuid.uuid4().hex[:12]
         timeout = req.options.time_limit + limits.TIME_LIMIT_MARGIN
         # The solver sends its iterates to the viewer (from local processes only, not from Ray actors).
@@ -380,20 +393,29 @@ async def health(svc: Svc):
 @robots.get("", response_model=list[RobotInfo], responses=_responses(*_ALL))
 async def list_robots(svc: Svc):
     """Bundled and registered robots with their joint names and limits."""
-    return await run_in_threadpool(lambda: [robot_info(svc.registry.get(i), svc.robot(i)) for i in svc.registry.ids()])
+    return await run_in_threadpool(lambda: [svc.registry.describe(i, svc.robot) for i in svc.registry.ids()])
+
+
+@robots.get("/{robot_id}", response_model=RobotInfo, responses=_responses(*_ALL))
+async def get_robot(robot_id: Annotated[str, PathParam(max_length=128, description="a robot id")], svc: Svc):
+    """One robot; ``geometry`` is "building" while its collision geometry is built after
+    registration, then "ready", or "failed" with ``geometry_error``."""
+    return await run_in_threadpool(svc.registry.describe, robot_id, svc.robot)
 
 
 @robots.post("", status_code=201, response_model=RobotInfo, responses=_responses(*_ALL, 409))
 async def register_robot(reg: RobotRegistration, svc: Svc):
-    """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir."""
+    """Register a robot from URDF/SRDF text and its mesh files (base64), stored under the data dir.
+    Answered once the robot is checked, with ``"geometry": "building"``: its collision geometry
+    is built in the background (``GET /v1/robots/{id}`` reports it; plans wait for it)."""
     spec, robot = await run_in_threadpool(
         svc.registry.register, reg.id, reg.urdf, reg.srdf, reg.files, reg.base_link, reg.tip_link, reg.derive_srdf
     )
-    svc.remember(spec.id, robot)
-    return robot_info(spec, robot)
+    svc.remember(spec.id, robot)  # joints, limits and frames (without collision geometry: GET /v1/robots reads these only)
+    return svc.registry.describe(spec.id, svc.robot)
 
 
-@plans.post("/plan", response_model=PlanReply, responses=_responses(*_ALL))
+@plans.post("/plan", response_model=PlanReply, responses=_responses(*_ALL, 409))
 async def plan(req: PlanRequest, svc: Svc):
     """Plan a motion. Body: the bench problem format with ``robot`` an id (see ``GET /v1/robots``).
     ``options`` is :class:`armopt.PlanOptions`: what it leaves out keeps the library's defaults.
@@ -423,23 +445,25 @@ async def list_plans(
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 
-@tools.post("/ik", response_model=IKReply, responses=_responses(*_ALL))
+@tools.post("/ik", response_model=IKReply, responses=_responses(*_ALL, 409))
 async def ik(req: IKRequest, svc: Svc):
     """Inverse kinematics for a pose of a frame (default: the tip link)."""
-    return _json(await svc.run(worker.ik, await svc.spec(req.robot), req, timeout=limits.ROUTE_TIME_LIMIT))
+    spec = await svc.spec(req.robot, wait=limits.ROUTE_TIME_LIMIT)  # (a robot still building: waited for)
+    return _json(await svc.run(worker.ik, spec, req, timeout=limits.ROUTE_TIME_LIMIT))
 
 
-@tools.post("/timing", response_model=TimingReply, responses=_responses(*_ALL))
+@tools.post("/timing", response_model=TimingReply, responses=_responses(*_ALL, 409))
 async def timing(req: TimingRequest, svc: Svc):
     """Time-parameterize a joint path within velocity and acceleration limits."""
-    spec = await svc.spec(req.robot) if req.robot is not None else None
+    spec = await svc.spec(req.robot, wait=limits.ROUTE_TIME_LIMIT) if req.robot is not None else None
     return _json(await svc.run(worker.timing, spec, req, timeout=limits.ROUTE_TIME_LIMIT))
 
 
-@tools.post("/check", response_model=CheckReply, responses=_responses(*_ALL))
+@tools.post("/check", response_model=CheckReply, responses=_responses(*_ALL, 409))
 async def check(req: CheckRequest, svc: Svc):
     """Collision check of a configuration (distances, contacts) or of a path (continuous)."""
-    return _json(await svc.run(worker.check, await svc.spec(req.robot), req, timeout=limits.ROUTE_TIME_LIMIT))
+    spec = await svc.spec(req.robot, wait=limits.ROUTE_TIME_LIMIT)
+    return _json(await svc.run(worker.check, spec, req, timeout=limits.ROUTE_TIME_LIMIT))
 
 
 @viewer.get("", response_model=ViewerState, responses=_responses(*_ALL))
@@ -482,7 +506,7 @@ async def _http_error(request: Request, exc: StarletteHTTPException):
     return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
 
 
-async def _exists(request: Request, exc: RobotExists):
+async def _exists(request: Request, exc: RobotExists | RobotBuilding):
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
@@ -547,6 +571,7 @@ def create_app(
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RobotExists, _exists)
+    app.add_exception_handler(RobotBuilding, _exists)
     app.add_exception_handler(UnknownNameError, _unknown)
     app.add_exception_handler(ArmoptError, _armopt_error)
     for router in (system, robots, plans, tools, viewer):
@@ -576,6 +601,16 @@ def serve(
     # exit handlers run (multiprocessing's unlink the viewer queue's semaphores; killed by the signal,
     # the process would leave that to its resource tracker, which warns of a leak).
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
-    # Requests still running at a SIGTERM get this long [s]; then they are cancelled (their solver
-    # processes are stopped with the pool), so a stop never waits on a long solve.
-    uvicorn.run(app, host=host, port=port, log_level=log_level, timeout_graceful_shutdown=5)
+
+    # At a SIGTERM the solver pool closes at once: a solve in flight is answered 503 "shutting down"
+    # and no solver is started again, so the stop does not wait on a long solve (uvicorn alone would
+    # wait its graceful timeout, then cancel the request into a plain-text 500).
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig, frame) -> None:
+            super().handle_exit(sig, frame)
+            pool = app.state.service.pool
+            if pool is not None:
+                pool.close_soon()
+
+    config = uvicorn.Config(app, host=host, port=port, log_level=log_level, timeout_graceful_shutdown=5)
+    Server(config).run()

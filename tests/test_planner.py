@@ -62,15 +62,15 @@ def test_pose_goal_asks_for_more_ik_solutions_only_after_the_first_fails(dev_pro
     real = planner.solve_ik
     monkeypatch.setattr(planner, "solve_ik", lambda *a, **k: asked.append(k["n_solutions"]) or real(*a, **k))
     if more:  # the first initialization's motion is judged in collision: the planner must ask for more goals
-        validate, calls = planner._validate_and_time, []
+        validate, calls = planner._validate, []
 
         def first_fails(*a, **k):
             calls.append(1)
             if len(calls) == 1:
-                return planner.PlanStatus.COLLISION, planner.PathCheck(False, min_distance=0.0), None, "none"
+                return planner.Validation(planner.PlanStatus.COLLISION, planner.PathCheck(False, min_distance=0.0))
             return validate(*a, **k)
 
-        monkeypatch.setattr(planner, "_validate_and_time", first_fails)
+        monkeypatch.setattr(planner, "_validate", first_fails)
     p = armopt.load_problem(next(f for f in dev_problem_files if "table_pick/0006" in str(f)))
     g = p.goal_pose
     checker = armopt.CollisionChecker(p.robot, p.scene)
@@ -116,7 +116,7 @@ def test_optimizer_budget_too_small_never_reports_success(dev_problem_files, mon
     import armopt.planner as planner
 
     p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_thin/0001" in str(f)))
-    opts = armopt.PlanOptions(max_initializations=1, sqp=armopt.sco.SQPParameters(max_iterations=1))
+    opts = armopt.PlanOptions(max_initializations=1, sampled_initialization=False, sqp=armopt.sco.SQPParameters(max_iterations=1))
     monkeypatch.setattr(planner, "REPAIRS", 0)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts)
     assert not res.success and res.status is armopt.PlanStatus.COLLISION
@@ -216,3 +216,79 @@ def test_bad_input_raises(iiwa, kwargs, message):
     args.update(kwargs)
     with pytest.raises(armopt.ArmoptError, match=message):
         armopt.plan(iiwa, armopt.Scene(), args["start"], args["goal"], args["options"])
+
+
+def test_rrt_connect_finds_a_path_whose_edges_keep_the_margin(dev_problem_files):
+    from armopt.rrt import RRTOptions, rrt_connect
+
+    p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_tall/0001" in str(f)))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    assert checker.path_in_collision(np.vstack([p.start, p.goal_joints]))  # the straight line is blocked
+    o = RRTOptions(time_limit=20.0)
+    res = rrt_connect(checker, p.start, p.goal_joints, np.random.default_rng(0), o)
+    assert res.path is not None and res.samples > 0 and res.edges > 0
+    P = res.path
+    np.testing.assert_allclose(P[[0, -1]], [p.start, p.goal_joints])
+    for a, b in zip(P[:-1], P[1:]):
+        m = int(np.ceil(np.max(np.abs(b - a)) / o.resolution))
+        E = np.linspace(a, b, m + 1)
+        assert np.all(checker.trajectory_distances(E, o.margin, swept=False).min_waypoint > o.margin)
+
+
+def test_resample_keeps_the_vertices_and_adds_points_on_the_longer_segments():
+    from armopt.rrt import resample
+
+    P = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 1.0]])
+    R = resample(P, 6)
+    assert len(R) == 6
+    for v in P:
+        assert np.min(np.linalg.norm(R - v, axis=1)) < 1e-12
+    assert np.sum(R[:, 1] == 0.0) == 4  # of 3 points added, 2.25 -> 2 on the 3-long segment, 0.75 -> 1 on the other
+    assert len(resample(P, 2)) == 3  # never fewer than its own vertices
+
+
+def test_the_sampled_path_is_kept_as_it_is_when_optimizing_it_fails(dev_problem_files, monkeypatch):
+    """With an optimizer that always returns the (colliding) straight line, the RRT path,
+    validated by the exact check as it is, is the plan ("rrt (as sampled)")."""
+    import armopt.planner as planner
+
+    def unchanged(run, Q0, q_goal):
+        Q = np.linspace(Q0[0], Q0[-1], len(Q0))
+        return planner.OptResult(Q, planner.OptStatus.CONVERGED, 1, 1, {}, {}, 0.0)
+
+    from armopt.rrt import RRTOptions
+
+    real_rrt = planner.rrt_connect
+    fine = RRTOptions(resolution=0.005, margin=0.005, time_limit=30.0)  # fine enough for the exact check to pass
+    monkeypatch.setattr(planner, "_optimize", unchanged)
+    monkeypatch.setattr(planner, "RRT_TIME_LIMIT", 30.0)
+    monkeypatch.setattr(planner, "rrt_connect", lambda *a, **k: real_rrt(*a, options=fine, **k))
+    p = armopt.load_problem(next(f for f in dev_problem_files if "bookshelf_tall/0001" in str(f)))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    opts = armopt.PlanOptions(max_initializations=1, time_limit=60.0)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts, checker=checker)
+    inits = [a.init for a in res.diagnostics.attempts]
+    assert inits[0].startswith("straight") and res.diagnostics.attempts[0].status is armopt.PlanStatus.COLLISION
+    assert any(i.startswith("rrt") for i in inits)
+    _assert_valid(res, p, checker)
+    np.testing.assert_allclose(res.waypoints[-1], p.goal_joints, atol=1e-3)
+    assert inits[-1] == "rrt (as sampled)" and res.diagnostics.attempts[-1].opt_status == "not_optimized"
+
+
+@pytest.mark.parametrize("gap", [5e-5, 0.0])
+def test_a_goal_closer_than_the_contact_tolerance_is_planned_to_with_half_its_gap(gap):
+    """The slider's box (0.2 m, at x = 1 its face at 1.1) 0.05 mm from a wall: planned to, the motion
+    validated with a 0.025 mm tolerance; touching it: refused."""
+    robot = slider()
+    scene = armopt.Scene()
+    scene.add_box("wall", (0.1, 2.0, 2.0), position=(1.15 + gap, 0.0, 0.0))
+    res = armopt.plan(robot, scene, [-1.0], armopt.JointGoal([1.0]))
+    if gap == 0.0:
+        assert res.status is armopt.PlanStatus.GOAL_IN_COLLISION and "touch or penetrate" in res.message
+        return
+    assert res.success, res.message
+    assert "contact tolerance 0.0250 mm" in res.message
+    checker = armopt.CollisionChecker(robot, scene)
+    assert checker.in_collision(res.waypoints[-1])  # the default 0.1 mm tolerance calls the goal a contact
+    assert checker.check_path(res.waypoints, tolerance=2.5e-5).collision_free
+    assert checker.check_trajectory(res.trajectory, tolerance=2.5e-5).collision_free

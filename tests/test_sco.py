@@ -234,20 +234,20 @@ def test_planner_repairs_a_segment_the_exact_check_found_in_contact(dev_problem_
     import armopt.planner as planner
 
     p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
-    validate, seeds = planner._validate_and_time, []
+    validate, seeds = planner._validate, []
     real_optimize = planner._optimize
 
-    def optimize(robot, checker, q_start, q_goal, Q0, *a, **k):
+    def optimize(run, Q0, q_goal):
         seeds.append(Q0.copy())
-        return real_optimize(robot, checker, q_start, q_goal, Q0, *a, **k)
+        return real_optimize(run, Q0, q_goal)
 
-    def first_in_contact(robot, checker, Q, *a, **k):
+    def first_in_contact(run, Q):
         if len(seeds) == 1:  # the first optimized path: "a contact in segment 3, 40 % along"
-            return planner.PlanStatus.COLLISION, planner.PathCheck(False, 3, 0.4, 0.0, ("panda_hand", "x"), 0.0), None, "none"
-        return validate(robot, checker, Q, *a, **k)
+            return planner.Validation(planner.PlanStatus.COLLISION, planner.PathCheck(False, 3, 0.4, 0.0, ("panda_hand", "x"), 0.0))
+        return validate(run, Q)
 
     monkeypatch.setattr(planner, "_optimize", optimize)
-    monkeypatch.setattr(planner, "_validate_and_time", first_in_contact)
+    monkeypatch.setattr(planner, "_validate", first_in_contact)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(n_waypoints=10))
     assert res.success and res.diagnostics.attempts[0].init == "straight+repaired"
     assert len(seeds) == 2 and len(seeds[1]) == 11  # one waypoint more, at 40 % of the first result's segment 3
@@ -282,3 +282,39 @@ def test_pose_goal_linearization_matches_finite_differences(panda, rng):
     G = rows.G.toarray()[:6, 14:21]
     np.testing.assert_allclose(G, fd, atol=1e-6)
     np.testing.assert_allclose(rows.g0[:6], r0 - term.tol)
+
+
+def test_inner_self_collision_rows_match_finite_differences(dev_problem_files):
+    """A self-collision row at a segment's inner substep q(u) = (1 − u) q_s + u q_{s+1} has the
+    pair's distance gradient at q(u), times (1 − u) on q_s and u on q_{s+1}."""
+    p = _bench_problem(dev_problem_files, "box/0003")
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    T, n = 5, p.robot.n
+    L = Layout(T, n)
+    term = CollisionTerm(L, checker, 0.02, 0.3, 1.0, substeps=2, self_substeps=True)
+    Q = np.linspace(p.start, p.goal_joints, T)
+    rows = term.convex(Q)
+    inner = term.inner_self_contacts(Q)
+    assert len(inner) > 3 and np.all(inner.other_is_link) and np.all(inner.waypoint % 2 == 1)
+    first = rows.G.shape[0] - len(inner)
+    h = 1e-6
+    for k in range(0, len(inner), max(1, len(inner) // 8)):
+        e, link, other = inner.waypoint[k], inner.link[k], inner.other[k]
+        s, u = divmod(int(e), 2)
+        u = u / 2
+
+        def pair_distance(Qv, link=link, other=other, s=s, u=u):
+            c = checker.distances((1 - u) * Qv[s] + u * Qv[s + 1], max_distance=1.0)
+            sel = (c.link == link) & (c.other == other) & c.other_is_link
+            return c.distance[sel][0]
+
+        G = rows.G[first + k].toarray().ravel()
+        for t in (s, s + 1):
+            fd = []
+            for j in range(n):
+                Qp, Qm = Q.copy(), Q.copy()
+                Qp[t, j] += h
+                Qm[t, j] -= h
+                fd.append((pair_distance(Qp) - pair_distance(Qm)) / (2 * h))
+            np.testing.assert_allclose(-G[t * n : (t + 1) * n], fd, atol=2e-4, err_msg=f"inner row {k}, waypoint {t}")
+    assert np.all(term.violations(Q)[-len(inner) :] == np.maximum(0.01 - inner.distance, 0.0))
