@@ -108,6 +108,13 @@ RRT_TIME_LIMIT = 2.0
 #: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems,
 #: together with the inner self-collision rows: 62.7 % → 80.6 % (not measured apart).
 REPAIR_DEPTH = 0.01
+#: Times the waypoints are densified (every segment's midpoint added) when the spline through
+#: them leaves the limits or cuts a corner into a contact, before falling back to stops at every
+#: waypoint. On the Fetch dev problems nearly every plan fell back: its 8 waypoints are far apart
+#: and the spline through them cuts corners by 16–65 mm; densified twice it stays collision-free
+#: (box/0003–0006, table_pick/0002–0003: 6 of 6 free, 5–20 % shorter than stopping at every
+#: waypoint). Measured on the Fetch dev set.
+SPLINE_DENSIFY = 2
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
@@ -902,10 +909,13 @@ def _time(run: _Run, Q: np.ndarray) -> Timing:
     v = robot.velocity_limits * opts.velocity_scaling
     a = robot.acceleration_limits * opts.acceleration_scaling
     if method is TimeParameterization.SPLINE:
-        traj = _timed(run, lambda: cubic_spline(Q, v, a))
-        checked = _smooth_check(run, traj)
-        if checked is not None:
-            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+        Qs = Q
+        for _ in range(SPLINE_DENSIFY + 1):
+            traj = _timed(run, lambda Qs=Qs: cubic_spline(Qs, v, a))
+            checked = _smooth_check(run, traj)
+            if checked is not None:
+                return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+            Qs = tasks.densify(Qs)  # the polyline's midpoints as knots: the spline hugs its corners closer
     traj = _timed(run, lambda: point_to_point(Q, v, a))  # phase-synchronized: exactly the polyline just validated
     fallback = "" if method is TimeParameterization.TRAPEZOID else "the spline left the limits or cut a corner"
     return Timing(PlanStatus.SUCCESS, traj, TimeParameterization.TRAPEZOID, fallback)

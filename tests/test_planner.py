@@ -292,3 +292,31 @@ def test_a_goal_closer_than_the_contact_tolerance_is_planned_to_with_half_its_ga
     assert checker.in_collision(res.waypoints[-1])  # the default 0.1 mm tolerance calls the goal a contact
     assert checker.check_path(res.waypoints, tolerance=2.5e-5).collision_free
     assert checker.check_trajectory(res.trajectory, tolerance=2.5e-5).collision_free
+
+
+@pytest.mark.parametrize("densify", [0, 2])
+def test_spline_that_cuts_a_corner_is_refit_through_densified_waypoints(monkeypatch, densify):
+    import armopt.planner as planner
+
+    p = armopt.load_problem(scene_path("table"))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    real, calls = planner._smooth_check, []
+
+    def first_cuts_a_corner(run, traj):  # the first spline is refused, as one that cuts a corner
+        calls.append(len(traj.breaks))
+        return None if len(calls) == 1 else real(run, traj)
+
+    monkeypatch.setattr(planner, "_smooth_check", first_cuts_a_corner)
+    monkeypatch.setattr(planner, "SPLINE_DENSIFY", densify)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), checker=checker)
+    _assert_valid(res, p, checker)
+    T = len(res.waypoints)
+    if densify == 0:
+        assert res.diagnostics.timing.startswith("trapezoid (the spline") and len(calls) == 1
+        return
+    assert res.diagnostics.timing == "spline" and len(calls) == 2
+    # The second spline's knots are the waypoints and their midpoints (3 pieces per segment).
+    s = armopt.timing.spline.DEFAULT_SUBDIVISIONS
+    assert len(res.trajectory.breaks) == calls[1] == 2 * (T - 1) * s + 1
+    Qd = armopt.tasks.densify(res.waypoints)
+    np.testing.assert_allclose(res.trajectory.sample(res.trajectory.breaks[::s])[0], Qd, atol=1e-9)
