@@ -111,9 +111,11 @@ REPAIR_DEPTH = 0.01
 #: Times the waypoints are densified (every segment's midpoint added) when the spline through
 #: them leaves the limits or cuts a corner into a contact, before falling back to stops at every
 #: waypoint. On the Fetch dev problems nearly every plan fell back: its 8 waypoints are far apart
-#: and the spline through them cuts corners by 16–65 mm; densified twice it stays collision-free
-#: (box/0003–0006, table_pick/0002–0003: 6 of 6 free, 5–20 % shorter than stopping at every
-#: waypoint). Measured on the Fetch dev set.
+#: and the spline through them cuts corners by 16–65 mm (box/0003–0006, table_pick/0002–0003);
+#: densified it stays collision-free, 5–20 % shorter than stopping at every waypoint. Measured on
+#: the Fetch dev set: plans timed by the spline 3 of 45 successes → 16 of 48 (the rest overshoot
+#: a waypoint on a limit, mostly the torso at its upper one, by 0.1–7 mm); on the Panda dev set
+#: one plan more is splined, and the median plan time is unchanged (235 vs 240 ms side by side).
 SPLINE_DENSIFY = 2
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
@@ -121,7 +123,7 @@ REPAIRS = 3
 
 
 class TimeParameterization(str, Enum):
-    SPLINE = "spline"  # C² cubic through the waypoints (validated; falls back to TRAPEZOID if it cuts a corner)
+    SPLINE = "spline"  # C² cubic through the waypoints (validated; refit through densified ones, then falls back to TRAPEZOID, if it cuts a corner)
     TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
     JERK_LIMITED = "jerk_limited"  # jerk-limited spline, stops at corners (validated; falls back to jerk-limited stops at every waypoint)
     TORQUE_LIMITED = "torque_limited"  # TOPP-RA under the URDF's effort limits (validated; falls back to stops at every waypoint)
