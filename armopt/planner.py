@@ -108,13 +108,22 @@ RRT_TIME_LIMIT = 2.0
 #: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems,
 #: together with the inner self-collision rows: 62.7 % → 80.6 % (not measured apart).
 REPAIR_DEPTH = 0.01
+#: Times the waypoints are densified (every segment's midpoint added) when the spline through
+#: them leaves the limits or cuts a corner into a contact, before falling back to stops at every
+#: waypoint. On the Fetch dev problems nearly every plan fell back: its 8 waypoints are far apart
+#: and the spline through them cuts corners by 16–65 mm (box/0003–0006, table_pick/0002–0003);
+#: densified it stays collision-free, 5–20 % shorter than stopping at every waypoint. Measured on
+#: the Fetch dev set: plans timed by the spline 3 of 45 successes → 16 of 48 (the rest overshoot
+#: a waypoint on a limit, mostly the torso at its upper one, by 0.1–7 mm); on the Panda dev set
+#: one plan more is splined, and the median plan time is unchanged (235 vs 240 ms side by side).
+SPLINE_DENSIFY = 2
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
 REPAIRS = 3
 
 
 class TimeParameterization(str, Enum):
-    SPLINE = "spline"  # C² cubic through the waypoints (validated; falls back to TRAPEZOID if it cuts a corner)
+    SPLINE = "spline"  # C² cubic through the waypoints (validated; refit through densified ones, then falls back to TRAPEZOID, if it cuts a corner)
     TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
     JERK_LIMITED = "jerk_limited"  # jerk-limited spline, stops at corners (validated; falls back to jerk-limited stops at every waypoint)
     TORQUE_LIMITED = "torque_limited"  # TOPP-RA under the URDF's effort limits (validated; falls back to stops at every waypoint)
@@ -902,10 +911,13 @@ def _time(run: _Run, Q: np.ndarray) -> Timing:
     v = robot.velocity_limits * opts.velocity_scaling
     a = robot.acceleration_limits * opts.acceleration_scaling
     if method is TimeParameterization.SPLINE:
-        traj = _timed(run, lambda: cubic_spline(Q, v, a))
-        checked = _smooth_check(run, traj)
-        if checked is not None:
-            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+        Qs = Q
+        for _ in range(SPLINE_DENSIFY + 1):
+            traj = _timed(run, lambda Qs=Qs: cubic_spline(Qs, v, a))
+            checked = _smooth_check(run, traj)
+            if checked is not None:
+                return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+            Qs = tasks.densify(Qs)  # the polyline's midpoints as knots: the spline hugs its corners closer
     traj = _timed(run, lambda: point_to_point(Q, v, a))  # phase-synchronized: exactly the polyline just validated
     fallback = "" if method is TimeParameterization.TRAPEZOID else "the spline left the limits or cut a corner"
     return Timing(PlanStatus.SUCCESS, traj, TimeParameterization.TRAPEZOID, fallback)
