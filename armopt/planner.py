@@ -8,12 +8,13 @@ all pass — independently of the optimizer's own linearized model.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 from pydantic import Field, computed_field
@@ -52,6 +53,9 @@ from armopt.timing import (
     torque_limited,
 )
 from armopt.transforms import pose_to_matrix
+
+if TYPE_CHECKING:
+    from armopt.robot import Robot
 
 
 @dataclass(frozen=True)
@@ -289,7 +293,7 @@ class PlanResult:
     joint_names: list[str]
     diagnostics: PlanDiagnostics
 
-    @computed_field
+    @computed_field  # type: ignore[prop-decorator]  # pydantic's documented form; mypy cannot type it
     @property
     def duration(self) -> float:
         """The timed trajectory's duration [s] (0 without one)."""
@@ -512,10 +516,10 @@ class _Run:
     """What every stage of one :func:`plan` call shares: the problem, the options, the clock and
     the diagnostics being filled."""
 
-    robot: object
+    robot: Robot
     checker: CollisionChecker
     q_start: np.ndarray
-    goal: object
+    goal: JointGoal | PoseGoal | list[PoseGoal]
     opts: PlanOptions
     callback: Callable | None
     t_start: float
@@ -688,7 +692,7 @@ def _attempt(run: _Run, init: Initialization) -> _Outcome:
         ):
             outcome = _run_stages(run, Initialization(outcome.init + "+densified", tasks.densify(Q), Q[-1]))
             continue
-        if outcome.status is not PlanStatus.COLLISION or check.segment is None or run.out_of_time():
+        if outcome.status is not PlanStatus.COLLISION or check.segment is None or check.fraction is None or run.out_of_time():
             break
         if check.min_distance < -REPAIR_DEPTH:
             break  # a deep penetration is the optimizer's own failure, not a contact its model missed
@@ -887,7 +891,7 @@ def _validate(run: _Run, Q: np.ndarray) -> Validation:
         if np.max(np.abs(Q[-1] - np.asarray(goal.q, dtype=float))) > goal.tolerance:
             return Validation(PlanStatus.GOAL_NOT_REACHED, empty)
     else:
-        for g, T in run.T_check:
+        for g, T in run.T_check or ():
             if not tasks.goal_reached(g, *pose_errors(robot.fk(Q[-1], g.frame), T)):
                 return Validation(PlanStatus.GOAL_NOT_REACHED, empty)
     check = run.checker.check_path(Q, tolerance=run.tolerance)
@@ -913,7 +917,7 @@ def _time(run: _Run, Q: np.ndarray) -> Timing:
     if method is TimeParameterization.SPLINE:
         Qs = Q
         for _ in range(SPLINE_DENSIFY + 1):
-            traj = _timed(run, lambda Qs=Qs: cubic_spline(Qs, v, a))
+            traj = _timed(run, functools.partial(cubic_spline, Qs, v, a))
             checked = _smooth_check(run, traj)
             if checked is not None:
                 return Timing(PlanStatus.SUCCESS, traj, method, check=checked)

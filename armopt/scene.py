@@ -7,7 +7,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import trimesh
@@ -62,19 +62,25 @@ class Obstacle:
         p = float(self.padding)
         if p == 0.0:
             return self
-        out = {"padding": 0.0}
+        out: dict[str, Any] = {"padding": 0.0}
         if self.shape is Shape.BOX:
-            out["size"] = self.size + 2 * p
+            out["size"] = self._dimension(self.size, "size") + 2 * p
         elif self.shape is Shape.MESH:
+            vertices = self._dimension(self.vertices, "vertices")
             ball = trimesh.creation.icosphere(subdivisions=1)
             inradius = float(np.min(np.abs(np.einsum("ij,ij->i", ball.face_normals, ball.triangles[:, 0]))))
-            hull = trimesh.convex.convex_hull((self.vertices[:, None, :] + ball.vertices[None] * (p / inradius)).reshape(-1, 3))
+            hull = trimesh.convex.convex_hull((vertices[:, None, :] + ball.vertices[None] * (p / inradius)).reshape(-1, 3))
             out["vertices"], out["faces"] = np.asarray(hull.vertices, dtype=float), np.asarray(hull.faces, dtype=np.int64)
         else:
-            out["radius"] = self.radius + p
+            out["radius"] = self._dimension(self.radius, "radius") + p
             if self.shape is Shape.CYLINDER:
-                out["length"] = self.length + 2 * p
+                out["length"] = self._dimension(self.length, "length") + 2 * p
         return dataclasses.replace(self, **out)
+
+    def _dimension(self, value, name: str):
+        if value is None:
+            raise SceneError(f"obstacle {self.name!r} is a {self.shape.value} without its {name}; build obstacles with Scene.add_*")
+        return value
 
     def spec(self) -> ObstacleSpec:
         """The obstacle as the bench format describes it (a mesh by its hull's vertices and faces);
@@ -88,7 +94,7 @@ class Obstacle:
             self.radius,
             self.length,
             self.vertices if mesh else None,
-            self.faces.tolist() if mesh else None,
+            self.faces.tolist() if self.faces is not None and mesh else None,
             tuple(position.tolist()),
             tuple(quat.tolist()),
             self.padding,
@@ -222,9 +228,12 @@ class Scene:
             mesh = path_or_trimesh
         else:
             try:
-                mesh = trimesh.load(str(Path(path_or_trimesh)), force="mesh")
+                loaded = trimesh.load(str(Path(path_or_trimesh)), force="mesh")
             except Exception as exc:
                 raise SceneError(f"mesh obstacle {name!r}: cannot read {path_or_trimesh!r}: {exc}") from exc
+            if not isinstance(loaded, trimesh.Trimesh):
+                raise SceneError(f"mesh obstacle {name!r}: {path_or_trimesh!r} holds no triangle mesh (got a {type(loaded).__name__})")
+            mesh = loaded
         s = _checked(lambda: positive_float(scale, f"mesh {name!r} scale"))
         return self._add_hull(name, np.asarray(mesh.vertices) * s, _pose(name, position, quaternion_wxyz), replace, padding)
 

@@ -15,9 +15,10 @@ import signal
 import sys
 import time
 import uuid
+from collections.abc import Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import orjson
 from armopt_server import limits, worker
@@ -48,6 +49,9 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+if TYPE_CHECKING:
+    from armopt_server.viewer import ViewerProcess
 
 import armopt
 from armopt.errors import ArmoptError, UnknownNameError
@@ -154,7 +158,7 @@ class _Guard:
         await self.app(scope, replay, send)
 
 
-def _messages(errors: list[dict]) -> list[tuple[str, str]]:
+def _messages(errors: Sequence[Any]) -> list[tuple[str, str]]:
     """(field, message) for each validation error, for ``detail``: pydantic's union-branch tags
     (``list[constrained-float]``) are left out of the field, and where a field of a union has a
     real complaint (a value out of range), the other branches' "should be a valid list" are too."""
@@ -181,7 +185,7 @@ class Service:
     def __init__(
         self,
         data_dir: Path,
-        workers: int,
+        workers: int | None,
         token: str | None,
         viewer_host: str | None,
         viewer_port: int | None,
@@ -197,16 +201,33 @@ class Service:
         self.token = token
         self.viewer_host, self.viewer_port = viewer_host, viewer_port
         self.demo = demo
-        self.store: PlanStore | None = None
-        self.registry: RobotRegistry | None = None
-        self.pool: ProcessPool | None = None
-        self.viewer = None
+        self._store: PlanStore | None = None
+        self._registry: RobotRegistry | None = None
+        self._pool: ProcessPool | None = None
+        self.viewer: ViewerProcess | None = None
         self._robots: dict[str, armopt.Robot] = {}
         self._specs: dict = {}
 
+    def _started(self, part):
+        if part is None:
+            raise RuntimeError("the service has not started (its lifespan starts the store, registry and pool)")
+        return part
+
+    @property
+    def store(self) -> PlanStore:
+        return self._started(self._store)
+
+    @property
+    def registry(self) -> RobotRegistry:
+        return self._started(self._registry)
+
+    @property
+    def pool(self) -> ProcessPool:
+        return self._started(self._pool)
+
     async def start(self) -> None:
-        self.store = open_store(self.data_dir, self.store_url)
-        self.registry = RobotRegistry(self.data_dir, shared=self.store if getattr(self.store, "shares_robots", False) else None)
+        self._store = open_store(self.data_dir, self.store_url)
+        self._registry = RobotRegistry(self.data_dir, shared=self.store if getattr(self.store, "shares_robots", False) else None)
         initializers = [(worker.exit_with_parent, (os.getpid(),)), (worker.warm_up, ())]
         if self.viewer_port is not None:
             from armopt_server.viewer import ViewerProcess
@@ -224,10 +245,10 @@ class Service:
         if self.ray_address:  # solvers as Ray actors (each warms up when it starts)
             from armopt_server.ray_pool import RayPool
 
-            self.pool = RayPool(self.workers, self.ray_address)
+            self._pool = RayPool(self.workers, self.ray_address)
             self.workers = self.pool.workers
         else:
-            self.pool = ProcessPool(self.workers, initializers)
+            self._pool = ProcessPool(self.workers, initializers)
         await self.pool.broadcast(os.getpid)  # answered once every process has run its initializers
         if self.viewer is not None:
             await asyncio.get_running_loop().run_in_executor(None, self.viewer.wait_ready)
@@ -243,12 +264,12 @@ class Service:
     async def stop(self) -> None:
         """Stop everything, each step on its own: one failing must not leave processes behind."""
         steps = []
-        if self.pool is not None:
-            steps.append(("pool", self.pool.shutdown))
+        if self._pool is not None:
+            steps.append(("pool", self._pool.shutdown))
         if self.viewer is not None:
             steps.append(("viewer", self.viewer.close))
-        if self.store is not None:
-            steps.append(("store", self.store.close))
+        if self._store is not None:
+            steps.append(("store", self._store.close))
         for name, step in steps:
             try:
                 step()
@@ -568,12 +589,13 @@ def create_app(
     )
     app.state.service = svc
     app.add_middleware(_Guard, service=svc)
-    app.add_exception_handler(RequestValidationError, _invalid)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
+    # Starlette types every handler as taking Exception, though it calls each with its own class.
+    app.add_exception_handler(RequestValidationError, _invalid)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
     app.add_exception_handler(RobotExists, _exists)
     app.add_exception_handler(RobotBuilding, _exists)
-    app.add_exception_handler(UnknownNameError, _unknown)
-    app.add_exception_handler(ArmoptError, _armopt_error)
+    app.add_exception_handler(UnknownNameError, _unknown)  # type: ignore[arg-type]
+    app.add_exception_handler(ArmoptError, _armopt_error)  # type: ignore[arg-type]
     for router in (system, robots, plans, tools, viewer):
         app.include_router(router)
     return app
@@ -608,7 +630,7 @@ def serve(
     class Server(uvicorn.Server):
         def handle_exit(self, sig, frame) -> None:
             super().handle_exit(sig, frame)
-            pool = app.state.service.pool
+            pool = app.state.service._pool
             if pool is not None:
                 pool.close_soon()
 

@@ -65,7 +65,7 @@ class IKResult:
 def solve_ik(
     robot,
     target,
-    frame: str | None = None,
+    frame: str | list[str | None] | None = None,
     method: Method | str = Method.LM,
     q0=None,
     scene=None,
@@ -113,7 +113,7 @@ def solve_ik(
     if not isinstance(n_solutions, int) or n_solutions < 1:
         raise InvalidInputError(f"n_solutions must be a positive integer; got {n_solutions!r}")
     several = isinstance(frame, (list, tuple))
-    if several:
+    if isinstance(frame, (list, tuple)):
         if not isinstance(target, (list, tuple)) or len(target) != len(frame) or not frame:
             raise InvalidInputError(f"with a list of {len(frame)} frames, target must be a list of as many targets")
         per_frame = isinstance(weights, (list, tuple)) and len(weights) == len(frame) and all(np.ndim(w) == 1 for w in weights)
@@ -143,7 +143,9 @@ def solve_ik(
         for p in problems[1:]:
             p.max_iterations = problem.max_iterations
     gen = np.random.default_rng(rng)
-    best, solutions, iterations, collided = None, [], 0, 0
+    best: SeedResult | None = None
+    solutions: list[np.ndarray] = []
+    iterations, collided = 0, 0
     attempts = 0
     for attempts in range(1, opts.max_attempts + 1):
         seed = near[attempts - 1] if attempts <= len(near) else gen.uniform(robot.lower, robot.upper)
@@ -179,6 +181,8 @@ def solve_ik(
             solutions,
             time.perf_counter() - t0,
         )
+    if best is None:
+        raise InvalidInputError(f"options.max_attempts must be an integer >= 1; got {opts.max_attempts!r}")
     status = IKStatus.IN_COLLISION if collided else IKStatus.NOT_CONVERGED
     return IKResult(
         False, best.q, best.position_error, best.orientation_error, iterations, meth.value, status, attempts, [], time.perf_counter() - t0
