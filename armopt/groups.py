@@ -16,6 +16,7 @@ import functools
 import logging
 import re
 import xml.etree.ElementTree as ET
+from collections.abc import Container
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,21 +54,23 @@ class Srdf:
 
     groups: dict[str, ET.Element] = field(default_factory=dict)
     disabled_pairs: list[tuple[str, str]] = field(default_factory=list)
-    group_states: list[tuple[str, str | None, dict[str, str]]] = field(default_factory=list)
+    group_states: list[tuple[str, str | None, dict[str, str | None]]] = field(default_factory=list)
 
     robot_name: str = ""
 
     def names(self) -> tuple[set[str], set[str]]:
         """Every link and every joint name the SRDF refers to: (links, joints)."""
-        links, joints = set(), set()
+        links: set[str] = set()
+        joints: set[str] = set()
         for el in self.groups.values():
             for child in el:
+                name = child.get("name")
                 if child.tag == "chain":
                     links.update(n for n in (child.get("base_link"), child.get("tip_link")) if n)
-                elif child.tag == "joint" and child.get("name"):
-                    joints.add(child.get("name"))
-                elif child.tag == "link" and child.get("name"):
-                    links.add(child.get("name"))
+                elif child.tag == "joint" and name:
+                    joints.add(name)
+                elif child.tag == "link" and name:
+                    links.add(name)
         for a, b in self.disabled_pairs:
             links.update((a, b))
         for _name, _group, values in self.group_states:
@@ -115,7 +118,7 @@ class Srdf:
         if root.tag != "robot":
             raise RobotModelError(f"SRDF must have <robot> as its root element; found <{root.tag}>")
         out = Srdf(robot_name=root.get("name") or "")
-        out.end_effector_links = [el.get("parent_link") for el in root.iter("end_effector") if el.get("parent_link")]
+        out.end_effector_links = [link for el in root.iter("end_effector") if (link := el.get("parent_link"))]
         for el in root.findall("group"):
             name = el.get("name")
             if name:
@@ -125,8 +128,11 @@ class Srdf:
             if a and b:
                 out.disabled_pairs.append((a, b))
         for el in root.iter("group_state"):
-            values = {j.get("name"): j.get("value") for j in el.iter("joint")}
-            out.group_states.append((el.get("name"), el.get("group"), values))
+            state = el.get("name")
+            if not state:
+                continue  # a state without a name cannot be asked for
+            values = {joint: j.get("value") for j in el.iter("joint") if (joint := j.get("name"))}
+            out.group_states.append((state, el.get("group"), values))
         return out
 
 
@@ -180,7 +186,7 @@ class Tree:
             link = j.parent
         return out
 
-    def has_movable_below(self, link: str, ignore: frozenset | set = frozenset()) -> bool:
+    def has_movable_below(self, link: str, ignore: Container[str] = frozenset()) -> bool:
         """Whether a movable joint not in ``ignore`` hangs below ``link``."""
         return any(
             (j.type in MOVABLE and j.name not in ignore) or self.has_movable_below(j.child, ignore) for j in self.children.get(link, [])
@@ -349,7 +355,7 @@ def _check_planned(tree: Tree, names: list[str]) -> list[str]:
 
 def _tree_order(tree: Tree, names: list[str]) -> list[str]:
     """``names`` reordered as little as needed for every joint to follow the joints it hangs from."""
-    left, out = list(names), []
+    left, out = list(names), list[str]()
     while left:
         placed = set(out)
         k = next(i for i, n in enumerate(left) if all(a in placed or a not in left for a in tree.movable_ancestors(tree.joints[n])))
@@ -415,7 +421,10 @@ def _srdf_group(tree: Tree, srdf: Srdf, name: str, stack: tuple) -> tuple[list[s
             if j is not None and j.type in MOVABLE and getattr(j, "mimic", None) is None:
                 add([j.name])
         elif el.tag == "group":
-            sub, sub_tips = _srdf_group(tree, srdf, el.get("name"), (*stack, name))
+            sub_name = el.get("name")
+            if sub_name is None:
+                raise RobotModelError(f"SRDF group {name!r}: <group> inside it needs name=<the group it includes>")
+            sub, sub_tips = _srdf_group(tree, srdf, sub_name, (*stack, name))
             add(sub)
             tips.extend(t for t in sub_tips if t not in tips)
     names = _tree_order(tree, names)  # as MoveIt orders a group's joints: along the tree
@@ -540,11 +549,12 @@ def _distinct_frame_names(urdf_xml: str, tree: Tree, planned: list[str]) -> tupl
         return urdf_xml, {}
     root = ET.fromstring(urdf_xml.encode("utf-8"))
     for el in root.iter("joint"):
-        if el.get("name") in clash and el.find("parent") is not None:
-            el.set("name", el.get("name") + "__joint")
+        name = el.get("name")
+        if name in clash and el.find("parent") is not None:
+            el.set("name", f"{name}__joint")
         mimic = el.find("mimic")
-        if mimic is not None and mimic.get("joint") in clash:
-            mimic.set("joint", mimic.get("joint") + "__joint")
+        if mimic is not None and (followed := mimic.get("joint")) in clash:
+            mimic.set("joint", f"{followed}__joint")
     return ET.tostring(root, encoding="unicode"), {n + "__joint": n for n in clash}
 
 

@@ -59,17 +59,24 @@ class KinematicChain:
         self.joints = joints
         self.n = len(joints)
         # Local rotation of joint j at angle θ: P_R exp(θ[a]×) = A + sin θ · B + (1 − cos θ) · C.
-        self._A, self._B, self._C, self._t, self._slide = [], [], [], [], []
+        A: list[np.ndarray] = []
+        B: list[np.ndarray] = []
+        C: list[np.ndarray] = []
+        t: list[np.ndarray] = []
+        slide: list[np.ndarray] = []
         for jt in joints:
             PR, Pt = jt.placement[:3, :3], jt.placement[:3, 3]
             K = np.array([[0, -jt.axis[2], jt.axis[1]], [jt.axis[2], 0, -jt.axis[0]], [-jt.axis[1], jt.axis[0], 0]])
-            self._A.append(PR)
-            self._B.append(PR @ K if jt.revolute else np.zeros((3, 3)))
-            self._C.append(PR @ K @ K if jt.revolute else np.zeros((3, 3)))
-            self._t.append(Pt)
-            self._slide.append(np.zeros(3) if jt.revolute else PR @ jt.axis)
-        self._A, self._B, self._C = (np.array(m).reshape(-1, 3, 3) for m in (self._A, self._B, self._C))
-        self._t, self._slide = np.array(self._t).reshape(-1, 3), np.array(self._slide).reshape(-1, 3)
+            A.append(PR)
+            B.append(PR @ K if jt.revolute else np.zeros((3, 3)))
+            C.append(PR @ K @ K if jt.revolute else np.zeros((3, 3)))
+            t.append(Pt)
+            slide.append(np.zeros(3) if jt.revolute else PR @ jt.axis)
+        self._A: np.ndarray = np.array(A).reshape(-1, 3, 3)
+        self._B: np.ndarray = np.array(B).reshape(-1, 3, 3)
+        self._C: np.ndarray = np.array(C).reshape(-1, 3, 3)
+        self._t: np.ndarray = np.array(t).reshape(-1, 3)
+        self._slide: np.ndarray = np.array(slide).reshape(-1, 3)
         self.frame_names = [f.name for f in model.frames]
         self.frame_joint = np.array([f.parentJoint - 1 for f in model.frames], dtype=np.int64)
         self.frame_placement = np.array([np.asarray(f.placement.homogeneous) for f in model.frames])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import logging
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -111,7 +112,7 @@ class Robot:
         self.model = group_model(urdf_xml, tree, self.joint_names, self.fixed_joints)
         self.data = self.model.createData()
         self.chain = KinematicChain(self.model)
-        self._frame_ids = {}
+        self._frame_ids: dict[str, int] = {}
         for fid, f in enumerate(self.model.frames):
             # Prefer BODY frames over same-named joint frames.
             if f.name not in self._frame_ids or f.type == pin.FrameType.BODY:
@@ -242,12 +243,12 @@ class Robot:
         links = set(self.link_names)
         for a, b in srdf.disabled_pairs:
             if a in links and b in links:
-                self.disabled_collision_pairs.add(tuple(sorted((a, b))))
+                self.disabled_collision_pairs.add((a, b) if a <= b else (b, a))
         for name, _group, values in srdf.group_states:
             if all(n in values for n in self.joint_names):
                 try:
-                    q = np.array([float(values[n]) for n in self.joint_names])
-                except (TypeError, ValueError) as exc:
+                    q = np.array([float(values[n] or "") for n in self.joint_names])  # a missing value="" fails as non-numeric
+                except ValueError as exc:
                     raise RobotModelError(f"SRDF group_state {name!r} has a non-numeric value") from exc
                 self.named_states[name] = q
 
@@ -381,10 +382,9 @@ def _package_dirs(package_dirs: object) -> tuple[Path, ...]:
     """``package_dirs`` as folders: one path, or a list of paths (never a string read letter by letter)."""
     if isinstance(package_dirs, (str, Path)):
         package_dirs = [package_dirs]
-    try:
-        items = list(package_dirs)
-    except TypeError:
-        raise InvalidInputError(f"package_dirs must be a folder or a list of folders; got {type(package_dirs).__name__}") from None
+    if not isinstance(package_dirs, Iterable):
+        raise InvalidInputError(f"package_dirs must be a folder or a list of folders; got {type(package_dirs).__name__}")
+    items = list(package_dirs)
     bad = [p for p in items if not isinstance(p, (str, Path)) or not str(p)]
     if bad:
         raise InvalidInputError(f"package_dirs must hold folder paths; got {bad[0]!r}")

@@ -74,10 +74,10 @@ def derive_disabled_pairs(robot, samples: int = DEFAULT_SAMPLES, rng: np.random.
     checker = CollisionChecker(whole, Scene())
     names = checker.link_names
     out = DisabledPairs(samples=samples)
-    checked = {tuple(sorted(p)) for p in checker.self_pairs}
+    checked = {_pair(*p) for p in checker.self_pairs}
     for a in range(len(names)):
         for b in range(a + 1, len(names)):
-            p = tuple(sorted((names[a], names[b])))
+            p = _pair(names[a], names[b])
             if p[0] != p[1] and p not in checked:
                 out.pairs[p] = "adjacent"
 
@@ -140,7 +140,7 @@ def _self_contacts(checker, q: np.ndarray) -> set[tuple[str, str]]:
     """Link pairs in self-collision at q: contacts of the convex pieces confirmed on the exact geometry."""
     names = checker.link_names
     c = checker.distances(q, 0.0)
-    pairs = {tuple(sorted((names[i], names[j]))) for i, j, s in zip(c.link.tolist(), c.other.tolist(), c.other_is_link.tolist()) if s}
+    pairs = {_pair(names[i], names[j]) for i, j, s in zip(c.link.tolist(), c.other.tolist(), c.other_is_link.tolist()) if s}
     return {p for p in pairs if checker.exact_clearance(q, p[0], p[1]) <= 0.0}
 
 
@@ -151,3 +151,8 @@ def _tree_sorted(robot, names: list[str]) -> list[str]:
 
 
 __all__ = ["ALWAYS_FRACTION", "DEFAULT_SAMPLES", "DisabledPairs", "derive_disabled_pairs", "self_collisions_at_rest", "write_srdf"]
+
+
+def _pair(a: str, b: str) -> tuple[str, str]:
+    """The pair of link names in sorted order, as disabled pairs are keyed."""
+    return (a, b) if a <= b else (b, a)

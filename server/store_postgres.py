@@ -9,6 +9,7 @@ The same interface as :class:`armopt_server.store.PlanStore`, plus the robot met
 
 from __future__ import annotations
 
+import builtins
 import re
 import threading
 import time
@@ -191,7 +192,7 @@ class PostgresStore:
 
         return self._run(query)
 
-    def robot_ids(self) -> list[str]:
+    def robot_ids(self) -> builtins.list[str]:  # builtins: this class defines list()
         return [r[0] for r in self._run(lambda db: db.execute("SELECT id FROM robots ORDER BY created, id").fetchall())]
 
     def close(self) -> None:

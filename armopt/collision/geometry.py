@@ -10,6 +10,7 @@ convex-hull construction at run time.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,7 +109,7 @@ _BOX_FACES = [
 ]  # fmt: skip
 
 
-def coal_convex(vertices: np.ndarray, faces: np.ndarray) -> coal.Convex:
+def coal_convex(vertices: np.ndarray, faces: np.ndarray | Sequence[Sequence[int]]) -> coal.Convex:
     """A convex polytope as a coal shape.
 
     Raises:

@@ -30,7 +30,7 @@ import time
 import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import coal
 import numpy as np
@@ -225,6 +225,16 @@ class _Element:
     scale: np.ndarray | None = None
     digest: str = ""
 
+    def mesh_file(self) -> tuple[Path, np.ndarray]:
+        """(path, scale) of a mesh element.
+
+        Raises:
+            RobotModelError: the element is a primitive, which has no mesh file (a bug in the caller).
+        """
+        if self.path is None or self.scale is None:
+            raise RobotModelError(f"a {self.kind} collision element has no mesh file; only mesh elements do")
+        return self.path, self.scale
+
 
 def _elements(robot: Robot, link) -> list[_Element]:
     out = []
@@ -268,7 +278,7 @@ def _link_key(elements: list[_Element]) -> str:
         h.update(np.round(e.params, 12).tobytes())
         if e.kind == "mesh":
             h.update(e.digest.encode())
-            h.update(np.round(e.scale, 12).tobytes())
+            h.update(np.round(e.mesh_file()[1], 12).tobytes())
     return h.hexdigest()
 
 
@@ -279,8 +289,9 @@ def _transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
 def _element_mesh(e: _Element) -> trimesh.Trimesh:
     """The element's surface in the link frame (primitives finely tessellated, for the excess)."""
     if e.kind == "mesh":
-        m = load_mesh(e.path)
-        V, F = np.asarray(m.vertices) * e.scale, np.asarray(m.faces)
+        path, scale = e.mesh_file()
+        m = load_mesh(path)
+        V, F = np.asarray(m.vertices) * scale, np.asarray(m.faces)
     elif e.kind == "box":
         b = trimesh.creation.box(e.params)
         V, F = b.vertices, b.faces
@@ -291,6 +302,11 @@ def _element_mesh(e: _Element) -> trimesh.Trimesh:
         s = trimesh.creation.icosphere(subdivisions=3, radius=e.params[0])
         V, F = s.vertices, s.faces
     return trimesh.Trimesh(_transform(np.asarray(V, dtype=float), e.T), np.asarray(F), process=False)
+
+
+def _joined(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """The meshes as one (trimesh annotates concatenate() as returning any Geometry; meshes give a mesh)."""
+    return cast(trimesh.Trimesh, trimesh.util.concatenate(meshes)) if len(meshes) > 1 else meshes[0]
 
 
 def _element_points(e: _Element, mesh: trimesh.Trimesh) -> np.ndarray:
@@ -397,7 +413,7 @@ def build_link_geometry(robot: Robot, link) -> LinkGeometry | None:
     t0 = time.perf_counter()
     meshes = [_element_mesh(e) for e in elements]
     points = [_element_points(e, m) for e, m in zip(elements, meshes)]
-    surface = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+    surface = _joined(meshes)
     hull_excess = excess([np.vstack(points)], surface)
     pieces = [np.vstack(points)]
     if hull_excess > DECOMPOSE_EXCESS:
@@ -413,7 +429,7 @@ def build_link_geometry(robot: Robot, link) -> LinkGeometry | None:
     geoms = [ConvexGeometry.from_points(P) for P in pieces]
     mesh_parts = [m for e, m in zip(elements, meshes) if e.kind == "mesh"]
     if mesh_parts:
-        joined = trimesh.util.concatenate(mesh_parts) if len(mesh_parts) > 1 else mesh_parts[0]
+        joined = _joined(mesh_parts)
         mv, mf = np.asarray(joined.vertices, dtype=float), np.asarray(joined.faces, dtype=np.int64)
     else:
         mv, mf = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
