@@ -29,7 +29,7 @@ from armopt import schema
 from armopt._validate import positive_float
 from armopt.collision.geometry import ConvexGeometry, primitive_points
 from armopt.collision.robot_geometry import ExactGeometry, LinkCollision, collision_bodies, use_bodies
-from armopt.errors import InvalidInputError, UnknownNameError
+from armopt.errors import InvalidInputError, SceneError, UnknownNameError
 
 _SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
 
@@ -93,11 +93,13 @@ def _object_body(robot, a: AttachedObject, index: int) -> LinkCollision:
     if a.shape == "box":
         ob = s.add_box(a.name, a.size, a.position, a.quaternion_wxyz)
     elif a.shape == "sphere":
-        ob = s.add_sphere(a.name, a.radius, a.position)
+        ob = s.add_sphere(a.name, _given(a.radius, f"sphere {a.name!r} radius"), a.position)
     elif a.shape == "cylinder":
-        ob = s.add_cylinder(a.name, a.radius, a.length, a.position, a.quaternion_wxyz)
+        r, h = _given(a.radius, f"cylinder {a.name!r} radius"), _given(a.length, f"cylinder {a.name!r} length")
+        ob = s.add_cylinder(a.name, r, h, a.position, a.quaternion_wxyz)
     elif a.shape == "capsule":
-        ob = s.add_capsule(a.name, a.radius, a.length, a.position, a.quaternion_wxyz)
+        r, h = _given(a.radius, f"capsule {a.name!r} radius"), _given(a.length, f"capsule {a.name!r} length")
+        ob = s.add_capsule(a.name, r, h, a.position, a.quaternion_wxyz)
     elif a.mesh is not None:
         ob = s.add_mesh(a.name, a.mesh, a.position, a.quaternion_wxyz)
     elif a.vertices is not None:
@@ -107,8 +109,10 @@ def _object_body(robot, a: AttachedObject, index: int) -> LinkCollision:
     T = ob.T_world_obstacle  # here: T_link_object
     empty = (np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
     if a.shape == "mesh":
-        local = ob.vertices
-        exact = ExactGeometry(local @ T[:3, :3].T + T[:3, 3], ob.faces, [])
+        local, faces = ob.vertices, ob.faces
+        if local is None or faces is None:  # Scene gives every mesh obstacle its hull's vertices and faces
+            raise SceneError(f"{where}: the mesh obstacle built from it has no hull vertices and faces")
+        exact = ExactGeometry(local @ T[:3, :3].T + T[:3, 3], faces, [])
     else:
         local = primitive_points(a.shape, size=ob.size, radius=ob.radius, length=ob.length)
         if a.shape == "capsule":
@@ -119,6 +123,13 @@ def _object_body(robot, a: AttachedObject, index: int) -> LinkCollision:
     fid = robot.frame_id(a.link)
     geometry = ConvexGeometry.from_points(local @ T[:3, :3].T + T[:3, 3])
     return LinkCollision(a.name, geometry, fid, int(robot.chain.frame_joint[fid]), 0, exact)
+
+
+def _given(value: float | None, what: str) -> float:
+    """A round shape's radius or length, which it needs (the Scene's message for a missing one)."""
+    if value is None:
+        raise SceneError(f"{what} must be a number; got None")
+    return value
 
 
 def _grown(geometry: ConvexGeometry, padding: float) -> ConvexGeometry:

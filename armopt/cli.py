@@ -15,18 +15,21 @@ def _demo(args: argparse.Namespace) -> int:
     """Load a bundled robot and scene and print collision figures."""
     from armopt import CollisionChecker, load_problem
     from armopt.assets import scene_path
+    from armopt.errors import InvalidInputError
 
     problem = load_problem(scene_path(args.scene))
-    robot, scene = problem.robot, problem.scene
+    robot, scene, goal = problem.robot, problem.scene, problem.goal_joints
+    if goal is None:
+        raise InvalidInputError(f"scene {args.scene!r} has no joint goal; the demo checks the straight line to one")
     checker = CollisionChecker(robot, scene)
     print(f"robot   {robot.name}: {robot.n} joints {robot.joint_names}")
     print(f"scene   {args.scene}: {len(scene)} obstacles {scene.names}")
     print(
         f"bodies  {len(set(checker.link_names))} links in {len(checker.link_names)} convex pieces, {len(checker.self_pairs)} self-collision pairs"
     )
-    for label, q in (("start", problem.start), ("goal", problem.goal_joints)):
+    for label, q in (("start", problem.start), ("goal", goal)):
         print(f"{label:7} min distance {checker.min_distance(q) * 1000:7.1f} mm, in collision: {checker.in_collision(q)}")
-    line = np.linspace(problem.start, problem.goal_joints, args.waypoints)
+    line = np.linspace(problem.start, goal, args.waypoints)
     check = checker.check_path(line)
     verdict = (
         "collision-free"
@@ -105,6 +108,7 @@ def _plan(args: argparse.Namespace) -> int:
     import armopt
 
     t0 = time.perf_counter()
+    result: armopt.PlanResult  # a RemotePlan from a server
     if args.server:
         from armopt.client import Client
 
@@ -164,7 +168,7 @@ def _read_finished(out) -> dict[str, dict]:
     results file; a last line cut short by an interruption is dropped from the file."""
     import orjson
 
-    finished = {}
+    finished: dict[str, dict] = {}
     if not out.is_file():
         return finished
     data = out.read_bytes()

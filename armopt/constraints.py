@@ -157,8 +157,9 @@ class _Pose(_Item):
 
 
 class _Line(_Item):
-    def __init__(self, frame_id: int, T0: np.ndarray, T1: np.ndarray, tolerance: float, orientation_tolerance: float):
+    def __init__(self, frame_id: int, T0: np.ndarray, T1: np.ndarray, tolerance: float, orientation_tolerance: float, spacing: float):
         self.frame_id, self.T0, self.T1 = frame_id, T0, T1
+        self.spacing = spacing  # [m] between the waypoints that track the line (armopt.tasks.prepare)
         self.p0, self.d = T0[:3, 3], T1[:3, 3] - T0[:3, 3]
         self.length = float(np.linalg.norm(self.d))
         self.angle = float(np.linalg.norm(so3_log(T0[:3, :3].T @ T1[:3, :3])))
@@ -247,8 +248,7 @@ def resolve(robot, constraints, q_start: np.ndarray, T_goal: np.ndarray | None, 
                 raise InvalidInputError(
                     f"{name}: a LinearMotion of frame {c.frame!r} needs a goal of that frame (one PoseGoal or a JointGoal)"
                 )
-            items.append(_Line(fid, robot.fk(q_start, c.frame), T_goal, float(c.tolerance), float(c.orientation_tolerance)))
-            items[-1].spacing = float(c.spacing)
+            items.append(_Line(fid, robot.fk(q_start, c.frame), T_goal, float(c.tolerance), float(c.orientation_tolerance), float(c.spacing)))
         else:
             raise InvalidInputError(f"{name} must be an armopt.PoseConstraint or armopt.LinearMotion; got {type(c).__name__}")
     return items

@@ -119,14 +119,14 @@ def prepare(robot, path, q_start, q_goal, goals: list, opts, checker):
         )
     opts = replace(opts, n_waypoints=segs + 1)
     targets = interpolate_poses(line.T0, line.T1, np.linspace(0.0, 1.0, segs + 1))
-    Q = [np.asarray(q_start, dtype=float)]
+    tracked = [np.asarray(q_start, dtype=float)]
     ik = IKOptions(position_tolerance=1e-5, orientation_tolerance=1e-4)
     for T in targets[1:]:
-        res = PoseProblem(robot, line.frame_id, PoseTarget(T, np.ones(6)), ik).solve(Method.LM, Q[-1])
-        if not res.converged or np.max(np.abs(res.q - Q[-1])) > 0.5:
+        res = PoseProblem(robot, line.frame_id, PoseTarget(T, np.ones(6)), ik).solve(Method.LM, tracked[-1])
+        if not res.converged or np.max(np.abs(res.q - tracked[-1])) > 0.5:
             return opts, None  # the line leaves the reachable set (or jumps a branch): plain initializations
-        Q.append(res.q)
-    Q = np.array(Q)
+        tracked.append(res.q)
+    Q = np.array(tracked)
     if q_goal is not None:
         if np.max(np.abs(Q[-1] - q_goal)) > 1e-3:
             return opts, None  # the line reaches the goal pose in another configuration

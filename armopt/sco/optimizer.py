@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import scipy.sparse as sp
@@ -23,6 +23,11 @@ from armopt import schema
 from armopt.schema import NonFinite
 from armopt.sco.qp import ConvexQP, check_solver
 from armopt.sco.terms import Layout, Mode, Quadratic
+
+if TYPE_CHECKING:
+    _Fraction = float  # what NonFinite(-1, 1) validates: a float in [-1, 1], or -inf/None (the default)
+else:
+    _Fraction = NonFinite(-1, 1)
 
 
 @dataclass(frozen=True)
@@ -53,14 +58,14 @@ class SQPParameters:
     improve_ratio_threshold: Annotated[float, Field(ge=0, le=1)] = 0.25
     min_trust_box_size: Annotated[float, Field(gt=0, le=10)] = 1e-4
     min_approx_improve: Annotated[float, Field(ge=0, le=schema.MAX_FLOAT)] = 1e-4
-    min_approx_improve_frac: NonFinite(-1, 1) = -np.inf
+    min_approx_improve_frac: _Fraction = -np.inf
     max_iterations: Annotated[int, Field(ge=1, le=1000)] = 50
     trust_shrink_ratio: Annotated[float, Field(gt=0, lt=1)] = 0.1
     trust_expand_ratio: Annotated[float, Field(ge=1, le=100)] = 1.5
     cnt_tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-4
     max_merit_coeff_increases: Annotated[int, Field(ge=0, le=20)] = 5
     merit_coeff_increase_ratio: Annotated[float, Field(gt=1, le=1000)] = 10.0
-    min_violation_decrease: NonFinite(-1, 1) = -np.inf
+    min_violation_decrease: _Fraction = -np.inf
     initial_trust_box_size: Annotated[float, Field(gt=0, le=100)] = 0.1
     initial_merit_error_coeff: Annotated[float, Field(gt=0, le=1e6)] = 10.0
     max_time: Annotated[float, Field(gt=0, le=schema.MAX_TIME_LIMIT)] | None = None

@@ -16,7 +16,7 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
-from armopt.collision.checker import Contacts, substep_configurations
+from armopt.collision.checker import Contacts, TrajectoryDistances, substep_configurations
 from armopt.ik.solvers import IKOptions, PoseProblem
 from armopt.ik.target import PoseTarget
 
@@ -251,21 +251,24 @@ class CollisionTerm:
         self._link_joint = checker.model.joints
         margins = checker.model.reduced_margin
         self._swept_safe = np.maximum(d_safe - margins, d_safe / 4.0)
-        self._cache: tuple[bytes, object] | None = None
+        self._cache: tuple[bytes, TrajectoryDistances, Contacts] | None = None
 
-    def distances(self, Q: np.ndarray):
+    def distances(self, Q: np.ndarray) -> TrajectoryDistances:
+        return self._checked(Q)[1]
+
+    def _checked(self, Q: np.ndarray) -> tuple[bytes, TrajectoryDistances, Contacts]:
+        """(Q's bytes, its distances, its inner self contacts), computed once per Q."""
         key = Q.tobytes()
         if self._cache is None or self._cache[0] != key:
             td = self.checker.trajectory_distances(Q, self.d_check, swept=self.swept, substeps=self.substeps)
             self._cache = (key, td, self._inner_self_contacts(Q))
-        return self._cache[1]
+        return self._cache
 
     def inner_self_contacts(self, Q: np.ndarray) -> Contacts:
         """Self-collision pairs closer than ``d_check`` at the segments' inner substep
         configurations; ``waypoint`` indexes :func:`substep_configurations` (Q, substeps) (empty
         unless ``self_substeps``)."""
-        self.distances(Q)
-        return self._cache[2]
+        return self._checked(Q)[2]
 
     def _inner_self_contacts(self, Q: np.ndarray) -> Contacts:
         k = self.substeps
