@@ -248,7 +248,9 @@ def resolve(robot, constraints, q_start: np.ndarray, T_goal: np.ndarray | None, 
                 raise InvalidInputError(
                     f"{name}: a LinearMotion of frame {c.frame!r} needs a goal of that frame (one PoseGoal or a JointGoal)"
                 )
-            items.append(_Line(fid, robot.fk(q_start, c.frame), T_goal, float(c.tolerance), float(c.orientation_tolerance), float(c.spacing)))
+            items.append(
+                _Line(fid, robot.fk(q_start, c.frame), T_goal, float(c.tolerance), float(c.orientation_tolerance), float(c.spacing))
+            )
         else:
             raise InvalidInputError(f"{name} must be an armopt.PoseConstraint or armopt.LinearMotion; got {type(c).__name__}")
     return items

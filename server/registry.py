@@ -70,11 +70,11 @@ class Build:
     """The state of one robot's collision-geometry build."""
 
     status: str  # "building", "ready" or "failed"
+    robot: armopt.Robot  # the robot without collision geometry (joints, limits, frames)
+    spec: RobotSpec
     started: float = field(default_factory=time.monotonic)
     finished: float | None = None
     message: str | None = None
-    robot: armopt.Robot | None = None  # the robot without collision geometry (joints, limits, frames)
-    spec: RobotSpec | None = None
 
     def report(self) -> dict:
         out = {"geometry": self.status, "geometry_seconds": round((self.finished or time.monotonic()) - self.started, 2)}
@@ -344,7 +344,7 @@ class RobotRegistry:
                 build.status, build.spec = "ready", self._specs[robot_id]
             else:
                 shutil.rmtree(staging, ignore_errors=True)
-                build.status, build.message = "failed", self._scrub(message, staging)
+                build.status, build.message = "failed", self._scrub(message or "the build failed without a message", staging)
                 self._specs.pop(robot_id, None)
         log = logger.info if status == "ready" else logger.warning
         log(

@@ -90,8 +90,8 @@ def gate_viser(token: str) -> None:
 
         return original(handler, *args, process_request=gate, **kwargs)
 
-    serve._armopt_original = original
-    ws_server.serve = serve
+    serve._armopt_original = original  # type: ignore[attr-defined]  # marks the wrapper: a second call wraps the original
+    ws_server.serve = serve  # type: ignore[misc, assignment]  # websockets' serve is a class; the wrapper forwards to it
 
 
 class Viewer:
@@ -108,7 +108,7 @@ class Viewer:
             logger.warning("viewer port %d is in use; the viewer is on port %d", port, self.port)
         self._lock = threading.RLock()
         self._urdfs: dict[str, tuple[ViserUrdf, armopt.Robot, list[str]]] = {}
-        self._nodes: dict[str, object] = {}
+        self._nodes: dict[str, viser.SceneNodeHandle] = {}
         self._plots: list = []
         self._traj: TimedTrajectory | None = None
         self._robot_id: str | None = None
@@ -156,7 +156,7 @@ class Viewer:
             self._attached(robot, record["request"].get("attached", []))
             self.plan_id = plan_id
             if plan_id in self.plan_dropdown.options:
-                self.plan_dropdown.value = plan_id
+                self.plan_dropdown.value = plan_id  # type: ignore[misc]  # viser defines value's setter apart from its getter: mypy sees it read-only
             result = armopt.schema.load(armopt.PlanResult, record)
             self._traj = result.trajectory
             if result.waypoints is not None:
@@ -165,7 +165,7 @@ class Viewer:
                 self.time_slider.max = max(self._traj.duration, 0.01)
                 self._plots_for(self._traj, robot, record["request"].get("options") or {})
             self._clock = 0.0
-            self.time_slider.value = 0.0
+            self.time_slider.value = 0.0  # type: ignore[misc]  # viser: setter apart from getter (see show)
             self._set_time(0.0)
             dur = f"{result.duration:.2f} s" if result.trajectory is not None else "–"
             plan_time = result.diagnostics.times.get("total", float("nan")) * 1000
@@ -231,7 +231,7 @@ class Viewer:
         for ob in scene:
             self._nodes[f"obstacle:{ob.name}"] = self._shape(f"/scene/{ob.name}", ob, _OBSTACLE_RGB)
 
-    def _shape(self, name: str, ob, color):
+    def _shape(self, name: str, ob, color) -> viser.SceneNodeHandle:
         """A viser node drawing ``ob`` (an :class:`armopt.Obstacle`) at its pose."""
         T = ob.T_world_obstacle
         pos, wxyz = T[:3, 3], armopt.matrix_to_pose(T)[1]
@@ -338,7 +338,7 @@ class Viewer:
             self._set_time(t)
             frame += 1
             if frame % 4 == 0:
-                self.time_slider.value = t
+                self.time_slider.value = t  # type: ignore[misc]  # viser: setter apart from getter (see show)
 
     def state(self) -> dict:
         with self._lock:
