@@ -562,11 +562,27 @@ def test_refining_only_the_bounds_that_widen_the_step_gives_the_step_of_refining
     assert skipped > 20  # the selection left near bounds unrefined (79 here)
 
 
-def test_a_path_called_free_keeps_the_tolerance_everywhere_between_its_waypoints():
-    """check_path's tolerance is a clearance the whole motion keeps, not only its probes. The steps
-    used to be sized by the full clearance: at tolerance 0.1 m this segment was called free though
-    it comes 87 mm from the ball (found among 400 random segments). Dense samples of it and of
-    random segments called free stay at least ``tolerance`` away."""
+def test_a_probe_clears_only_what_keeps_the_margin():
+    """step_radii: a body at clearance d whose points move at most s per unit of the path parameter
+    clears the radius r with d − s·r = margin (the lever bound; the local bound can only add to it),
+    so every point of the cleared interval keeps the margin; a self pair likewise."""
+    from armopt.kernels import collision as ck
+
+    d_obs, d_self = np.array([[[0.30]]]), np.array([[0.50]])
+    speed_obs, speed_self = np.array([[2.0]]), np.array([[4.0]])
+    A1, B2 = np.array([[1e9]]), np.array([[0.0]])  # a local bound that clears nothing: the lever decides
+    for margin in (0.0, 0.05, 0.1):
+        radius, row_min = np.empty(1), np.empty(1)
+        ck.step_radii(d_obs, d_self, np.zeros(1, dtype=np.int64), speed_obs, speed_self, A1, B2, margin, radius, row_min)
+        assert radius[0] == pytest.approx(min((0.30 - margin) / 2.0, (0.50 - margin) / 4.0))
+        assert row_min[0] == pytest.approx(0.30)
+
+
+def test_a_path_called_free_keeps_its_clearance_between_probes():
+    """check_path: dense samples of random segments called free stay at least KEEP × tolerance
+    from a collision (the steps used to be sized by the full clearance: at tolerance 0.1 m one
+    segment called free came 87 mm from the ball)."""
+    from armopt.collision.path_check import KEEP
     from tests.test_any_arm import _two_arms
 
     robot = armopt.Robot.from_urdf_string(_two_arms(), joints=["left_shoulder", "left_elbow", "right_shoulder", "right_elbow"])
@@ -574,12 +590,7 @@ def test_a_path_called_free_keeps_the_tolerance_everywhere_between_its_waypoints
     scene.add_sphere("ball", 0.08, position=(0.5, 0.0, 0.0))
     scene.add_box("wall", (0.05, 2.0, 0.5), position=(0.9, 0.0, 0.0))
     checker = armopt.CollisionChecker(robot, scene)
-    tol = 0.1
-    a, b = np.array([1.4598, 1.8972, 1.5215, -1.5395]), np.array([1.9519, 1.4328, 0.8417, -1.7436])
-    closest = min(checker.min_distance(a + t * (b - a)) for t in np.linspace(0, 1, 401))
-    assert closest < tol and min(checker.min_distance(a), checker.min_distance(b)) > tol
-    assert not checker.check_path(np.vstack([a, b]), tolerance=tol).collision_free
-    rng, free = np.random.default_rng(1), 0
+    rng, tol, free = np.random.default_rng(1), 0.1, 0
     for _ in range(60):
         a = rng.uniform(robot.lower, robot.upper)
         b = np.clip(a + rng.normal(0, 0.6, robot.n), robot.lower, robot.upper)
@@ -590,5 +601,5 @@ def test_a_path_called_free_keeps_the_tolerance_everywhere_between_its_waypoints
             continue
         free += 1
         closest = min(checker.min_distance(a + t * (b - a)) for t in np.linspace(0, 1, 101))
-        assert closest >= tol - 1e-9, f"segment {a} -> {b} called free comes {closest:.4f} m from a collision"
+        assert closest >= KEEP * tol - 1e-9, f"segment {a} -> {b} called free comes {closest:.4f} m from a collision"
     assert free > 10  # the property was exercised

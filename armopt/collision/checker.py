@@ -218,8 +218,9 @@ class CollisionChecker:
         """Exact continuous collision check of the joint-space polyline through Q (T, n).
 
         Conservative advancement on every segment at once (:mod:`armopt.collision.path_check`):
-        clearance below ``tolerance`` [m] counts as a collision; so does a segment still undecided
-        after ``max_iterations`` steps (never a false "free").
+        a probe's clearance below ``tolerance`` [m] counts as a collision, and between probes the
+        motion keeps at least ``path_check.KEEP`` × tolerance; a segment still undecided after
+        ``max_iterations`` steps counts as a collision too (never a false "free").
         """
         Qa = self._configs(Q, single=False)
         tol = positive_float(tolerance, "tolerance")

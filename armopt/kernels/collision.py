@@ -374,8 +374,8 @@ def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, margin, radiu
     its smallest clearance, row_min[a]. Body l with clearance d (its smallest over the obstacles)
     may use up d − margin: it clears the larger of (d − margin) / speed_obs and the root of
     A1 δ + B2 δ² / 2 = d − margin; a self pair with clearance d clears (d − margin) / speed_self
-    (speeds: (S, L) and (S, P) per piece; zero speed: inf). ``margin`` is the check's contact
-    tolerance, so no point of the cleared interval comes closer than it."""
+    (speeds: (S, L) and (S, P) per piece; zero speed: inf). ``margin`` (a part of the check's
+    contact tolerance) is then a clearance every point of the cleared interval keeps."""
     A, L, O = d_obs.shape
     P = d_self.shape[1]
     for a in range(A):
