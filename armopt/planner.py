@@ -458,12 +458,12 @@ class Timing:
     """The timing stage's result for a validated path.
 
     Attributes:
-        status: SUCCESS, TORQUE_LIMITS (no torque-limited motion exists) or CONSTRAINT_VIOLATED.
+        status: SUCCESS, TORQUE_LIMITS (no torque-limited motion exists), CONSTRAINT_VIOLATED, or
+            COLLISION (the stops at every waypoint touched where the polyline's check had passed).
         trajectory: the timed motion (None when none was asked for or none was found).
         method: the :class:`TimeParameterization` of ``trajectory`` (NONE: no trajectory).
         fallback: why the requested smooth timing was replaced by stops at every waypoint ("": it was not).
-        check: the exact continuous check of the smooth trajectory, when it was kept (None otherwise:
-            stops at every waypoint follow the validated polyline exactly).
+        check: the exact continuous check of the trajectory that was kept (None without one).
     """
 
     status: PlanStatus
@@ -922,9 +922,20 @@ def _time(run: _Run, Q: np.ndarray) -> Timing:
             if checked is not None:
                 return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
             Qs = tasks.densify(Qs)  # the polyline's midpoints as knots: the spline hugs its corners closer
-    traj = _timed(run, lambda: point_to_point(Q, v, a))  # phase-synchronized: exactly the polyline just validated
+    traj = _timed(run, lambda: point_to_point(Q, v, a))  # phase-synchronized: the polyline just validated
     fallback = "" if method is TimeParameterization.TRAPEZOID else "the spline left the limits or cut a corner"
-    return Timing(PlanStatus.SUCCESS, traj, TimeParameterization.TRAPEZOID, fallback)
+    return _checked_stops(run, traj, TimeParameterization.TRAPEZOID, fallback)
+
+
+def _checked_stops(run: _Run, traj: TimedTrajectory, method: TimeParameterization, fallback: str) -> Timing:
+    """A timing that stops at every waypoint, checked like any other: it follows the validated
+    polyline, but the check's probes fall elsewhere on it, and between probes a motion is only
+    known to keep ``path_check.KEEP`` of the tolerance (a UR5 plan's stops read a contact its
+    polyline's check had passed between two probes). COLLISION if it touches."""
+    checked = run.checker.check_trajectory(traj, tolerance=run.tolerance)
+    if not checked.collision_free:
+        return Timing(PlanStatus.COLLISION, None, TimeParameterization.NONE, fallback)
+    return Timing(PlanStatus.SUCCESS, traj, method, fallback, check=checked)
 
 
 def _timed(run: _Run, make: Callable[[], TimedTrajectory]) -> TimedTrajectory:
@@ -970,7 +981,7 @@ def _time_limited(run: _Run, Q: np.ndarray, method: TimeParameterization) -> Tim
         stops = _timed(run, make(True))
     except TimingError:
         return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)
-    return Timing(PlanStatus.SUCCESS, stops, method, "stops at every waypoint: the smooth timing left the limits or cut a corner")
+    return _checked_stops(run, stops, method, "stops at every waypoint: the smooth timing left the limits or cut a corner")
 
 
 def _enforce_path(run: _Run, Q: np.ndarray, timing: Timing) -> Timing:
@@ -981,7 +992,7 @@ def _enforce_path(run: _Run, Q: np.ndarray, timing: Timing) -> Timing:
         return Timing(status, None, TimeParameterization.NONE)
     if traj is timing.trajectory:
         return timing
-    return Timing(PlanStatus.SUCCESS, traj, TimeParameterization.TRAPEZOID, "the smooth timing left a path constraint")
+    return _checked_stops(run, traj, TimeParameterization.TRAPEZOID, "the smooth timing left a path constraint")
 
 
 def _insert_waypoint(Q: np.ndarray, segment: int, fraction: float) -> np.ndarray:
