@@ -61,17 +61,18 @@ def test_sigterm_during_a_long_solve_answers_503_json_and_exits_within_5_s(tmp_p
             except httpx.HTTPError as exc:
                 replies.append(exc)
 
-        threads = [threading.Thread(target=post) for _ in range(3)]  # two solving, one waiting for a solver
+        # Ten requests on two solvers: however fast a solve is, several are still waiting for a
+        # solver when the SIGTERM comes, and those must be answered 503 at once.
+        threads = [threading.Thread(target=post) for _ in range(10)]
         for t in threads:
             t.start()
         deadline, state = time.monotonic() + 30, {}
         while time.monotonic() < deadline:
             state = httpx.get(base + "/v1/health").json()
-            if state["busy"] == 2 and state["queued"] == 1:
+            if state["busy"] == 2 and state["queued"] >= 6:
                 break
-            time.sleep(0.05)
-        assert state["busy"] == 2 and state["queued"] == 1, state
-        time.sleep(0.5)  # well inside the solves
+            time.sleep(0.02)
+        assert state["busy"] == 2 and state["queued"] >= 6, state
         t0 = time.monotonic()
         proc.terminate()
         code = proc.wait(timeout=30)
@@ -82,12 +83,19 @@ def test_sigterm_during_a_long_solve_answers_503_json_and_exits_within_5_s(tmp_p
         # uvicorn's graceful timeout is 5 s: waiting it out (and then cancelling the requests into a
         # plain-text 500) is what this replaces.
         assert took < 5.0, f"the service took {took:.1f} s to stop"
-        assert len(replies) == 3
+        assert len(replies) == 10
+        refused = 0
         for r in replies:
             assert isinstance(r, httpx.Response), r
+            assert r.headers["content-type"].startswith("application/json"), r.text
+            if r.status_code == 200:  # a solve that finished before the SIGTERM reached the pool
+                assert r.json()["success"], r.text
+                continue
             assert r.status_code == 503, (r.status_code, r.text)
-            assert r.headers["content-type"].startswith("application/json")
             assert "shutting down" in r.json()["detail"]
+            refused += 1
+        # At most the two in flight and two more could finish between the last look and the stop.
+        assert refused >= state["queued"] - 2, (refused, state)
         deadline = time.monotonic() + 5
         while any(Path(f"/proc/{c}").exists() for c in children) and time.monotonic() < deadline:
             time.sleep(0.1)
