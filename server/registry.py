@@ -22,7 +22,6 @@ import shutil
 import tempfile
 import threading
 import time
-import uuid
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -39,10 +38,22 @@ from armopt.srdf import derive_disabled_pairs, write_srdf
 _ID = re.compile(ROBOT_ID_PATTERN)
 _FILE = re.compile(FILE_PATH_PATTERN)
 _LINK = re.compile(r"<link[\s/>]")
+_STAGING = ".staging-"
 _JOINT = re.compile(r"<joint[\s/>]")
 
 
 logger = logging.getLogger("armopt.server")
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process with this id runs on this machine."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
 
 
 class RobotExists(InvalidInputError):
@@ -133,6 +144,7 @@ class RobotRegistry:
         self._specs: dict[str, RobotSpec] = {}
         self._builds: dict[str, Build] = {}  # robots registered by this process: their geometry builds
         self._build_slot = threading.Semaphore(1)  # one build at a time (each uses a core fully)
+        self._sweep_staging()
         for name in bundled_robots():
             urdf, srdf = robot_paths(name)
             self._specs[name] = RobotSpec(name, str(urdf), str(srdf) if srdf.is_file() else None, (str(urdf.parent),), bundled=True)
@@ -140,6 +152,20 @@ class RobotRegistry:
             if _ID.fullmatch(meta.parent.name):  # (not a staging folder)
                 spec = RobotSpec(**json.loads(meta.read_text()))
                 self._specs.setdefault(spec.id, spec)
+
+    def _staging(self) -> Path:
+        """A fresh staging folder, named for this process (``.staging-<pid>-*``: no id starts with ".")."""
+        return Path(tempfile.mkdtemp(prefix=f"{_STAGING}{os.getpid()}-", dir=self.root))
+
+    def _sweep_staging(self) -> None:
+        """Remove the staging folders of processes that are gone (a service stopped or killed during
+        a robot's build or fetch); those of a live process on the same data dir are left to it."""
+        for folder in self.root.glob(f"{_STAGING}*"):
+            pid = folder.name[len(_STAGING) :].split("-", 1)[0]
+            if pid.isdigit() and _alive(int(pid)):
+                continue
+            shutil.rmtree(folder, ignore_errors=True)
+            logger.info("removed %s, left by a service that stopped during a robot's registration", folder.name)
 
     def get(self, robot_id: str) -> RobotSpec:
         """The robot's spec.
@@ -185,8 +211,7 @@ class RobotRegistry:
             return None
         meta, files = stored
         folder = self.root / robot_id
-        staging = self.root / f".{robot_id}.{uuid.uuid4().hex[:8]}.tmp"
-        staging.mkdir(parents=True)
+        staging = self._staging()
         for rel, blob in files.items():
             path = PurePosixPath(rel)
             if path.is_absolute() or ".." in path.parts or not path.parts:
@@ -260,7 +285,7 @@ class RobotRegistry:
         with self._lock:
             if robot_id in self._specs or folder.exists() or (self.shared is not None and robot_id in self.shared.robot_ids()):
                 raise RobotExists(f"a robot with id {robot_id!r} exists already; choose another id")
-        staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=self.root))
+        staging = self._staging()
         try:
             total = 0
             for rel, data in files.items():

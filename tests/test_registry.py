@@ -139,3 +139,24 @@ def test_cli_registers_and_waits(cold_server, tmp_path):
     assert out.returncode == 0, out.stderr
     assert "geometry ready" in out.stdout and "['shoulder', 'elbow']" in out.stdout
     assert "collision geometry ready" in out.stderr  # the progress log
+
+
+def test_staging_folders_of_a_stopped_service_are_removed_at_start(tmp_path):
+    """A service stopped during a build leaves its staging folder; the next start removes it, and
+    leaves the one of a service still running on the same data dir."""
+    import os
+    import subprocess
+    import sys
+
+    from armopt_server.registry import RobotRegistry
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    robots = tmp_path / "robots"
+    left = robots / f".staging-{gone.stdout.strip()}-abc"
+    live = robots / f".staging-{os.getpid()}-def"
+    for folder in (left, live):
+        (folder / "meshes").mkdir(parents=True)
+        (folder / "robot.urdf").write_text(ARM)
+    registry = RobotRegistry(tmp_path)
+    assert not left.exists() and live.exists()
+    assert not any(i.startswith(".") for i in registry.ids())
