@@ -190,7 +190,7 @@ class PlanOptions:
     sampled_initialization: bool = True
     ik_solutions: Annotated[int, Field(ge=1, le=32)] = 4
     pose_goal: PoseGoalMode = PoseGoalMode.FIXED_IK
-    sqp: SQPParameters = field(default_factory=lambda: SQPParameters(min_approx_improve_frac=0.01, min_violation_decrease=0.01))
+    sqp: SQPParameters = field(default_factory=SQPParameters)
     time_parameterization: TimeParameterization = TimeParameterization.SPLINE
     velocity_scaling: Annotated[float, Field(gt=0, le=1)] = 1.0
     acceleration_scaling: Annotated[float, Field(gt=0, le=1)] = 1.0

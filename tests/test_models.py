@@ -28,14 +28,15 @@ def test_plan_request_pickles_with_nested_options():
 
 def test_partial_sqp_options_keep_the_library_defaults():
     """``{"sqp": {"qp_solver": "piqp"}}`` changes the QP solver and nothing else: the planner's two
-    measured stopping rules stay (TrajOpt's SQPParameters() default would be -inf for both)."""
+    measured stopping rules stay (TrajOpt's own defaults would be -inf for both)."""
     body = json.loads(scene_path("table").read_text())
     req = PlanRequest.model_validate({**body, "robot": "iiwa14", "options": {"sqp": {"qp_solver": "piqp"}}})
     default = armopt.PlanOptions()
     assert req.options.sqp.qp_solver == "piqp"
     assert req.options.sqp == dataclasses.replace(default.sqp, qp_solver="piqp")
     assert req.options.sqp.min_approx_improve_frac == 0.01 and req.options.sqp.min_violation_decrease == 0.01
-    assert SQPParameters().min_approx_improve_frac == -math.inf  # what a naive merge would have given
+    assert SQPParameters() == default.sqp  # in Python too: SQPParameters(qp_solver=...) keeps them
+    assert SQPParameters.trajopt().min_approx_improve_frac == -math.inf == SQPParameters.trajopt().min_violation_decrease
     assert dataclasses.replace(req.options, sqp=default.sqp) == default
     # null is "the library default" too; a given value replaces exactly that field.
     opts = schema.load(schema.options(armopt.PlanOptions), {"sqp": {"min_violation_decrease": None, "max_iterations": 9}, "seed": 3})
@@ -105,8 +106,8 @@ def test_openapi_bodies_are_the_library_types(tmp_path):
     options = resolve(request["properties"]["options"])
     sqp = resolve(options["properties"]["sqp"])
     assert options["properties"]["n_waypoints"]["maximum"] == schema.MAX_PLAN_WAYPOINTS
-    assert sqp["properties"]["min_approx_improve_frac"].get("default") is None  # -inf is null in JSON (or left out)
-    assert {"type": "null"} in sqp["properties"]["min_approx_improve_frac"]["anyOf"]
+    assert sqp["properties"]["min_approx_improve_frac"].get("default") == 0.01  # the library's default, shown as it is
+    assert {"type": "null"} in sqp["properties"]["min_approx_improve_frac"]["anyOf"]  # null: the library default
     goal = resolve(request["properties"]["goal"])
     assert {"joints", "pose", "poses", "tolerance"} <= set(goal["properties"])
     reply = resolve(body("/v1/plan"))

@@ -65,7 +65,7 @@ def _solve(layout, terms, x0, solver, lower=None, upper=None, **kw):
     lo = np.full((layout.T, layout.n), -10.0) if lower is None else lower
     hi = np.full((layout.T, layout.n), 10.0) if upper is None else upper
     problem = TrajectoryProblem(layout, lo, hi, terms)
-    return optimize(problem, np.asarray(x0, float).reshape(layout.T, layout.n), SQPParameters(qp_solver=solver, **kw))
+    return optimize(problem, np.asarray(x0, float).reshape(layout.T, layout.n), SQPParameters.trajopt(qp_solver=solver, **kw))
 
 
 @pytest.mark.parametrize("solver", BACKENDS)
@@ -139,7 +139,7 @@ def test_penalty_stops_rising_once_the_violation_does_not_fall():
 def test_merit_falls_on_accepted_steps_and_trust_region_shrinks_on_rejection(dev_problem_files):
     p = _bench_problem(dev_problem_files, "bookshelf_thin/0001")
     _, problem = _collision_problem(p)
-    params = SQPParameters(initial_trust_box_size=0.5)  # a large first box: some steps are rejected
+    params = SQPParameters.trajopt(initial_trust_box_size=0.5)  # a large first box: some steps are rejected
     res = optimize(problem, np.linspace(p.start, p.goal_joints, 16), params)
     steps = [h for h in res.history if h.new_merit != h.merit or h.accepted]  # QP steps that were judged
     assert any(h.accepted for h in steps) and any(not h.accepted for h in steps), "expected accepted and rejected steps"

@@ -32,22 +32,28 @@ else:
 
 @dataclass(frozen=True)
 class SQPParameters:
-    """TrajOpt's / Tesseract's defaults (``BasicTrustRegionSQPParameters``).
+    """TrajOpt's / Tesseract's defaults (``BasicTrustRegionSQPParameters``), except two measured
+    stopping rules (``min_approx_improve_frac`` and ``min_violation_decrease``, both 0.01, where
+    TrajOpt's −inf disables them); :meth:`trajopt` gives TrajOpt's exactly.
 
     Attributes:
         improve_ratio_threshold: accept a step when true/model improvement exceeds this [1].
         min_trust_box_size: stop shrinking below this [rad].
         min_approx_improve: converged when the model improves the merit by less than this [merit].
-        min_approx_improve_frac: ... or by less than this fraction of the current merit (TrajOpt's
-            default −inf disables it).
+        min_approx_improve_frac: ... or by less than this fraction of the current merit. 0.01
+            measured on the Panda dev problems: the same success and path length within 2 % as
+            TrajOpt's −inf (disabled), a third fewer QP solves.
         max_iterations: QP solves at most.
         trust_shrink_ratio, trust_expand_ratio: Δ ← Δ·ratio on rejection / acceptance [1].
         cnt_tolerance: a constraint holds when its violation is at most this.
         max_merit_coeff_increases: times μ may be raised; merit_coeff_increase_ratio: by this factor.
         min_violation_decrease: stop raising μ once a level has cut the largest constraint violation
-            by less than this fraction of the previous level's (TrajOpt's default −inf: never). With
-            the relative convergence test, a violation the model cannot reduce stays exactly where it
+            by less than this fraction of the previous level's (TrajOpt's −inf: never). With the
+            relative convergence test, a violation the model cannot reduce stays exactly where it
             is at every higher μ: each level then costs a convexification and a QP for nothing.
+            0.01 chosen on the Panda problems 11-100 (630, so not held out for the Panda): 21 %
+            fewer QP solves, the same success and path length; typically a goal closer than
+            d_safe to an obstacle, whose violation no μ can remove.
         initial_trust_box_size: Δ₀ [rad]; initial_merit_error_coeff: μ₀.
         max_time: wall-clock limit [s] (None: none).
         qp_solver: "osqp" or a ``qpsolvers`` backend name (see :mod:`armopt.sco.qp`).
@@ -58,18 +64,23 @@ class SQPParameters:
     improve_ratio_threshold: Annotated[float, Field(ge=0, le=1)] = 0.25
     min_trust_box_size: Annotated[float, Field(gt=0, le=10)] = 1e-4
     min_approx_improve: Annotated[float, Field(ge=0, le=schema.MAX_FLOAT)] = 1e-4
-    min_approx_improve_frac: _Fraction = -np.inf
+    min_approx_improve_frac: _Fraction = 0.01
     max_iterations: Annotated[int, Field(ge=1, le=1000)] = 50
     trust_shrink_ratio: Annotated[float, Field(gt=0, lt=1)] = 0.1
     trust_expand_ratio: Annotated[float, Field(ge=1, le=100)] = 1.5
     cnt_tolerance: Annotated[float, Field(gt=0, le=1)] = 1e-4
     max_merit_coeff_increases: Annotated[int, Field(ge=0, le=20)] = 5
     merit_coeff_increase_ratio: Annotated[float, Field(gt=1, le=1000)] = 10.0
-    min_violation_decrease: _Fraction = -np.inf
+    min_violation_decrease: _Fraction = 0.01
     initial_trust_box_size: Annotated[float, Field(gt=0, le=100)] = 0.1
     initial_merit_error_coeff: Annotated[float, Field(gt=0, le=1e6)] = 10.0
     max_time: Annotated[float, Field(gt=0, le=schema.MAX_TIME_LIMIT)] | None = None
     qp_solver: Annotated[str, Field(max_length=schema.MAX_NAME)] = "osqp"
+
+    @classmethod
+    def trajopt(cls, **changes) -> SQPParameters:
+        """TrajOpt's defaults exactly (both measured stopping rules disabled), with ``changes``."""
+        return cls(**{"min_approx_improve_frac": -np.inf, "min_violation_decrease": -np.inf, **changes})
 
 
 class OptStatus(str, Enum):
