@@ -139,8 +139,13 @@ def test_piece_ratios_equal_densely_sampled_peaks(rng):
         qdd = 2 * c[:, None, 2] + 6 * c[:, None, 3] * tau
         dense = np.maximum((np.abs(qd) / v).max(axis=(1, 2)), np.sqrt((np.abs(qdd) / a).max(axis=(1, 2))))
         ratios = np.empty(len(h))
-        piece_ratios(c, h, v, a, ratios)
+        piece_ratios(c, h, v, a, np.full(7, np.inf), ratios)  # no jerk limit
         np.testing.assert_allclose(ratios, dense, rtol=1e-6)
+        # With a jerk limit: jerk is constant on a piece, finite differences of the sampled q̈ agree.
+        j = np.linspace(10.0, 30.0, 7)
+        jerk = np.abs(np.diff(qdd, axis=1) / np.diff(tau, axis=1))
+        piece_ratios(c, h, v, a, j, ratios)
+        np.testing.assert_allclose(ratios, np.maximum(dense, np.cbrt((jerk / j).max(axis=(1, 2)))), rtol=1e-6)
 
 
 def test_knot_adjustment_shortens_the_uniformly_scaled_spline(rng):

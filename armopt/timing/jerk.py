@@ -32,6 +32,7 @@ from numba import njit
 
 from armopt._validate import as_positive_vector
 from armopt.errors import ArmoptError, InvalidInputError
+from armopt.kernels.timing import spline_fit
 from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoints
 
 #: Jerk limit when the robot gives none (URDF has no jerk): ``DEFAULT_JERK_SCALE × amax`` [1/s], i.e.
@@ -272,7 +273,7 @@ def _rest_spline_part(W, v, a, j, iterations, subdivisions, h_out, c_out, k):
     if T == 2:
         return k  # not reached: two waypoints are a straight segment
     c = np.empty((K1, 4, n))
-    rest_spline_fit(Y, v, a, j, h, iterations, _DAMPING, c)
+    spline_fit(Y, True, v, a, j, h, iterations, _DAMPING, c)
     s = subdivisions
     K2 = (T - 1) * s
     Y2 = np.empty((K2 + 1, n))
@@ -295,7 +296,7 @@ def _rest_spline_part(W, v, a, j, iterations, subdivisions, h_out, c_out, k):
     for jj in range(n):
         Y2[K2, jj] = W[T - 1, jj]
     c2 = np.empty((K2, 4, n))
-    rest_spline_fit(Y2, v, a, j, h2, iterations, _DAMPING, c2)
+    spline_fit(Y2, True, v, a, j, h2, iterations, _DAMPING, c2)
     for p in range(K2):
         h_out[k] = h2[p]
         for q in range(4):
@@ -321,129 +322,3 @@ def _jerk_parts(W, cuts, v, a, j, iterations, subdivisions):
         else:
             k = _rest_spline_part(W[s : e + 1], v, a, j, iterations, subdivisions, h, c, k)
     return h[:k].copy(), c[:k].copy()
-
-
-@njit(**_JIT)
-def rest_spline_coefficients(Y, h, c):
-    """Cubic pieces c (K, 4, n) through the knots Y (K + 1, n), K ≥ 3, with q̇ = q̈ = 0 at both ends.
-
-    Unknowns: the knot accelerations M₁ … M_{K−1} (M₀ = M_K = 0). The knots Y[1] and Y[K−1] are
-    free: q̇(0) = 0 puts Y[1] = Y[0] + h₀² M₁ / 6 (and likewise at the end), which keeps the usual C²
-    system hᵢ₋₁ Mᵢ₋₁ + 2(hᵢ₋₁ + hᵢ) Mᵢ + hᵢ Mᵢ₊₁ = 6 (sᵢ − sᵢ₋₁) (s: chord slopes) tridiagonal.
-    Its rows stay diagonally dominant after elimination (Thomas algorithm).
-    """
-    K, n = h.shape[0], Y.shape[1]
-    m = K - 1
-    sub, dia, sup = np.zeros(m), np.zeros(m), np.zeros(m)
-    for r in range(m):
-        i = r + 1
-        sub[r] = h[i - 1] if r > 0 else 0.0
-        dia[r] = 2.0 * (h[i - 1] + h[i])
-        sup[r] = h[i] if r < m - 1 else 0.0
-    alpha, beta = h[0] * h[0] / 6.0, h[K - 1] * h[K - 1] / 6.0
-    # M₁'s share of s₀ (+α/h₀) and s₁ (−α/h₁), moved to the left-hand side of rows 1 and 2.
-    dia[0] += 6.0 * alpha * (1.0 / h[1] + 1.0 / h[0])
-    if m > 1:
-        sub[1] -= 6.0 * alpha / h[1]
-    # M_{K−1}'s share of s_{K−2} (+β/h_{K−2}) and s_{K−1} (−β/h_{K−1}), rows K − 1 and K − 2.
-    dia[m - 1] += 6.0 * beta * (1.0 / h[K - 1] + 1.0 / h[K - 2])
-    if m > 1:
-        sup[m - 2] -= 6.0 * beta / h[K - 2]
-    Yc = Y.copy()  # the free knots' fixed parts: Y[1] = Y[0] + α M₁, Y[K−1] = Y[K] + β M_{K−1}
-    for jj in range(n):
-        Yc[1, jj] = Y[0, jj]
-        Yc[K - 1, jj] = Y[K, jj]
-    slope = np.empty((K, n))
-    for k in range(K):
-        for jj in range(n):
-            slope[k, jj] = (Yc[k + 1, jj] - Yc[k, jj]) / h[k]
-    # Thomas algorithm, all joints at once.
-    cp = np.empty(m)
-    dp = np.empty((m, n))
-    for r in range(m):
-        denom = dia[r] - (sub[r] * cp[r - 1] if r > 0 else 0.0)
-        cp[r] = sup[r] / denom
-        for jj in range(n):
-            rhs = 6.0 * (slope[r + 1, jj] - slope[r, jj])
-            if r > 0:
-                rhs -= sub[r] * dp[r - 1, jj]
-            dp[r, jj] = rhs / denom
-    M = np.zeros((K + 1, n))
-    for jj in range(n):
-        M[m, jj] = dp[m - 1, jj]
-    for r in range(m - 2, -1, -1):
-        for jj in range(n):
-            M[r + 1, jj] = dp[r, jj] - cp[r] * M[r + 2, jj]
-    y = Yc
-    for jj in range(n):
-        y[1, jj] = Y[0, jj] + alpha * M[1, jj]
-        y[K - 1, jj] = Y[K, jj] + beta * M[K - 1, jj]
-    for k in range(K):
-        hk = h[k]
-        for jj in range(n):
-            s = (y[k + 1, jj] - y[k, jj]) / hk
-            c[k, 0, jj] = y[k, jj]
-            c[k, 1, jj] = s - hk * (2.0 * M[k, jj] + M[k + 1, jj]) / 6.0
-            c[k, 2, jj] = 0.5 * M[k, jj]
-            c[k, 3, jj] = (M[k + 1, jj] - M[k, jj]) / (6.0 * hk)
-
-
-@njit(**_JIT)
-def jerk_piece_ratios(c, h, vmax, amax, jmax, out):
-    """Per piece: max over joints of max(|q̇|/vmax, √(|q̈|/amax), ∛(|jerk|/jmax)), from exact extrema."""
-    K, n = c.shape[0], c.shape[2]
-    for k in range(K):
-        hk = h[k]
-        best = 0.0
-        for jj in range(n):
-            c1, c2, c3 = c[k, 1, jj], c[k, 2, jj], c[k, 3, jj]
-            a_end = 2.0 * c2 + 6.0 * c3 * hk
-            vpk = max(abs(c1), abs(c1 + (c2 + 0.5 * a_end) * hk))
-            if c3 != 0.0:
-                tau = -c2 / (3.0 * c3)
-                if 0.0 < tau < hk:
-                    vpk = max(vpk, abs(c1 - c2 * c2 / (3.0 * c3)))
-            apk = max(abs(2.0 * c2), abs(a_end))
-            best = max(best, vpk / vmax[jj], math.sqrt(apk / amax[jj]), math.pow(6.0 * abs(c3) / jmax[jj], 1.0 / 3.0))
-        out[k] = best
-
-
-@njit(**_JIT)
-def rest_spline_fit(Y, vmax, amax, jmax, h, iterations, damping, c):
-    """Knot intervals h (K,) in place and pieces c of the rest spline through Y, within the limits.
-
-    The same rounds as :func:`armopt.kernels.spline_fit` (shrink the intervals with slack by their
-    ratio^damping, scale the whole spline to its limits, keep the best); a uniform time scaling λ
-    divides velocity by λ, acceleration by λ², jerk by λ³ and leaves the curve (its virtual knots
-    too) unchanged, so the last scaling makes the exact peaks meet the limits (1e-11 margin).
-    """
-    K = h.shape[0]
-    ratio = np.empty(K)
-    best_h = h.copy()
-    best_ratio = np.ones(K)
-    best, stale = np.inf, 0
-    for it in range(iterations + 1):
-        rest_spline_coefficients(Y, h, c)
-        jerk_piece_ratios(c, h, vmax, amax, jmax, ratio)
-        scale = ratio.max()
-        duration = scale * h.sum()
-        if duration < best * (1.0 - 1e-4):
-            best, stale = duration, 0
-            for k in range(K):
-                best_h[k] = h[k] * scale
-                best_ratio[k] = ratio[k] / scale
-        else:
-            stale += 1
-            damping *= 0.5
-        if it == iterations or stale >= 4:
-            break
-        for k in range(K):
-            h[k] = best_h[k] * best_ratio[k] ** damping
-    h[:] = best_h
-    rest_spline_coefficients(Y, h, c)
-    jerk_piece_ratios(c, h, vmax, amax, jmax, ratio)
-    final = ratio.max()
-    if final > 1.0 - 1e-12:
-        for k in range(K):
-            h[k] *= final * (1.0 + 1e-11)
-        rest_spline_coefficients(Y, h, c)

@@ -70,7 +70,7 @@ def cubic_spline(
     # Start: each segment at its slowest joint's cruise time, with room to accelerate.
     h = np.max(np.abs(dW) / v, axis=1) + np.max(np.sqrt(np.abs(dW) / a), axis=1)
     c = np.empty((len(h), 4, n))
-    kernels.spline_fit(W, v, a, h, int(iterations), _DAMPING, c)
+    kernels.spline_fit(W, False, v, a, np.full(len(v), np.inf), h, int(iterations), _DAMPING, c)
     if subdivisions > 1:
         s = int(subdivisions)
         tau = (np.arange(1, s) / s)[None, :, None] * h[:, None, None]  # (K, s − 1, 1)
@@ -78,5 +78,5 @@ def cubic_spline(
         W2 = np.vstack([np.concatenate([W[:-1, None], inner], axis=1).reshape(-1, n), W[-1:]])
         h = np.repeat(h / s, s)  # the one-piece spline's own timing: the fit can only shorten it
         c = np.empty((len(h), 4, n))
-        kernels.spline_fit(W2, v, a, h, int(iterations), _DAMPING, c)
+        kernels.spline_fit(W2, False, v, a, np.full(len(v), np.inf), h, int(iterations), _DAMPING, c)
     return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
