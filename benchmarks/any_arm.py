@@ -9,7 +9,10 @@ library caches it), the planning group armopt chose (or the one named here, for 
 is ambiguous: two arms, a mobile base), then ``--motions`` random start/goal pairs in an empty scene
 and in a cluttered one (boxes and spheres placed around the arm's reach, start and goal collision-free).
 Every success is re-checked with the exact continuous check of the waypoint path and the timed
-trajectory. Nothing here was tuned on: the robots are run once to report.
+trajectory. A random motion in clutter may have no path at all: for each failure the line gives
+its status, and whether a long RRT-Connect (``--reference`` seconds, 50 000 samples) finds a path
+that passes the exact check (a motion the planner missed) or not (likely none exists). Nothing
+here was tuned on: the robots are run once to report.
 """
 
 from __future__ import annotations
@@ -229,7 +232,15 @@ def motions(robot, checker, k: int, rng) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def run(spec: dict, n_motions: int) -> None:
+def reference(checker, a, b, seconds: float) -> bool:
+    """Whether a long RRT-Connect finds a path from a to b that passes the exact continuous check."""
+    from armopt.rrt import RRTOptions, rrt_connect
+
+    found = rrt_connect(checker, a, b, np.random.default_rng(1), RRTOptions(max_samples=50_000, time_limit=seconds))
+    return found.path is not None and checker.check_path(found.path).collision_free
+
+
+def run(spec: dict, n_motions: int, seconds: float) -> None:
     t0 = time.perf_counter()
     try:
         robot = load(spec)
@@ -242,7 +253,7 @@ def run(spec: dict, n_motions: int) -> None:
     for label, scene in (("empty", armopt.Scene()), ("clutter", clutter(robot, rng))):
         checker = armopt.CollisionChecker(robot, scene)
         pairs = motions(robot, checker, n_motions, rng)
-        ok, false, times = 0, 0, []
+        ok, false, times, failed, missed = 0, 0, [], {}, 0
         for a, b in pairs:
             t = time.perf_counter()
             r = armopt.plan(robot, scene, a, armopt.JointGoal(b), checker=checker)
@@ -251,8 +262,14 @@ def run(spec: dict, n_motions: int) -> None:
                 valid = checker.check_path(r.waypoints).collision_free and checker.check_trajectory(r.trajectory).collision_free
                 ok += valid
                 false += not valid
+            else:
+                failed[r.status.value] = failed.get(r.status.value, 0) + 1
+                missed += seconds > 0 and reference(checker, a, b, seconds)
         med = np.median(times) * 1e3 if times else float("nan")
         line += f" | {label}: {ok}/{len(pairs)} ok, {false} false, median {med:5.0f} ms"
+        if failed:
+            why = ", ".join(f"{k} {v}" for k, v in sorted(failed.items()))
+            line += f" (failed: {why}; a path exists for {missed})" if seconds > 0 else f" (failed: {why})"
     print(line, flush=True)
 
 
@@ -260,6 +277,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--motions", type=int, default=20)
     parser.add_argument("--only", default="")
+    parser.add_argument("--reference", type=float, default=20.0, help="seconds of RRT-Connect per failure (0: none)")
     parser.add_argument("--groups", action="store_true", help="compare the default-group rule with the SRDFs' groups, then stop")
     args = parser.parse_args()
     if args.groups:
@@ -270,7 +288,7 @@ def main() -> None:
     if not specs:
         print("no robots found: pip install example-robot-data pybullet")
     for spec in specs:
-        run(spec, args.motions)
+        run(spec, args.motions, args.reference)
 
 
 if __name__ == "__main__":
