@@ -144,6 +144,7 @@ class RobotRegistry:
         self._specs: dict[str, RobotSpec] = {}
         self._builds: dict[str, Build] = {}  # robots registered by this process: their geometry builds
         self._build_slot = threading.Semaphore(1)  # one build at a time (each uses a core fully)
+        self._builder = _Builder()
         self._sweep_staging()
         for name in bundled_robots():
             urdf, srdf = robot_paths(name)
@@ -354,7 +355,7 @@ class RobotRegistry:
         """Build the geometry in a process of its own (it fills the shared geometry cache, from
         which every solver process then loads the robot), then move the files into place."""
         with self._build_slot:
-            status, message = _run_build(staging, spec.base_link, spec.tip_link, derive_srdf, robot_id)
+            status, message = self._builder.build(staging, spec.base_link, spec.tip_link, derive_srdf)
         if status == "ready":
             try:
                 self._commit(robot_id, staging, spec)
@@ -416,50 +417,63 @@ def _without_collision(urdf: str) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _run_build(staging: Path, base_link, tip_link, derive_srdf: bool, robot_id: str) -> tuple[str, str | None]:
-    """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
-    SRDF is derived, if asked), else ("failed", why), from a process of its own."""
-    # Spawned, not forked (the service has threads) nor from a fork server (which could outlive a
-    # stopped service by seconds): a daemon child of the service, ended with it.
-    ctx = multiprocessing.get_context("spawn")
-    receive, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(
-        target=_build_geometry,
-        args=(str(staging), base_link, tip_link, derive_srdf, os.getpid(), send),
-        name=f"armopt-build-{robot_id}",
-        daemon=True,  # ended with the service
-    )
-    proc.start()
-    send.close()
-    try:
-        out = receive.recv()
-    except EOFError:
-        proc.join()
-        return "failed", f"the process building the collision geometry died (exit code {proc.exitcode})"
-    finally:
-        receive.close()
-    proc.join()
-    return out
+class _Builder:
+    """One process that builds robots' collision geometry, one robot at a time, kept for the next
+    (a fresh process per build paid a spawn and an armopt import, 5–20 s under load). Spawned on
+    the first build, not forked (the service has threads) nor from a fork server (which could
+    outlive a stopped service by seconds): a daemon child of the service, ended with it. A build
+    that kills it fails, and the next build starts another."""
+
+    def __init__(self):
+        self._proc = None
+        self._conn = None
+
+    def build(self, staging: Path, base_link, tip_link, derive_srdf: bool) -> tuple[str, str | None]:
+        """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
+        SRDF is derived, if asked), else ("failed", why). Called by one thread at a time."""
+        if self._proc is None or not self._proc.is_alive():
+            ctx = multiprocessing.get_context("spawn")
+            self._conn, child = ctx.Pipe()
+            self._proc = ctx.Process(target=_build_geometry, args=(os.getpid(), child), name="armopt-build", daemon=True)
+            self._proc.start()
+            child.close()
+        try:
+            self._conn.send((str(staging), base_link, tip_link, derive_srdf))
+            return self._conn.recv()
+        except (EOFError, OSError):
+            self._proc.join()
+            code = self._proc.exitcode
+            self._proc = None
+            return "failed", f"the process building the collision geometry died (exit code {code})"
 
 
-def _build_geometry(folder: str, base_link, tip_link, derive_srdf: bool, parent_pid: int, conn) -> None:
-    """The build process: load the robot with its collision geometry (filling the disk cache)."""
+def _build_geometry(parent_pid: int, conn) -> None:
+    """The build process: for each (folder, base_link, tip_link, derive_srdf) it receives, load the
+    robot with its collision geometry (filling the disk cache) and answer ready or failed."""
     from armopt_server.worker import exit_with_parent
 
     exit_with_parent(parent_pid)
-    root = Path(folder)
-    srdf = root / "robot.srdf"
-    try:
-        robot = armopt.Robot.from_urdf(root / "robot.urdf", srdf if srdf.is_file() else None, [root], base_link, tip_link)
-        if derive_srdf:
-            write_srdf(robot, derive_disabled_pairs(robot), srdf)
-        conn.send(("ready", None))
-    except ArmoptError as exc:
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
-    except Exception as exc:  # a mesh library's own error: reported as the build's failure
-        conn.send(("failed", f"{type(exc).__name__} while building the collision geometry: {exc}"))
-    finally:
-        conn.close()
+    while True:
+        try:
+            folder, base_link, tip_link, derive_srdf = conn.recv()
+        except EOFError:  # the service closed its end
+            return
+        root = Path(folder)
+        srdf = root / "robot.srdf"
+        reply: tuple[str, str | None]
+        try:
+            robot: armopt.Robot | None = armopt.Robot.from_urdf(
+                root / "robot.urdf", srdf if srdf.is_file() else None, [root], base_link, tip_link
+            )
+            if derive_srdf:
+                write_srdf(robot, derive_disabled_pairs(robot), srdf)
+            reply = ("ready", None)
+        except ArmoptError as exc:
+            reply = ("failed", f"{type(exc).__name__}: {exc}")
+        except Exception as exc:  # a mesh library's own error: reported as the build's failure
+            reply = ("failed", f"{type(exc).__name__} while building the collision geometry: {exc}")
+        robot = None  # not kept between builds
+        conn.send(reply)
 
 
 def _spec_in(folder: Path, robot_id: str, meta: dict) -> RobotSpec:

@@ -160,3 +160,38 @@ def test_staging_folders_of_a_stopped_service_are_removed_at_start(tmp_path):
     registry = RobotRegistry(tmp_path)
     assert not left.exists() and live.exists()
     assert not any(i.startswith(".") for i in registry.ids())
+
+
+def test_one_build_process_serves_every_registration(tmp_path, monkeypatch):
+    """Builds run in one process kept between them (no spawn and import per robot); a build that
+    fails leaves it serving the next."""
+    import os
+
+    from armopt_server.registry import RobotBuilding, RobotBuildFailed, RobotRegistry
+
+    monkeypatch.setenv("ARMOPT_CACHE_DIR", str(tmp_path / "cache"))  # a real build: nothing cached
+    registry = RobotRegistry(tmp_path)
+
+    def children() -> set[str]:  # this process's children, but multiprocessing's resource tracker
+        pids = open(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read().split()
+        return {p for p in pids if b"resource_tracker" not in open(f"/proc/{p}/cmdline", "rb").read()}
+
+    def built(robot_id: str, mesh: bytes):
+        body = _body(robot_id, mesh)
+        registry.register(robot_id, body["urdf"], None, body["files"])
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                return registry.get(robot_id)
+            except RobotBuilding:
+                time.sleep(0.1)
+        raise AssertionError(f"{robot_id} still building after 120 s")
+
+    before = children()
+    assert built("first", _stl()).id == "first"
+    builder = children() - before
+    assert len(builder) == 1
+    with pytest.raises(RobotBuildFailed):
+        built("broken", b"solid nothing\nendsolid nothing\n")  # an STL without a triangle
+    assert built("second", _stl()).id == "second"
+    assert children() - before == builder
