@@ -603,3 +603,21 @@ def test_a_path_called_free_keeps_its_clearance_between_probes():
         closest = min(checker.min_distance(a + t * (b - a)) for t in np.linspace(0, 1, 101))
         assert closest >= KEEP * tol - 1e-9, f"segment {a} -> {b} called free comes {closest:.4f} m from a collision"
     assert free > 10  # the property was exercised
+
+
+def test_a_contact_the_continuous_check_reports_is_one_on_the_exact_geometry():
+    """Where the selective refinement computes a piece distance within the tolerance, the exact
+    geometry decides, as for the bounds confirmed before it: UR5 table_under_pick/0001's start has
+    its forearm and wrist pieces overlapping by 0.05 mm while their meshes are 6.7 mm apart, and
+    the straight line from it was reported in contact at the start (fraction 0 of segment 0)."""
+    need_bench()
+    problem = armopt.load_problem(BENCH / "mbm" / "ur5_dev" / "table_under_pick" / "0001.json")
+    checker = armopt.CollisionChecker(problem.robot, problem.scene)
+    assert not checker.in_collision(problem.start)
+    Q = np.linspace(problem.start, problem.goal_joints, 8)
+    check = checker.check_path(Q)
+    assert not check.collision_free  # the straight line does pass through the robot itself
+    assert (check.segment, check.fraction) != (0, 0.0)
+    q = Q[check.segment] + check.fraction * (Q[check.segment + 1] - Q[check.segment])
+    assert checker.exact_clearance(q, *check.bodies, armopt.collision.CONTACT_TOLERANCE) == 0.0
+    assert check.distance <= 0.0

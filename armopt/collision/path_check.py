@@ -162,7 +162,11 @@ class PathValidator:
         can widen the probe's step (in place): per probe, in the order of the step each bound
         allows, until the next bound's step is no smaller than the step found so far (a piece's
         distance is at least its sphere bound, so the step can only grow with it). Every value
-        left is a lower bound on its pair's clearance, so the step stays conservative either way."""
+        left is a lower bound on its pair's clearance, so the step stays conservative either way.
+        A piece distance that comes out within ``tol`` is confirmed on the exact geometry like
+        :meth:`confirm`'s: left unconfirmed, it was reported as a contact where the meshes were
+        apart (a Fetch finger's piece 0.095 mm from its torso's, the meshes 2.2 mm; the UR5's
+        forearm and wrist pieces overlapping by 0.05 mm at a start whose meshes are 6.7 mm apart)."""
         narrow, pairs = self.narrow, self.model.pair_list
         cand_obs = (d_obs > tol) & (d_obs <= NARROW_DISTANCE)
         cand_self = (d_self > tol) & (d_self <= NARROW_DISTANCE)
@@ -179,6 +183,7 @@ class PathValidator:
         cand_obs &= r_obs < fixed[:, None, None]
         cand_self &= r_self < fixed[:, None]
         n_obs = cand_obs.reshape(A, -1).shape[1]
+        memo: dict[tuple, float] = {}
         for a in np.flatnonzero(cand_obs.reshape(A, -1).any(axis=1) | cand_self.any(axis=1)).tolist():
             ko = np.flatnonzero(cand_obs[a].ravel())
             ks = np.flatnonzero(cand_self[a])
@@ -191,12 +196,18 @@ class PathValidator:
                 key = int(keys[k])
                 if key < n_obs:
                     l, o = divmod(key, d_obs.shape[2])
-                    d = d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
+                    d = narrow.body_obstacle(T[a, l], l, o)
+                    if d <= tol:  # the pieces within the tolerance: the exact geometry decides, as in confirm
+                        d = self.confirmed(T, a, l, o, False, d, tol, memo)
+                    d_obs[a, l, o] = d
                     step = _body_step(d, float(sp_obs[a, l]), float(A1[a, l]), float(B2[a, l]))
                 else:
                     p = key - n_obs
                     i, j = pairs[p]
-                    d = d_self[a, p] = narrow.body_body(T[a], i, j, p)
+                    d = narrow.body_body(T[a], i, j, p)
+                    if d <= tol:
+                        d = self.confirmed(T, a, i, j, True, d, tol, memo)
+                    d_self[a, p] = d
                     sp = float(sp_self[a, p])
                     step = max(d, 0.0) / sp if sp > 0 else math.inf
                 best = min(best, step)
@@ -206,19 +217,22 @@ class PathValidator:
         the exact one of its link (in place): the pieces contain the mesh, so a mesh point in a piece
         is at least the link's exact clearance away, and the motion bounds of the piece still hold."""
         memo: dict[tuple, float] = {}
-        names = self.model.link_names
-        exact = self.narrow.exact
         for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= tol))):
-            key = (a, names[l], o, False)
-            if key not in memo:
-                memo[key] = exact(T[a], l, o, False, tol)
-            d_obs[a, l, o] = max(d_obs[a, l, o], memo[key]) if memo[key] > tol else min(d_obs[a, l, o], memo[key])
+            d_obs[a, l, o] = self.confirmed(T, a, l, o, False, float(d_obs[a, l, o]), tol, memo)
         for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= tol))):
             i, j = self.model.pair_list[p]
-            key = (a, *sorted((names[i], names[j])), True)
-            if key not in memo:
-                memo[key] = exact(T[a], i, j, True, tol)
-            d_self[a, p] = max(d_self[a, p], memo[key]) if memo[key] > tol else min(d_self[a, p], memo[key])
+            d_self[a, p] = self.confirmed(T, a, i, j, True, float(d_self[a, p]), tol, memo)
+
+    def confirmed(self, T: np.ndarray, a: int, l: int, o: int, other_is_link: bool, d: float, tol: float, memo: dict) -> float:
+        """A piece clearance ``d`` <= ``tol`` of body l and obstacle o (or body o) at probe a (body
+        poses T (A, L, 4, 4)), as the exact geometry has it: the link's exact clearance if that is
+        above ``tol``, else at most 0 (a contact). ``memo`` shares the exact answer between a
+        link's pieces at one probe."""
+        names = self.model.link_names
+        key = (a, *sorted((names[l], names[o])), True) if other_is_link else (a, names[l], o, False)
+        if key not in memo:
+            memo[key] = self.narrow.exact(T[a], l, o, other_is_link, tol)
+        return max(d, memo[key]) if memo[key] > tol else min(d, memo[key])
 
     def probe(self, Q: np.ndarray, joint_speed: np.ndarray) -> ck.ProbeOutput:
         """Body poses, sphere lower bounds and motion coefficients at configurations Q (A, n) with
