@@ -178,7 +178,9 @@ def main() -> None:
         if share < args.min_share:
             continue
         name = "  " * (len(k) - 1) + k[-1]
-        print(f"{name:58} {np.median(incl[:, j]) * 1e3:7.2f}ms {np.mean(incl[:, j]) * 1e3:7.2f}ms {share:5.1f}% {np.mean(calls[:, j]):7.1f}")
+        print(
+            f"{name:58} {np.median(incl[:, j]) * 1e3:7.2f}ms {np.mean(incl[:, j]) * 1e3:7.2f}ms {share:5.1f}% {np.mean(calls[:, j]):7.1f}"
+        )
     # Leaves summed over every chain they appear in (exclusive): what the time is spent doing.
     by_label: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(len(per_plan)))
     for i, (e, _) in enumerate(per_plan):
