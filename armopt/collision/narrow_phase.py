@@ -164,20 +164,21 @@ class NarrowPhase:
         return fn
 
     # ------------------------------------------------------------------ single pairs
-    def call(self, fn, tf1, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        """(distance, witness on the first body, witness on the second, normal from the second to the first)."""
+    def distance(self, fn, tf1, tf2) -> float:
+        """The signed distance alone (no witness points read back: the exact check's probes and the
+        branch and bound need only the number)."""
         res = self._res
         res.clear()
-        d = fn(tf1, tf2, self._req, res)
-        return d, res.getNearestPoint1(), res.getNearestPoint2(), -res.normal
+        return fn(tf1, tf2, self._req, res)
 
     def body_obstacle(self, T_body: np.ndarray, l: int, o: int) -> float:
         """Signed distance of body l at pose T_body (4, 4) to obstacle o [m]."""
-        return self.call(self.obstacle_fn(l, o), _tf(T_body), self.obstacles.transforms[o])[0]
+        fn = self._obstacle_fn[l][o]
+        return self.distance(self.obstacle_fn(l, o) if fn is None else fn, _tf(T_body), self.obstacles.transforms[o])
 
     def body_body(self, T: np.ndarray, a: int, b: int, pair: int | None = None) -> float:
         """Signed distance between bodies a and b at poses T (L, 4, 4) [m] (``pair``: its index in the self pairs)."""
-        return self.call(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), _tf(T[a]), _tf(T[b]))[0]
+        return self.distance(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), _tf(T[a]), _tf(T[b]))
 
     def _self_fn_for(self, a: int, b: int):
         k = self._self_index.get((a, b))
@@ -185,44 +186,66 @@ class NarrowPhase:
             return self.self_fn(k)
         return coal.ComputeDistance(self.model.shapes[a], self.model.shapes[b])
 
-    def _pair(self, shape1, tf1, shape2, tf2) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    def _pair_fn_of(self, shape1, shape2):
+        """The coal functor of two shapes (kept with them)."""
         key = (id(shape1), id(shape2))
         entry = self._pair_fn.get(key)
         if entry is None:
             entry = self._pair_fn[key] = (coal.ComputeDistance(shape1, shape2), shape1, shape2)
-        return self.call(entry[0], tf1, tf2)
+        return entry[0]
 
     # ------------------------------------------------------------------ batched
     def discrete(self, T: np.ndarray, max_distance: float) -> tuple[Contacts, int]:
         """Every body–obstacle and self pair within ``max_distance`` at body poses T (K, L, 4, 4), and
-        the narrow-phase calls made."""
-        rows: list[tuple] = []
-        tfs: dict[tuple[int, int], coal.Transform3s] = {}
+        the narrow-phase calls made. (The loop is the optimizer's inner loop: a pair's witness points
+        are read back only when it is within the distance, and each body pose becomes a coal
+        transform once.)"""
+        L = T.shape[1]
+        tfs: dict[int, coal.Transform3s] = {}
 
         def tf(t: int, l: int) -> coal.Transform3s:
-            out = tfs.get((t, l))
+            out = tfs.get(t * L + l)
             if out is None:
-                out = tfs[(t, l)] = coal.Transform3s(T[t, l, :3, :3], T[t, l, :3, 3])
+                out = tfs[t * L + l] = _tf(T[t, l])
             return out
+
+        rows: list[tuple] = []
+        points, other_points, normals = [], [], []
+        res, req = self._res, self._req
+        clear, nearest1, nearest2 = res.clear, res.getNearestPoint1, res.getNearestPoint2
+
+        def keep(t: int, a: int, b: int, is_link: bool, d: float) -> None:
+            rows.append((t, a, b, is_link, d))
+            points.append(nearest1())
+            other_points.append(nearest2())
+            normals.append(-res.normal)  # (a view of the result's memory: negating copies it)
 
         lb, lbs = sphere_bounds(self.model, self.obstacles, T, max_distance)
         hits = np.nonzero(lb <= max_distance)
         calls = len(hits[0])
-        ob_fn, ob_tf = self.obstacle_fn, self.obstacles.transforms
+        fns, ob_tf = self._obstacle_fn, self.obstacles.transforms
         for t, l, o in zip(*(h.tolist() for h in hits)):
-            d, p1, p2, n = self.call(ob_fn(l, o), tf(t, l), ob_tf[o])
+            fn = fns[l][o]
+            if fn is None:
+                fn = self.obstacle_fn(l, o)
+            clear()
+            d = fn(tf(t, l), ob_tf[o], req, res)
             if d <= max_distance:
-                rows.append((t, l, o, False, d, p1, p2, n))
+                keep(t, l, o, False, d)
         if lbs.shape[1]:
             hits = np.nonzero(lbs <= max_distance)
             calls += len(hits[0])
-            pairs = self.model.pair_list
+            pairs, self_fns = self.model.pair_list, self._self_fn
             for t, p in zip(*(h.tolist() for h in hits)):
                 a, b = pairs[p]
-                d, p1, p2, n = self.call(self.self_fn(p), tf(t, a), tf(t, b))
+                fn = self_fns[p]
+                if fn is None:
+                    fn = self.self_fn(p)
+                clear()
+                d = fn(tf(t, a), tf(t, b), req, res)
                 if d <= max_distance:
-                    rows.append((t, a, b, True, d, p1, p2, n))
-        return _contacts(rows), calls
+                    keep(t, a, b, True, d)
+        return _contacts(rows, points, other_points, normals), calls
 
     def swept(self, T: np.ndarray, max_distance: float) -> tuple[SweptContacts, int]:
         """Swept-hull distances within ``max_distance`` between consecutive body poses T (K, L, 4, 4)."""
@@ -238,18 +261,20 @@ class NarrowPhase:
         W = np.matmul(model.reduced_padded[bodies], Tb[..., :3, :3].transpose(0, 1, 3, 2)) + Tb[..., None, :3, 3]
         seg, link, obst, dist, pts, nrm = [], [], [], [], [], []
         r = REDUCED_HULL_VERTICES
+        res, req, identity = self._res, self._req, self._identity
         for s, l, o, b in zip(*(h.tolist() for h in hits), column.tolist()):
             hull, buf = self.swept_hull(l)
             buf[:r] = W[s, b]
             buf[r:] = W[s + 1, b]
-            d, p, _, n = self._pair(hull, self._identity, obstacles.shapes[o], obstacles.transforms[o])
-            if d <= max_distance:
+            res.clear()
+            d = self._pair_fn_of(hull, obstacles.shapes[o])(identity, obstacles.transforms[o], req, res)
+            if d <= max_distance:  # witnesses read back only for the pairs kept
                 seg.append(s)
                 link.append(l)
                 obst.append(o)
                 dist.append(d)
-                pts.append(p)
-                nrm.append(n)
+                pts.append(res.getNearestPoint1())
+                nrm.append(-res.normal)
         if not seg:
             return _swept_contacts([]), len(hits[0])
         s_, l_ = np.array(seg, dtype=np.int64), np.array(link, dtype=np.int64)
@@ -353,14 +378,16 @@ def surface_distance(shapes: list, others: list) -> float:
     return best
 
 
-def _contacts(rows: list[tuple]) -> Contacts:
-    m = len(rows)
-    if m == 0:
+def _contacts(rows: list[tuple], points: list, other_points: list, normals: list) -> Contacts:
+    """Contacts from (waypoint, link, other, other_is_link, distance) rows and their witnesses."""
+    if not rows:
         z3 = np.zeros((0, 3))
         zi = np.zeros(0, dtype=np.int64)
         return Contacts(zi, zi, zi, np.zeros(0, bool), np.zeros(0), z3, z3, z3)
-    t, l, o, s, d, p1, p2, n = zip(*rows)
-    return Contacts(np.array(t), np.array(l), np.array(o), np.array(s), np.array(d), np.array(p1), np.array(p2), np.array(n))
+    t, l, o, s, d = zip(*rows)
+    return Contacts(
+        np.array(t), np.array(l), np.array(o), np.array(s), np.array(d), np.array(points), np.array(other_points), np.array(normals)
+    )
 
 
 def substep_configurations(Q: np.ndarray, k: int) -> np.ndarray:
