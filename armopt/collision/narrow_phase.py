@@ -126,6 +126,10 @@ class NarrowPhase:
         self._req.enable_signed_distance = True
         self._res = coal.DistanceResult()
         self._identity = coal.Transform3s()
+        # Scratch coal transforms, one per body, rewritten to each pose queried (setting one costs
+        # half of making one, and the narrow phase makes about a million per Fetch plan).
+        self._body_tf = [coal.Transform3s() for _ in range(model.n_bodies)]
+        self._scratch = (coal.Transform3s(), coal.Transform3s())
         # Functors made on first use (Baxter has 3437 self pairs, most never near): each sees only
         # its own pair's calls either way.
         self._self_fn: list = [None] * len(model.pair_list)
@@ -174,11 +178,16 @@ class NarrowPhase:
     def body_obstacle(self, T_body: np.ndarray, l: int, o: int) -> float:
         """Signed distance of body l at pose T_body (4, 4) to obstacle o [m]."""
         fn = self._obstacle_fn[l][o]
-        return self.distance(self.obstacle_fn(l, o) if fn is None else fn, _tf(T_body), self.obstacles.transforms[o])
+        tf = self._scratch[0]
+        tf.setTransform(T_body[:3, :3], T_body[:3, 3])
+        return self.distance(self.obstacle_fn(l, o) if fn is None else fn, tf, self.obstacles.transforms[o])
 
     def body_body(self, T: np.ndarray, a: int, b: int, pair: int | None = None) -> float:
         """Signed distance between bodies a and b at poses T (L, 4, 4) [m] (``pair``: its index in the self pairs)."""
-        return self.distance(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), _tf(T[a]), _tf(T[b]))
+        tf_a, tf_b = self._scratch
+        tf_a.setTransform(T[a, :3, :3], T[a, :3, 3])
+        tf_b.setTransform(T[b, :3, :3], T[b, :3, 3])
+        return self.distance(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), tf_a, tf_b)
 
     def _self_fn_for(self, a: int, b: int):
         k = self._self_index.get((a, b))
@@ -200,25 +209,19 @@ class NarrowPhase:
         the narrow-phase calls made. (The loop is the optimizer's inner loop: a pair's witness points
         are read back only when it is within the distance, and each body pose becomes a coal
         transform once.)"""
-        L = T.shape[1]
-        tfs: dict[int, coal.Transform3s] = {}
+        pool, at = self._body_tf, [-1] * T.shape[1]  # body l's scratch transform holds its pose at waypoint at[l]
 
         def tf(t: int, l: int) -> coal.Transform3s:
-            out = tfs.get(t * L + l)
-            if out is None:
-                out = tfs[t * L + l] = _tf(T[t, l])
+            out = pool[l]
+            if at[l] != t:
+                out.setTransform(T[t, l, :3, :3], T[t, l, :3, 3])
+                at[l] = t
             return out
 
         rows: list[tuple] = []
         points, other_points, normals = [], [], []
         res, req = self._res, self._req
         clear, nearest1, nearest2 = res.clear, res.getNearestPoint1, res.getNearestPoint2
-
-        def keep(t: int, a: int, b: int, is_link: bool, d: float) -> None:
-            rows.append((t, a, b, is_link, d))
-            points.append(nearest1())
-            other_points.append(nearest2())
-            normals.append(-res.normal)  # (a view of the result's memory: negating copies it)
 
         lb, lbs = sphere_bounds(self.model, self.obstacles, T, max_distance)
         hits = np.nonzero(lb <= max_distance)
@@ -231,7 +234,10 @@ class NarrowPhase:
             clear()
             d = fn(tf(t, l), ob_tf[o], req, res)
             if d <= max_distance:
-                keep(t, l, o, False, d)
+                rows.append((t, l, o, False, d))
+                points.append(nearest1())
+                other_points.append(nearest2())
+                normals.append(-res.normal)  # (a view of the result's memory: negating copies it)
         if lbs.shape[1]:
             hits = np.nonzero(lbs <= max_distance)
             calls += len(hits[0])
@@ -244,7 +250,10 @@ class NarrowPhase:
                 clear()
                 d = fn(tf(t, a), tf(t, b), req, res)
                 if d <= max_distance:
-                    keep(t, a, b, True, d)
+                    rows.append((t, a, b, True, d))
+                    points.append(nearest1())
+                    other_points.append(nearest2())
+                    normals.append(-res.normal)
         return _contacts(rows, points, other_points, normals), calls
 
     def swept(self, T: np.ndarray, max_distance: float) -> tuple[SweptContacts, int]:
