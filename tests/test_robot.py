@@ -4,6 +4,7 @@ import pytest
 
 import armopt
 from armopt.collision.robot_geometry import collision_bodies
+from armopt.kernels.kinematics import normal_jacobians
 from armopt.transforms import so3_log
 from tests.conftest import PANDA_DIR
 
@@ -107,6 +108,41 @@ def test_continuous_prismatic_and_unaligned_axes(rng):
     assert "side_joint" in list(full.names) and "side_joint" not in list(robot.model.names)
     R = robot.fk(np.zeros(3), "side")[:3, :3]
     np.testing.assert_allclose(R, pin.rpy.rpyToMatrix(0.2, 0.0, 0.0), atol=1e-12)
+
+
+
+@pytest.mark.parametrize("which", ["panda", "mixed"])
+def test_normal_jacobians_match_finite_differences(which, request, rng):
+    """The compiled nᵀ J_v the collision rows use: the derivative of n · p(q) for points rigidly on
+    joint frames (every joint of the chain, several configurations at once; the world: zeros),
+    on the Panda and on a chain with a continuous, a prismatic and an unaligned revolute joint."""
+    robot = request.getfixturevalue("panda") if which == "panda" else armopt.Robot.from_urdf_string(MIXED_URDF, tip_link="c")
+    chain, n = robot.chain, robot.n
+    Q = robot.random_configurations(3, rng)
+    joints = np.array([-1, *range(n)] * len(Q), dtype=np.int64)
+    waypoint = np.repeat(np.arange(len(Q)), n + 1)
+    local = rng.normal(size=(len(joints), 3)) * 0.1
+    normals = rng.normal(size=(len(joints), 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+
+    def points(QQ):
+        Tj = chain.joint_poses(QQ)
+        out = local.copy()
+        for r, (t, j) in enumerate(zip(waypoint, joints)):
+            if j >= 0:
+                out[r] = Tj[t, j, :3, :3] @ local[r] + Tj[t, j, :3, 3]
+        return out
+
+    out = np.empty((len(joints), n))
+    normal_jacobians(chain.joint_poses(Q), chain.kernel_arrays, waypoint, joints, points(Q), normals, out)
+    h = 1e-6
+    fd = np.empty_like(out)
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        fd[:, i] = np.sum(normals * (points(Q + e) - points(Q - e)), axis=1) / (2 * h)
+    np.testing.assert_allclose(out, fd, atol=1e-7)
+    assert np.all(out[joints < 0] == 0.0)
 
 
 def test_planning_group_defaults_and_subchain(panda):

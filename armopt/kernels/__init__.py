@@ -29,7 +29,7 @@ from armopt.kernels.collision import (
     swept_sphere_bounds,
 )
 from armopt.kernels.ik import GAUSS_NEWTON, GRADIENT, LM, evaluate, lm_batch, solve_seed
-from armopt.kernels.kinematics import ChainArrays, frame_poses, joint_poses, point_jacobian
+from armopt.kernels.kinematics import ChainArrays, frame_poses, joint_poses, normal_jacobians, point_jacobian
 from armopt.kernels.timing import piece_ratios, rest_spline_coefficients, spline_coefficients, spline_fit
 
 __all__ = [
@@ -48,6 +48,7 @@ __all__ = [
     "lm_batch",
     "piece_ratios",
     "point_distances",
+    "normal_jacobians",
     "point_jacobian",
     "probe_bounds",
     "solve_seed",
@@ -97,6 +98,8 @@ def warm_up() -> None:
     joint_poses(np.zeros((1, 1)), chain, np.empty((1, 1, 4, 4)))
     frame_poses(np.zeros((1, 1)), chain, np.zeros(1, dtype=np.int64), np.eye(4)[None], np.empty((1, 1, 4, 4)))
     point_jacobian(np.tile(np.eye(4), (1, 1, 1, 1)), chain, 0, np.zeros((1, 3)), np.empty((1, 6, 1)))
+    zero = np.zeros(1, dtype=np.int64)
+    normal_jacobians(np.tile(np.eye(4), (1, 1, 1, 1)), chain, zero, zero, np.zeros((1, 3)), np.ones((1, 3)), np.empty((1, 1)))
     one = np.ones((1, 1))
     links = LinkArrays(chain, np.zeros(1, dtype=np.int64), np.eye(4)[None], np.zeros((1, 1, 3)), one)
     obstacles = ObstacleArrays(np.eye(3)[None], np.zeros((1, 3)), np.zeros(1, dtype=np.int64), np.ones((1, 4)))

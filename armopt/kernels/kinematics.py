@@ -149,3 +149,30 @@ def point_jacobian(joint_poses, chain, joint, points, J):
                 J[m, 3, i], J[m, 4, i], J[m, 5, i] = a0, a1, a2
             else:
                 J[m, 0, i], J[m, 1, i], J[m, 2, i] = a0, a1, a2
+
+
+@njit(**JIT)
+def normal_jacobians(joint_poses, chain, waypoint, joint, points, normals, out):
+    """out (m, n): nᵀ J_v for m world points, row r the point ``points[r]`` rigidly attached to
+    joint ``joint[r]``'s frame (−1: the world, a zero row) at the joint poses
+    ``joint_poses[waypoint[r]]`` (K, n, 4, 4), projected on ``normals[r]``: the gradient of a
+    signed distance along n with respect to the joints (the translational rows of
+    :func:`point_jacobian`, without forming them)."""
+    n = joint_poses.shape[1]
+    axis, revolute, anc = chain.axis, chain.revolute, chain.ancestors
+    for r in range(points.shape[0]):
+        j = joint[r]
+        for i in range(n):
+            out[r, i] = 0.0
+            if j < 0 or not anc[j, i]:
+                continue
+            P = joint_poses[waypoint[r], i]
+            a0 = P[0, 0] * axis[i, 0] + P[0, 1] * axis[i, 1] + P[0, 2] * axis[i, 2]
+            a1 = P[1, 0] * axis[i, 0] + P[1, 1] * axis[i, 1] + P[1, 2] * axis[i, 2]
+            a2 = P[2, 0] * axis[i, 0] + P[2, 1] * axis[i, 1] + P[2, 2] * axis[i, 2]
+            if revolute[i]:
+                d0, d1, d2 = points[r, 0] - P[0, 3], points[r, 1] - P[1, 3], points[r, 2] - P[2, 3]
+                v0, v1, v2 = a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0
+            else:
+                v0, v1, v2 = a0, a1, a2
+            out[r, i] = normals[r, 0] * v0 + normals[r, 1] * v1 + normals[r, 2] * v2

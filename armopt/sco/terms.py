@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from armopt.collision.checker import Contacts, TrajectoryDistances, substep_configurations
 from armopt.ik.solvers import IKOptions, PoseProblem
 from armopt.ik.target import PoseTarget
+from armopt.kernels.kinematics import normal_jacobians
 
 
 class Penalty(str, Enum):
@@ -304,15 +305,18 @@ class CollisionTerm:
         return float(self.coeff * self.violations(Q).sum())
 
     def _gradients(self, Tj: np.ndarray, t: np.ndarray, links: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        """nᵀ J_p (m, n) for world points on ``links`` at waypoints ``t``."""
-        out = np.zeros((len(t), self.layout.n))
-        joints = self._link_joint[links]
-        for j in np.unique(joints):
-            if j < 0:
-                continue  # a link fixed to the world: no joint moves it
-            sel = np.flatnonzero(joints == j)
-            J = self.chain.point_jacobian(Tj[t[sel]], int(j), points[sel])[:, :3, :]
-            out[sel] = np.einsum("mi,mij->mj", normals[sel], J)
+        """nᵀ J_p (m, n) for world points on ``links`` at waypoints ``t`` (one compiled pass,
+        :func:`armopt.kernels.kinematics.normal_jacobians`; a link fixed to the world gets zeros)."""
+        out = np.empty((len(t), self.layout.n))
+        normal_jacobians(
+            np.ascontiguousarray(Tj),
+            self.chain.kernel_arrays,
+            np.ascontiguousarray(t, dtype=np.int64),
+            np.ascontiguousarray(self._link_joint[links], dtype=np.int64),
+            np.ascontiguousarray(points, dtype=float),
+            np.ascontiguousarray(normals, dtype=float),
+            out,
+        )
         return out
 
     def convex(self, Q: np.ndarray) -> Rows:
