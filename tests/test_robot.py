@@ -110,7 +110,6 @@ def test_continuous_prismatic_and_unaligned_axes(rng):
     np.testing.assert_allclose(R, pin.rpy.rpyToMatrix(0.2, 0.0, 0.0), atol=1e-12)
 
 
-
 @pytest.mark.parametrize("which", ["panda", "mixed"])
 def test_normal_jacobians_match_finite_differences(which, request, rng):
     """The compiled nᵀ J_v the collision rows use: the derivative of n · p(q) for points rigidly on
