@@ -244,7 +244,7 @@ class CollisionTerm:
         self.layout, self.checker = layout, checker
         self.d_safe, self.d_check, self.coeff, self.mode, self.swept = d_safe, d_check, coeff, mode, swept
         self.substeps = substeps
-        self.self_substeps = bool(self_substeps) and substeps > 1 and len(checker.self_pairs) > 0
+        self.self_substeps = bool(self_substeps) and substeps > 1 and len(checker.model.self_pairs) > 0
         self.fixed = tuple(sorted({int(t) % layout.T for t in fixed}))
         self._fixed_mask = np.zeros(layout.T, dtype=bool)
         self._fixed_mask[list(self.fixed)] = True
