@@ -14,6 +14,8 @@ check of the waypoint path) and timing (spline fits and the exact check of the t
 A stage missing from the code being profiled is skipped, so the same script profiles another
 checkout (``/work/main/.venv/bin/python benchmarks/profile_plan.py``): figures side by side. The
 wrappers cost about a microsecond a call, so the plan times here are a little above mbm.py's.
+The first line also gives the median CPU time per plan (the process's own): on this shared 2-core
+machine it moves far less with the other processes' load than the wall clock does.
 """
 
 from __future__ import annotations
@@ -145,14 +147,15 @@ def main() -> None:
             per[f.parent.name].append(f)
         files = [f for fs in per.values() for f in fs[: args.limit]]
     per_plan: list[tuple[dict, dict]] = []
-    totals, ok, qps = [], 0, []
+    totals, cpu, ok, qps = [], [], 0, []
     for f in files:
         p = armopt.load_problem(f)
         checker = armopt.CollisionChecker(p.robot, p.scene)
         prof.reset()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = planner.plan(p.robot, p.scene, p.start, p.goal(args.goal), checker=checker)  # the wrapped one
         totals.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         ok += r.success
         qps.append(r.diagnostics.iterations)
         per_plan.append((dict(prof.excl), dict(prof.calls)))
@@ -168,7 +171,8 @@ def main() -> None:
     print(f"armopt {armopt.__version__} at {armopt.__file__}")
     print(
         f"{len(files)} problems from {args.problems}: success {ok}/{len(files)}, plan time median {np.median(totals) * 1e3:.1f} ms, "
-        f"mean {np.mean(totals) * 1e3:.1f} ms, QPs median {np.median(qps):.0f}"
+        f"mean {np.mean(totals) * 1e3:.1f} ms, QPs median {np.median(qps):.0f}; CPU time per plan median {np.median(cpu) * 1e3:.1f} ms "
+        "(this process's own: less sensitive to the other processes on the core than the wall clock)"
     )
     if missing:
         print("not in this code (skipped):", ", ".join(missing))
