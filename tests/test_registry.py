@@ -167,7 +167,7 @@ def test_one_build_process_serves_every_registration(tmp_path, monkeypatch):
     fails leaves it serving the next."""
     import os
 
-    from armopt_server.registry import RobotBuilding, RobotBuildFailed, RobotRegistry
+    from armopt_server.registry import RobotBuildFailed, RobotBuilding, RobotRegistry
 
     monkeypatch.setenv("ARMOPT_CACHE_DIR", str(tmp_path / "cache"))  # a real build: nothing cached
     registry = RobotRegistry(tmp_path)
