@@ -13,10 +13,10 @@ two services sharing one PostgreSQL store.
    (waypoints and timed trajectory of every problem).
    The end of the batch is simulated apart from the machine: each problem's CPU time measured in
    one process, the dispatch of 2 workers replayed on those times (the tail it leaves).
-   Peers in every round, the ceiling this machine sets: the same problems planned by 1 and by 2
-   independent processes with no dispatch at all (each plans its own half, warmed, released
-   together), and a pure-Python loop that touches no memory on 1 and on 2 processes. A second
-   worker cannot be faster than the second core the machine gives; the loop shows what it gives.
+   A peer in every round, what this machine gives a second process: a pure-Python loop that
+   touches no memory, on 1 and on 2 processes started together. A second worker cannot be faster
+   than the second core the machine gives, and on this shared machine that varies from minute to
+   minute (a round's 1-worker rate with it).
 2. The same Ray batch with one actor killed (SIGKILL) after the first results: every problem must
    still come back exactly once, identical.
 3. Two ``armopt serve`` instances on one PostgreSQL store (a throwaway server: initdb + pg_ctl): a
@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 from _common import DEV_PROBLEMS, REPO, problem_files
 
-from armopt.batch import AHEAD, _single_threaded_blas, plan_many, plan_one, warm_up
+from armopt.batch import AHEAD, plan_many, plan_one, warm_up
 
 sys.path.insert(0, str(REPO))
 
@@ -131,63 +131,48 @@ def _cpu_per_problem(first: dict, latest: dict, n: int) -> float:
     return sum(latest[p][1][0] - first[p][1][0] for p in first) / max(n - len(first), 1)
 
 
-def _ceiling_main(files: list[str], ready, go, out) -> None:
-    """A peer's process: warm, wait for the start, then plan ``files`` (or spin) alone."""
-    if files:
-        warm_up(files[0])
+def _spin_main(ready, go, out) -> None:
+    """A peer's process: wait for the start, then spin alone."""
     ready.put(os.getpid())
     go.wait()
     t0 = time.monotonic()
-    if files:
-        for f in files:
-            plan_one(f)
-    else:
-        s = 0
-        for i in range(_SPIN):
-            s += i * i % 7
-    out.put((t0, time.monotonic(), time.process_time()))
+    s = 0
+    for i in range(_SPIN):
+        s += i * i % 7
+    out.put((t0, time.monotonic()))
 
 
 #: Iterations of the pure-Python peer loop (about 1 s on one core here).
 _SPIN = 12_000_000
 
 
-def _ceiling(files: list[str], workers: int) -> float:
-    """Work per second of ``workers`` independent processes started together: problems per second
-    if ``files`` (split alternately between them), else spin loops per second."""
+def _spin(workers: int) -> float:
+    """Loops per second of ``workers`` processes spinning together."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
     ready, out, go = ctx.Queue(), ctx.Queue(), ctx.Event()
-    shares = [files[w::workers] for w in range(workers)] if files else [[] for _ in range(workers)]
-    procs = [ctx.Process(target=_ceiling_main, args=(share, ready, go, out)) for share in shares]
-    with _single_threaded_blas():  # as plan_many's workers: one BLAS thread a process
-        for p in procs:
-            p.start()
+    procs = [ctx.Process(target=_spin_main, args=(ready, go, out)) for _ in range(workers)]
+    for p in procs:
+        p.start()
     for _ in procs:
         ready.get(timeout=600)
     go.set()
-    spans = [out.get(timeout=3600) for _ in procs]
+    spans = [out.get(timeout=600) for _ in procs]
     for p in procs:
         p.join()
-    wall = max(e for _, e, _ in spans) - min(s for s, _, _ in spans)
-    return (len(files) if files else workers) / wall
+    return workers / (max(e for _, e in spans) - min(s for s, _ in spans))
 
 
-def _peers(files: list[str], rates: dict[str, list[float]]) -> None:
-    """One round of the machine's ceiling (see the module docstring), appended to ``rates``."""
-    for label, kw in (
-        ("peer: loop, 1 process", dict(files=[], workers=1)),
-        ("peer: loop, 2 processes", dict(files=[], workers=2)),
-        ("peer: no dispatch, 1 process", dict(files=files, workers=1)),
-        ("peer: no dispatch, 2 processes", dict(files=files, workers=2)),
-    ):
+def _peers(rates: dict[str, list[float]]) -> None:
+    """One round of the loop peer (see the module docstring), appended to ``rates``."""
+    for workers in (1, 2):
         _settle()
         load0 = _load()
-        rate = _ceiling(**kw)
+        rate = _spin(workers)
+        label = f"peer: loop, {workers} process{'es' if workers > 1 else ''}"
         rates.setdefault(label, []).append(rate)
-        unit = "loops/s" if not kw["files"] else "problems/s"
-        print(f"{label:30} {rate:6.2f} {unit}  [{load0} -> {_load()}]", flush=True)
+        print(f"{label:30} {rate:6.2f} loops/s  [{load0} -> {_load()}]", flush=True)
 
 
 def _throughput(files: list[str], rounds: int) -> None:
@@ -206,7 +191,7 @@ def _throughput(files: list[str], rounds: int) -> None:
             out, rate = _run(label, files, **kw)
             rates[label].append(rate)
             results[label].append(out)
-        _peers(files, peers)
+        _peers(peers)
     base = results["processes, 1 worker"][0]
     same = all(len(v) == 1 for v in base.values()) and all(out == base for outs in results.values() for out in outs)
     med = {k: float(np.median(v)) for k, v in rates.items()}
@@ -221,13 +206,9 @@ def _throughput(files: list[str], rounds: int) -> None:
         + f"; every result identical across all runs and configurations: {same}  [{_load()}]"
     )
     loop = [b / a for a, b in zip(peers["peer: loop, 1 process"], peers["peer: loop, 2 processes"])]
-    free = [b / a for a, b in zip(peers["peer: no dispatch, 1 process"], peers["peer: no dispatch, 2 processes"])]
     print(
-        f"the machine's ceiling, round by round: a pure-Python loop on 2 processes {', '.join(f'{x:.2f}' for x in loop)}x "
-        f"(median {np.median(loop):.2f}x) the loop on 1; the problems on 2 processes with no dispatch "
-        f"{', '.join(f'{x:.2f}' for x in free)}x (median {np.median(free):.2f}x); plan_many's 2 processes are "
-        f"{np.median(per_round['processes, 2 workers']) / np.median(free):.2f} of the no-dispatch ceiling, Ray "
-        f"{np.median(per_round['ray (local, 2 CPUs), 2 actors']) / np.median(free):.2f}  [{_load()}]"
+        f"what the machine gave a second process, round by round: a pure-Python loop on 2 processes "
+        f"{', '.join(f'{x:.2f}' for x in loop)}x (median {np.median(loop):.2f}x) the loop on 1  [{_load()}]"
     )
 
 
