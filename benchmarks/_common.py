@@ -25,3 +25,17 @@ def problem_files(root: Path) -> list[Path]:
     if not files:
         raise SystemExit(f"no problem files under {root}")
     return files
+
+
+def selected_problems(root: Path, match: list[str], limit: int) -> list[Path]:
+    """The problem files under ``root`` whose path contains one of ``match`` (all if empty), the
+    first ``limit`` of each scene folder (all if 0)."""
+    files = problem_files(root)
+    if match:
+        files = [f for f in files if any(m in str(f) for m in match)]
+    if limit:
+        per: dict[str, list[Path]] = {}
+        for f in files:
+            per.setdefault(f.parent.name, []).append(f)
+        files = [f for fs in per.values() for f in fs[:limit]]
+    return files

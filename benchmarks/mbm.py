@@ -25,7 +25,7 @@ from collections import defaultdict
 from dataclasses import replace
 
 import numpy as np
-from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
+from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems
 
 import armopt
 from armopt.planner import exact_gap
@@ -47,14 +47,7 @@ def main() -> None:
         print("tesseract-robotics-nanobind imports, but its TrajOpt comparison is not wired in this script yet")
     except Exception as exc:
         print(f"peer Tesseract TrajOpt (tesseract-robotics-nanobind): not available here ({type(exc).__name__}: {str(exc)[:120]})")
-    files = problem_files(args.problems)
-    if args.match:
-        files = [f for f in files if any(m in str(f) for m in args.match)]
-    if args.limit:
-        per = defaultdict(list)
-        for f in files:
-            per[f.parent.name].append(f)
-        files = [f for fs in per.values() for f in fs[: args.limit]]
+    files = selected_problems(args.problems, args.match, args.limit)
     rows = defaultdict(list)
     failures = []
     defaults = armopt.PlanOptions()

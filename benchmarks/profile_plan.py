@@ -27,7 +27,7 @@ import time
 from collections import defaultdict
 
 import numpy as np
-from _common import DEV_PROBLEMS, pin_to_one_core, problem_files
+from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems
 
 import armopt
 from armopt import planner
@@ -138,14 +138,7 @@ def main() -> None:
     pin_to_one_core()
     prof = Profile()
     missing = install(prof)
-    files = problem_files(args.problems)
-    if args.match:
-        files = [f for f in files if any(m in str(f) for m in args.match)]
-    if args.limit:
-        per = defaultdict(list)
-        for f in files:
-            per[f.parent.name].append(f)
-        files = [f for fs in per.values() for f in fs[: args.limit]]
+    files = selected_problems(args.problems, args.match, args.limit)
     per_plan: list[tuple[dict, dict]] = []
     totals, cpu, ok, qps = [], [], 0, []
     for f in files:
