@@ -268,6 +268,8 @@ class Service:
             steps.append(("pool", self._pool.shutdown))
         if self.viewer is not None:
             steps.append(("viewer", self.viewer.close))
+        if self._registry is not None:
+            steps.append(("registry", self._registry.close))
         if self._store is not None:
             steps.append(("store", self._store.close))
         for name, step in steps:

@@ -19,6 +19,7 @@ import multiprocessing
 import os
 import re
 import shutil
+import socket
 import tempfile
 import threading
 import time
@@ -39,6 +40,8 @@ _ID = re.compile(ROBOT_ID_PATTERN)
 _FILE = re.compile(FILE_PATH_PATTERN)
 _LINK = re.compile(r"<link[\s/>]")
 _STAGING = ".staging-"
+#: Age [s] after which another host's staging folder on a shared data dir counts as left behind.
+_FOREIGN_STAGING_AGE = 24 * 3600.0
 _JOINT = re.compile(r"<joint[\s/>]")
 
 
@@ -155,18 +158,33 @@ class RobotRegistry:
                 self._specs.setdefault(spec.id, spec)
 
     def _staging(self) -> Path:
-        """A fresh staging folder, named for this process (``.staging-<pid>-*``: no id starts with ".")."""
-        return Path(tempfile.mkdtemp(prefix=f"{_STAGING}{os.getpid()}-", dir=self.root))
+        """A fresh staging folder, named for this host and process (``.staging-<pid>@<host>@*``: no
+        id starts with ".")."""
+        return Path(tempfile.mkdtemp(prefix=f"{_STAGING}{os.getpid()}@{socket.gethostname()}@", dir=self.root))
 
     def _sweep_staging(self) -> None:
-        """Remove the staging folders of processes that are gone (a service stopped or killed during
-        a robot's build or fetch); those of a live process on the same data dir are left to it."""
+        """Remove the staging folders left by a service stopped or killed during a robot's build or
+        fetch: on this host, those of processes that are gone or of this process's id (a restarted
+        container's service has the same id; this registry has made none yet); those of another
+        host (a data dir shared between containers or machines) once a day old."""
+        host = socket.gethostname()
         for folder in self.root.glob(f"{_STAGING}*"):
-            pid = folder.name[len(_STAGING) :].split("-", 1)[0]
-            if pid.isdigit() and _alive(int(pid)):
+            pid, at, rest = folder.name[len(_STAGING) :].partition("@")
+            their_host = rest.partition("@")[0] if at else ""
+            if their_host and their_host != host:
+                try:
+                    if time.time() - folder.stat().st_mtime < _FOREIGN_STAGING_AGE:
+                        continue
+                except OSError:
+                    continue
+            elif pid.isdigit() and int(pid) != os.getpid() and _alive(int(pid)):
                 continue
             shutil.rmtree(folder, ignore_errors=True)
             logger.info("removed %s, left by a service that stopped during a robot's registration", folder.name)
+
+    def close(self) -> None:
+        """Stop the build process (a build in flight fails)."""
+        self._builder.close()
 
     def get(self, robot_id: str) -> RobotSpec:
         """The robot's spec.
@@ -430,21 +448,52 @@ class _Builder:
 
     def build(self, staging: Path, base_link, tip_link, derive_srdf: bool) -> tuple[str, str | None]:
         """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
-        SRDF is derived, if asked), else ("failed", why). Called by one thread at a time."""
+        SRDF is derived, if asked), else ("failed", why). Called by one thread at a time. A process
+        found dead before the request (killed while idle) is replaced and the request sent again."""
+        request = (str(staging), base_link, tip_link, derive_srdf)
+        for attempt in range(2):
+            try:
+                conn = self._connection()
+                conn.send(request)
+            except OSError as exc:  # dead before this build: start another, once
+                self._lost()
+                if attempt:
+                    return "failed", f"cannot start the process building the collision geometry: {exc}"
+                continue
+            try:
+                return conn.recv()
+            except (EOFError, OSError):
+                code = self._lost()
+                return "failed", f"the process building the collision geometry died (exit code {code})"
+        return "failed", "the process building the collision geometry could not be started"
+
+    def _connection(self):
         if self._proc is None or not self._proc.is_alive():
+            self._lost()
             ctx = multiprocessing.get_context("spawn")
             self._conn, child = ctx.Pipe()
             self._proc = ctx.Process(target=_build_geometry, args=(os.getpid(), child), name="armopt-build", daemon=True)
             self._proc.start()
             child.close()
-        try:
-            self._conn.send((str(staging), base_link, tip_link, derive_srdf))
-            return self._conn.recv()
-        except (EOFError, OSError):
-            self._proc.join()
-            code = self._proc.exitcode
-            self._proc = None
-            return "failed", f"the process building the collision geometry died (exit code {code})"
+        return self._conn
+
+    def _lost(self) -> int | None:
+        """Forget the process (joined) and its pipe (closed); its exit code."""
+        conn, self._conn = self._conn, None
+        proc, self._proc = self._proc, None
+        if conn is not None:
+            conn.close()
+        if proc is None:
+            return None
+        proc.join(timeout=1.0)  # an idle one returns at once: its pipe is closed
+        if proc.exitcode is None:  # busy with a build
+            proc.kill()
+            proc.join()
+        return proc.exitcode
+
+    def close(self) -> None:
+        """End the process: its pipe closed, it returns (one busy with a build is killed after 1 s)."""
+        self._lost()
 
 
 def _build_geometry(parent_pid: int, conn) -> None:

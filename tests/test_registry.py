@@ -7,6 +7,7 @@ folder), so the build really happens.
 import base64
 import logging
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -142,24 +143,30 @@ def test_cli_registers_and_waits(cold_server, tmp_path):
 
 
 def test_staging_folders_of_a_stopped_service_are_removed_at_start(tmp_path):
-    """A service stopped during a build leaves its staging folder; the next start removes it, and
-    leaves the one of a service still running on the same data dir."""
+    """A service stopped during a build leaves its staging folder; the next start removes it (also
+    one with the new service's own process id: a restarted container's service has the same id),
+    and leaves those of a live process on this host and a recent one of another host."""
     import os
+    import socket
     import subprocess
     import sys
 
     from armopt_server.registry import RobotRegistry
 
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    host = socket.gethostname()
     robots = tmp_path / "robots"
-    left = robots / f".staging-{gone.stdout.strip()}-abc"
-    live = robots / f".staging-{os.getpid()}-def"
-    for folder in (left, live):
+    left = robots / f".staging-{gone.stdout.strip()}@{host}@abc"
+    same_id = robots / f".staging-{os.getpid()}@{host}@ghi"
+    live = robots / f".staging-{os.getppid()}@{host}@def"
+    other_host = robots / f".staging-{os.getppid()}@not-{host}@jkl"
+    for folder in (left, same_id, live, other_host):
         (folder / "meshes").mkdir(parents=True)
         (folder / "robot.urdf").write_text(ARM)
     registry = RobotRegistry(tmp_path)
-    assert not left.exists() and live.exists()
-    assert not any(i.startswith(".") for i in registry.ids())
+    assert not left.exists() and not same_id.exists()
+    assert live.exists() and other_host.exists()
+    registry.close()
 
 
 def test_one_build_process_serves_every_registration(tmp_path, monkeypatch):
@@ -172,9 +179,9 @@ def test_one_build_process_serves_every_registration(tmp_path, monkeypatch):
     monkeypatch.setenv("ARMOPT_CACHE_DIR", str(tmp_path / "cache"))  # a real build: nothing cached
     registry = RobotRegistry(tmp_path)
 
-    def children() -> set[str]:  # this process's children, but multiprocessing's resource tracker
-        pids = open(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read().split()
-        return {p for p in pids if b"resource_tracker" not in open(f"/proc/{p}/cmdline", "rb").read()}
+    def children() -> set[str]:  # this process's children (of any of its threads), but multiprocessing's resource tracker
+        pids = {p for task in Path(f"/proc/{os.getpid()}/task").iterdir() for p in (task / "children").read_text().split()}
+        return {p for p in pids if b"resource_tracker" not in Path(f"/proc/{p}/cmdline").read_bytes()}
 
     def built(robot_id: str, mesh: bytes):
         body = _body(robot_id, mesh)
@@ -195,3 +202,5 @@ def test_one_build_process_serves_every_registration(tmp_path, monkeypatch):
         built("broken", b"solid nothing\nendsolid nothing\n")  # an STL without a triangle
     assert built("second", _stl()).id == "second"
     assert children() - before == builder
+    registry.close()  # the service's stop: the build process ends
+    assert not children() - before
