@@ -246,8 +246,8 @@ Measured = Annotated[
 ]
 
 
-#: An option whose library default is non-finite (TrajOpt's ``-inf``: "disabled"): JSON ``null``
-#: is that default.
+#: An option that may be non-finite (TrajOpt's ``-inf``: "disabled"): JSON ``null`` is the library
+#: default (a JSON client practically disables such a rule with its lowest value, ``-1``).
 def NonFinite(low: float, high: float) -> Any:  # noqa: N802  (a type factory)
     return Annotated[
         Annotated[float, Field(ge=low, le=high)],

@@ -4,8 +4,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import armopt
+from armopt.kernels.timing import s_curve
 from armopt.timing import TimedTrajectory, default_jerk_limits, jerk_limited, point_to_point_jerk
-from armopt.timing.jerk import DEFAULT_JERK_SCALE, corners, s_curve
+from armopt.timing.jerk import DEFAULT_JERK_SCALE, corners
 
 ruckig = pytest.importorskip("ruckig")
 

@@ -25,7 +25,7 @@ from armopt.sco.qp import ConvexQP, check_solver
 from armopt.sco.terms import Layout, Mode, Quadratic
 
 if TYPE_CHECKING:
-    _Fraction = float  # what NonFinite(-1, 1) validates: a float in [-1, 1], or -inf/None (the default)
+    _Fraction = float  # what NonFinite(-1, 1) validates: a float in [-1, 1], -inf (disabled), or None (the default, 0.01)
 else:
     _Fraction = NonFinite(-1, 1)
 

@@ -25,14 +25,12 @@ the spline leaves the joint limits or the validated corridor.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
-from numba import njit
 
 from armopt._validate import as_positive_vector
 from armopt.errors import ArmoptError, InvalidInputError
-from armopt.kernels.timing import spline_fit
+from armopt.kernels.timing import jerk_parts
 from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoints
 
 #: Jerk limit when the robot gives none (URDF has no jerk): ``DEFAULT_JERK_SCALE × amax`` [1/s], i.e.
@@ -49,7 +47,6 @@ DEFAULT_CORNER_ANGLE = math.pi / 2
 DEFAULT_ITERATIONS = 20
 DEFAULT_SUBDIVISIONS = 3
 _DAMPING = 0.6
-_JIT: dict[str, Any] = dict(cache=True, nogil=True)
 
 
 class TimingError(ArmoptError):
@@ -112,7 +109,7 @@ def jerk_limited(
         return _ruckig(W[0], W[1], v, a, j)  # point to point: time-synchronized, time-optimal
     cuts = np.arange(len(W)) if stop_at_waypoints else np.concatenate([[0], corners(W, v, angle), [len(W) - 1]])
     # Between two stops: the straight segment (one S-curve); otherwise the rest spline.
-    h, c = _jerk_parts(W, cuts.astype(np.int64), v, a, j, int(iterations), int(subdivisions))
+    h, c = jerk_parts(W, cuts.astype(np.int64), v, a, j, int(iterations), int(subdivisions), _DAMPING)
     return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
 
 
@@ -186,139 +183,3 @@ def _ruckig(q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.
 
 
 # ----------------------------------------------------------------------------- compiled kernels
-@njit(**_JIT)
-def s_curve(V, A, J):
-    """The time-optimal rest-to-rest profile over a unit distance: phase durations (7,) [s] and jerks (7,).
-
-    Jerk +J, 0, −J while accelerating, 0 while cruising, −J, 0, +J while braking (phases may be
-    empty); the classic closed form (Biagiotti & Melchiorri §3.4): whether the acceleration limit
-    and the velocity limit are reached.
-    """
-    if V * J >= A * A:
-        tj, ta = A / J, V / A + A / J
-    else:
-        tj = math.sqrt(V / J)
-        ta = 2.0 * tj
-    if V * ta <= 1.0:
-        tv = 1.0 / V - ta
-    else:
-        tv = 0.0
-        tj = A / J
-        ta = 0.5 * (tj + math.sqrt(tj * tj + 4.0 / A))
-        if ta < 2.0 * tj:
-            tj = (1.0 / (2.0 * J)) ** (1.0 / 3.0)
-            ta = 2.0 * tj
-    flat = max(ta - 2.0 * tj, 0.0)
-    return np.array([tj, flat, tj, tv, tj, flat, tj]), np.array([J, 0.0, -J, 0.0, -J, 0.0, J])
-
-
-@njit(**_JIT)
-def _straight(q0, q1, v, a, j, h, c, k):
-    """The straight segment q0 → q1 at rest at both ends, written to h[k:], c[k:]: one time-optimal
-    1-D profile s(t) ∈ [0, 1] (the tightest joint's limits over its share of the distance), every
-    joint in phase. Returns the next free piece index."""
-    n = q0.shape[0]
-    V = A = J = np.inf
-    for jj in range(n):
-        d = abs(q1[jj] - q0[jj])
-        if d > 0.0:
-            V, A, J = min(V, v[jj] / d), min(A, a[jj] / d), min(J, j[jj] / d)
-    margin = 1.0 - 1e-12  # rounding in the integration below stays inside the limits
-    durations, jerks = s_curve(V * margin, A * margin, J * margin)
-    pos = vel = acc = 0.0
-    for p in range(7):
-        dt, jk = durations[p], jerks[p]
-        if dt <= 0.0:
-            continue
-        h[k] = dt
-        for jj in range(n):
-            D = q1[jj] - q0[jj]
-            c[k, 0, jj] = q0[jj] + D * pos
-            c[k, 1, jj] = D * vel
-            c[k, 2, jj] = D * acc / 2.0
-            c[k, 3, jj] = D * jk / 6.0
-        pos, vel, acc = pos + dt * (vel + dt * (acc / 2.0 + dt * jk / 6.0)), vel + dt * (acc + dt * jk / 2.0), acc + dt * jk
-        k += 1
-    return k
-
-
-@njit(**_JIT)
-def _rest_spline_part(W, v, a, j, iterations, subdivisions, h_out, c_out, k):
-    """The spline at rest through W (T ≥ 3 waypoints) timed to the limits, written to h_out[k:],
-    c_out[k:] (as :func:`armopt.timing.cubic_spline`: a fit with one piece per segment — the first
-    and last halved by a virtual knot — then one with ``subdivisions`` pieces per segment whose inner
-    knots lie on the first fit's curve). Returns the next free piece index."""
-    T, n = W.shape
-    K1 = T + 1
-    Y = np.empty((K1 + 1, n))
-    h = np.empty(K1)
-    for jj in range(n):
-        Y[0, jj] = Y[1, jj] = W[0, jj]
-        Y[K1, jj] = Y[K1 - 1, jj] = W[T - 1, jj]
-    for i in range(1, T - 1):
-        for jj in range(n):
-            Y[i + 1, jj] = W[i, jj]
-    for g in range(T - 1):
-        hv = ha = hj = 0.0
-        for jj in range(n):
-            d = abs(W[g + 1, jj] - W[g, jj])
-            hv, ha, hj = max(hv, d / v[jj]), max(ha, math.sqrt(d / a[jj])), max(hj, (d / j[jj]) ** (1.0 / 3.0))
-        seg = hv + ha + hj
-        if g == 0:
-            h[0] = h[1] = seg / 2.0
-        elif g == T - 2:
-            h[K1 - 2] = h[K1 - 1] = seg / 2.0
-        else:
-            h[g + 1] = seg
-    if T == 2:
-        return k  # not reached: two waypoints are a straight segment
-    c = np.empty((K1, 4, n))
-    spline_fit(Y, True, v, a, j, h, iterations, _DAMPING, c)
-    s = subdivisions
-    K2 = (T - 1) * s
-    Y2 = np.empty((K2 + 1, n))
-    h2 = np.empty(K2)
-    t0, piece, piece_t0 = 0.0, 0, 0.0
-    for g in range(T - 1):
-        seg = h[0] + h[1] if g == 0 else (h[K1 - 2] + h[K1 - 1] if g == T - 2 else h[g + 1])
-        for r in range(s):
-            t = t0 + seg * r / s
-            while piece < K1 - 1 and t >= piece_t0 + h[piece]:
-                piece_t0 += h[piece]
-                piece += 1
-            tau = t - piece_t0
-            for jj in range(n):
-                Y2[g * s + r, jj] = c[piece, 0, jj] + tau * (c[piece, 1, jj] + tau * (c[piece, 2, jj] + tau * c[piece, 3, jj]))
-            h2[g * s + r] = seg / s
-        for jj in range(n):
-            Y2[g * s, jj] = W[g, jj]  # the waypoints exactly
-        t0 += seg
-    for jj in range(n):
-        Y2[K2, jj] = W[T - 1, jj]
-    c2 = np.empty((K2, 4, n))
-    spline_fit(Y2, True, v, a, j, h2, iterations, _DAMPING, c2)
-    for p in range(K2):
-        h_out[k] = h2[p]
-        for q in range(4):
-            for jj in range(n):
-                c_out[k, q, jj] = c2[p, q, jj]
-        k += 1
-    return k
-
-
-@njit(**_JIT)
-def _jerk_parts(W, cuts, v, a, j, iterations, subdivisions):
-    """Pieces (h, c) of the whole motion: between consecutive stops ``cuts`` a straight S-curve (one
-    segment) or the rest spline (more)."""
-    n = W.shape[1]
-    cap = 7 * (W.shape[0] - 1) + subdivisions * (W.shape[0] - 1)
-    h = np.empty(cap)
-    c = np.empty((cap, 4, n))
-    k = 0
-    for i in range(cuts.shape[0] - 1):
-        s, e = cuts[i], cuts[i + 1]
-        if e - s == 1:
-            k = _straight(W[s], W[e], v, a, j, h, c, k)
-        else:
-            k = _rest_spline_part(W[s : e + 1], v, a, j, iterations, subdivisions, h, c, k)
-    return h[:k].copy(), c[:k].copy()
