@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from armopt.kernels._jit import JIT
-from armopt.kernels.kinematics import ChainArrays, frame_pose, joint_frames
+from armopt.kernels.kinematics import ChainArrays, frame_pose, joint_frames, write_pose
 
 #: Obstacle shape codes of :attr:`ObstacleArrays.code`.
 BOX, SPHERE, CYLINDER, CAPSULE, MESH = 0, 1, 2, 3, 4
@@ -301,12 +301,7 @@ def probe_bounds(Q, speed, links, tree, obstacles, motion, cutoff, out):
                 aw[j, c] = R[j, c, 0] * axis[j, 0] + R[j, c, 1] * axis[j, 1] + R[j, c, 2] * axis[j, 2]
         for l in range(L):
             frame_pose(R, p, links.frame_joint[l], links.placement[l], Rf, pf)
-            for r in range(3):
-                for c in range(3):
-                    T[a, l, r, c] = Rf[r, c]
-                T[a, l, r, 3] = pf[r]
-                T[a, l, 3, r] = 0.0
-            T[a, l, 3, 3] = 1.0
+            write_pose(Rf, pf, T[a, l])
             for s in range(S):
                 for r in range(3):
                     C[l, s, r] = pf[r] + Rf[r, 0] * sph_c[l, s, 0] + Rf[r, 1] * sph_c[l, s, 1] + Rf[r, 2] * sph_c[l, s, 2]

@@ -104,6 +104,17 @@ def joint_poses(Q, chain, out):
 
 
 @njit(**JIT)
+def write_pose(Rf, pf, T):
+    """The 4×4 homogeneous transform T of rotation Rf (3, 3) and position pf (3,), in place."""
+    for a in range(3):
+        for b in range(3):
+            T[a, b] = Rf[a, b]
+        T[a, 3] = pf[a]
+        T[3, a] = 0.0
+    T[3, 3] = 1.0
+
+
+@njit(**JIT)
 def frame_poses(Q, chain, frame_joint, placement, out):
     """World poses out (k, F, 4, 4) of F frames, each with ``placement`` (F, 4, 4) on joint
     ``frame_joint`` (F,) (−1: the world), at configurations Q (k, n)."""
@@ -117,12 +128,7 @@ def frame_poses(Q, chain, frame_joint, placement, out):
         joint_frames(Q[i], chain, R, p)
         for f in range(F):
             frame_pose(R, p, frame_joint[f], placement[f], Rf, pf)
-            for a in range(3):
-                for b in range(3):
-                    out[i, f, a, b] = Rf[a, b]
-                out[i, f, a, 3] = pf[a]
-                out[i, f, 3, a] = 0.0
-            out[i, f, 3, 3] = 1.0
+            write_pose(Rf, pf, out[i, f])
 
 
 @njit(**JIT)
