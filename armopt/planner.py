@@ -150,7 +150,14 @@ class PlanOptions:
             not held out: 99.0 % → 99.8 % success; a hull of a segment's two end poses misses the
             arc of a rotating link).
         velocity_cost, acceleration_cost: weights of Σ‖Δq‖² and Σ‖Δ²q‖² [1/rad²].
-        max_initializations: straight line + via-point (+ IK-goal) initializations tried at most.
+        max_initializations: straight line + via-point (+ IK-goal) initializations tried at most
+            (at each number of waypoints).
+        refine_waypoints: once every initialization at ``n_waypoints`` has failed, the same lines
+            again with twice as many waypoints (shorter segments: a rotating link's swept hull
+            hugs its arc, and the optimizer can thread a narrower gap). Measured on the
+            MotionBenchMaker Fetch dev problems: 79.1 → 95.5 % success (bookshelves and the cage),
+            median plan time 532 → 505 ms; tried before the sampled path, which rarely finds one
+            there within its budget. The Panda, UR5 and Baxter dev problems never reach it.
         sampled_initialization: after the straight lines and via points, an RRT-Connect path (:mod:`armopt.rrt`)
             as an initialization, and as it is when its optimization does not validate (on the
             MotionBenchMaker dev problems: 1 Fetch problem of 67 solved by it, table_pick/0010;
@@ -187,6 +194,7 @@ class PlanOptions:
     velocity_cost: Annotated[float, Field(ge=0, le=1e6)] = 1.0
     acceleration_cost: Annotated[float, Field(ge=0, le=1e6)] = 0.0
     max_initializations: Annotated[int, Field(ge=1, le=64)] = 8
+    refine_waypoints: bool = True
     sampled_initialization: bool = True
     ik_solutions: Annotated[int, Field(ge=1, le=32)] = 4
     pose_goal: PoseGoalMode = PoseGoalMode.FIXED_IK
@@ -790,32 +798,52 @@ def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
 
 
 def _initializations(run: _Run, goals: _Goals, rng):
-    """Straight lines to every goal first, then lines through collision-free via points, then a
-    sampled path (:func:`_sampled`; each made lazily: most plans never need them). Further
-    goals (other IK solutions) are asked for once the first goal's straight line has been tried;
-    ``goals.joints`` grows by them."""
-    robot, checker, q_start, opts = run.robot, run.checker, run.q_start, run.opts
+    """Straight lines to every goal first, then lines through collision-free via points; if all
+    fail, the same lines again with twice the waypoints (``refine_waypoints``); then a sampled path
+    (:func:`_sampled`). Each is made lazily: most plans never need them. Further goals (other IK
+    solutions) are asked for once the first goal's straight line has been tried; ``goals.joints``
+    grows by them."""
+    q_start, opts = run.q_start, run.opts
     T, joints = opts.n_waypoints, goals.joints
     yield Initialization("straight", np.linspace(q_start, joints[0], T), joints[0])
-    extra = goals.more()
-    joints.extend(extra)
-    for g in extra:
+    joints.extend(goals.more())
+    for g in joints[1:]:
         yield Initialization("straight", np.linspace(q_start, g, T), g)
+    vias = []
+    for via, g in _via_points(run, joints, rng):
+        vias.append((via, g))
+        yield Initialization(f"via{len(vias)}", _through(q_start, via, g, T), g)
+    T2 = min(2 * T, schema.MAX_PLAN_WAYPOINTS)
+    if opts.refine_waypoints and T2 > T:
+        for g in joints:
+            yield Initialization(f"straight@{T2}", np.linspace(q_start, g, T2), g)
+        for i, (via, g) in enumerate(vias):
+            yield Initialization(f"via{i + 1}@{T2}", _through(q_start, via, g, T2), g)
+    if opts.sampled_initialization and not run.path:
+        yield from _sampled(run, joints[0], rng)
+
+
+def _via_points(run: _Run, joints: list[np.ndarray], rng):
+    """Collision-free via points ``(via, goal)`` near the middle of each straight line, the goals
+    taken in turn, until ``max_initializations`` lines have been made (the straight ones count)."""
+    robot, opts = run.robot, run.opts
     span = robot.upper - robot.lower
     made, tries = len(joints), 0
     while made < opts.max_initializations and tries < 50 * opts.max_initializations:
         tries += 1
         g = joints[(made - len(joints)) % len(joints)]
         scale = 0.15 + 0.35 * rng.random()  # [fraction of each joint's range]
-        via = np.clip((q_start + g) / 2 + rng.normal(size=robot.n) * scale * span / 2, robot.lower, robot.upper)
-        if checker.in_collision(via):
+        via = np.clip((run.q_start + g) / 2 + rng.normal(size=robot.n) * scale * span / 2, robot.lower, robot.upper)
+        if run.checker.in_collision(via):
             continue
-        k = T // 2
-        Q = np.vstack([np.linspace(q_start, via, k + 1)[:-1], np.linspace(via, g, T - k)])
-        yield Initialization(f"via{made - len(joints) + 1}", Q, g)
+        yield via, g
         made += 1
-    if opts.sampled_initialization and not run.path:
-        yield from _sampled(run, joints[0], rng)
+
+
+def _through(q_start: np.ndarray, via: np.ndarray, q_goal: np.ndarray, T: int) -> np.ndarray:
+    """T waypoints on the polyline start → via → goal, the via point the ⌊T/2⌋-th."""
+    k = T // 2
+    return np.vstack([np.linspace(q_start, via, k + 1)[:-1], np.linspace(via, q_goal, T - k)])
 
 
 def _sampled(run: _Run, q_goal: np.ndarray, rng):

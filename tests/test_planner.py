@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -5,7 +7,7 @@ import armopt
 from armopt.assets import scene_path
 from armopt.ik.target import pose_errors
 from armopt.sco import SQPParameters
-from tests.conftest import slider
+from tests.conftest import BENCH, need_bench, slider
 
 
 def _assert_valid(result, problem, checker):
@@ -109,7 +111,9 @@ def test_impossible_motion_returns_failure_with_a_status():
     res = armopt.plan(robot, scene, [-1.0], armopt.JointGoal([1.0]), armopt.PlanOptions(max_initializations=3))
     assert not res.success and res.status is armopt.PlanStatus.COLLISION
     assert res.trajectory is None and res.waypoints is not None
-    assert len(res.diagnostics.attempts) == 3 and "closest approach" in res.message
+    inits = [a.init for a in res.diagnostics.attempts]
+    assert inits == ["straight", "via1", "via2", "straight@16", "via1@16", "via2@16"], inits  # then no sampled path exists
+    assert "closest approach" in res.message
 
 
 def test_optimizer_budget_too_small_never_reports_success(dev_problem_files, monkeypatch):
@@ -320,3 +324,18 @@ def test_spline_that_cuts_a_corner_is_refit_through_densified_waypoints(monkeypa
     assert len(res.trajectory.breaks) == calls[1] == 2 * (T - 1) * s + 1
     Qd = armopt.tasks.densify(res.waypoints)
     np.testing.assert_allclose(res.trajectory.sample(res.trajectory.breaks[::s])[0], Qd, atol=1e-9)
+
+
+def test_refined_waypoints_thread_a_gap_the_coarse_ones_do_not():
+    """Fetch's bookshelf_small/0010: every line at 8 waypoints ends in the shelf; the straight line
+    at 16 validates."""
+    need_bench()
+    p = armopt.load_problem(BENCH / "mbm" / "fetch_dev" / "bookshelf_small" / "0010.json")
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    coarse = armopt.PlanOptions(max_initializations=2, refine_waypoints=False, sampled_initialization=False)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), coarse, checker=checker)
+    assert not res.success and [a.init.split("+")[0] for a in res.diagnostics.attempts] == ["straight", "via1"]
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), replace(coarse, refine_waypoints=True), checker=checker)
+    assert res.success, res.message
+    assert res.diagnostics.attempts[-1].init.split("+")[0].endswith("@16") and len(res.waypoints) >= 16
+    _assert_valid(res, p, checker)
