@@ -120,6 +120,9 @@ REPAIR_DEPTH = 0.01
 #: the Fetch dev set: plans timed by the spline 3 of 45 successes → 16 of 48 (the rest overshoot
 #: a waypoint on a limit, mostly the torso at its upper one, by 0.1–7 mm); on the Panda dev set
 #: one plan more is splined, and the median plan time is unchanged (235 vs 240 ms side by side).
+#: Since the spline stops a joint on a limit it would pass (``position_limits``), the dev sets'
+#: successes timed by stops at every waypoint: Fetch 36 of 55 → 2 of 64 (mean duration 9.3 →
+#: 7.9 s), UR5 10 → 0, Baxter 9 → 0, Panda 2 → 0 (benchmarks/mbm.py --verbose).
 SPLINE_DENSIFY = 2
 #: Contact repairs per initialization: each inserts the configuration where the exact check found a
 #: contact as a waypoint and optimizes again.
@@ -127,7 +130,7 @@ REPAIRS = 3
 
 
 class TimeParameterization(str, Enum):
-    SPLINE = "spline"  # C² cubic through the waypoints (validated; refit through densified ones, then falls back to TRAPEZOID, if it cuts a corner)
+    SPLINE = "spline"  # C² cubic through the waypoints, a joint stopped on a limit it would pass (validated; refit through densified ones, then falls back to TRAPEZOID, if it cuts a corner)
     TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
     JERK_LIMITED = "jerk_limited"  # jerk-limited spline, stops at corners (validated; falls back to jerk-limited stops at every waypoint)
     TORQUE_LIMITED = "torque_limited"  # TOPP-RA under the URDF's effort limits (validated; falls back to stops at every waypoint)
@@ -945,7 +948,7 @@ def _time(run: _Run, Q: np.ndarray) -> Timing:
     if method is TimeParameterization.SPLINE:
         Qs = Q
         for _ in range(SPLINE_DENSIFY + 1):
-            traj = _timed(run, functools.partial(cubic_spline, Qs, v, a))
+            traj = _timed(run, functools.partial(cubic_spline, Qs, v, a, position_limits=(robot.lower, robot.upper)))
             checked = _smooth_check(run, traj)
             if checked is not None:
                 return Timing(PlanStatus.SUCCESS, traj, method, check=checked)

@@ -242,7 +242,8 @@ def _timing(spec: RobotSpec | None, body: dict | TimingRequest) -> dict:
             payload = req.payload
             traj = torque_limited(robot, W, vmax, amax, payload)
         elif req.method == "spline":
-            traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions)
+            limits = (robot.lower, robot.upper) if spec is not None else None  # a joint stops on a limit it would pass
+            traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions, position_limits=limits)
         else:
             traj = point_to_point(W, vmax, amax)
         traj.joint_names = names

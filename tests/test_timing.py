@@ -130,7 +130,7 @@ def test_piece_ratios_equal_densely_sampled_peaks(rng):
     for W in _spline_paths(rng):
         h = rng.uniform(0.05, 0.5, len(W) - 1)
         c = np.empty((len(h), 4, 7))
-        spline_coefficients(W, h, c)
+        spline_coefficients(W, h, c, np.zeros(W.shape, dtype=bool))
         # The pieces interpolate W, with zero end velocities, C² at the knots (against scipy's spline).
         ref = CubicSpline(np.concatenate([[0], np.cumsum(h)]), W, bc_type="clamped")
         np.testing.assert_allclose(c[:, ::-1].transpose(1, 0, 2), ref.c, rtol=1e-9, atol=1e-9)
@@ -227,3 +227,70 @@ def test_position_bounds_are_exact_and_catch_overshoot(rng):
     assert hi[0] > 1.05 + 1e-4  # it does overshoot the largest knot
     t = trapezoidal([0, 1], [2, -1], 1.0, 1.0)
     np.testing.assert_allclose(t.position_bounds(), ([0, -1], [2, 1]), atol=1e-12)
+
+
+def test_pinned_knots_stop_the_joint_and_split_it_into_clamped_splines(rng):
+    """A pinned knot's row is q̇ = 0: each side is then scipy's clamped spline on its own knots."""
+    from armopt.kernels.timing import spline_coefficients
+
+    W = rng.normal(size=(7, 3))
+    h = rng.uniform(0.2, 1.0, 6)
+    pinned = np.zeros(W.shape, dtype=bool)
+    pinned[3, 1] = pinned[2, 2] = pinned[4, 2] = True
+    c = np.empty((6, 4, 3))
+    spline_coefficients(W, h, c, pinned)
+    t = np.concatenate([[0], np.cumsum(h)])
+    for j, cuts in ((0, [0, 6]), (1, [0, 3, 6]), (2, [0, 2, 4, 6])):
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            ref = CubicSpline(t[a : b + 1], W[a : b + 1, j], bc_type="clamped")
+            np.testing.assert_allclose(c[a:b, ::-1, j].T, ref.c, rtol=1e-9, atol=1e-9)
+
+
+def test_position_limits_keep_a_spline_through_a_waypoint_on_its_limit_within_them(rng):
+    """The optimizer's bounds leave waypoints on a joint limit; the plain spline overshoots them,
+    the limited one stops that joint there, and stays within every limit, densely sampled."""
+    lower, upper = np.array([-1.0, 0.0, -2.0]), np.array([1.0, 0.4, 2.0])
+    W = np.array([[0.0, 0.1, 0.0], [0.6, 0.4, 0.5], [1.0, 0.38, 1.0], [0.2, 0.0, 1.5], [-0.5, 0.2, 0.3]])
+    v, a = np.array([1.0, 0.1, 1.5]), np.array([2.0, 0.5, 3.0])
+    lo, hi = cubic_spline(W, v, a).position_bounds()
+    assert hi[1] > upper[1] + 1e-4 and hi[0] > upper[0] + 1e-4 and lo[1] < lower[1] - 1e-4  # the plain spline leaves them
+    s = cubic_spline(W, v, a, position_limits=(lower, upper))
+    t, q, _, _ = _dense_within(s, v, a)
+    assert np.all(q >= lower - 1e-12) and np.all(q <= upper + 1e-12)
+    knots = s.breaks[::DEFAULT_SUBDIVISIONS]
+    np.testing.assert_allclose(s.sample(knots)[0], W, atol=1e-12)
+    qd = s.sample(knots)[1]
+    assert abs(qd[1, 1]) < 1e-12 and abs(qd[2, 0]) < 1e-12 and abs(qd[3, 1]) < 1e-12  # stopped on its limits
+    assert abs(qd[1, 0]) > 0.05 and abs(qd[2, 2]) > 0.05  # the other joints pass through
+
+
+def test_position_limits_on_random_paths_with_waypoints_on_the_limits(rng):
+    overshot = 0
+    for _ in range(30):
+        n, T = 4, int(rng.integers(3, 12))
+        lower, upper = -rng.uniform(0.5, 2.0, n), rng.uniform(0.5, 2.0, n)
+        W = rng.uniform(lower, upper, (T, n))
+        on = rng.random((T, n)) < 0.3
+        W[on] = np.where(rng.random(on.sum()) < 0.5, lower[np.nonzero(on)[1]], upper[np.nonzero(on)[1]])
+        v, a = rng.uniform(0.5, 2.0, n), rng.uniform(1.0, 5.0, n)
+        lo, hi = cubic_spline(W, v, a).position_bounds()
+        overshot += bool(np.any(lo < lower - 1e-6) or np.any(hi > upper + 1e-6))
+        s = cubic_spline(W, v, a, position_limits=(lower, upper))
+        lo, hi = s.position_bounds()
+        assert np.all(lo >= lower - 1e-12) and np.all(hi <= upper + 1e-12)
+        _, q, _, _ = _dense_within(s, v, a)
+        assert np.all(q >= lower - 1e-12) and np.all(q <= upper + 1e-12)
+    assert overshot >= 20  # most plain splines through these leave the limits
+
+
+@pytest.mark.parametrize(
+    "limits, message",
+    [
+        ((1.0,), "must be \\(lower, upper\\)"),
+        (([0.0, 1.0], [1.0, 0.0]), "lower limit must be a number <="),
+        (([0.0] * 3, 1.0), "two arrays"),
+    ],
+)
+def test_bad_position_limits_raise(limits, message):
+    with pytest.raises(armopt.InvalidInputError, match=message):
+        cubic_spline([[0.0, 0.0], [1.0, 1.0]], 1.0, 1.0, position_limits=limits)

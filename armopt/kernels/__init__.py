@@ -94,7 +94,7 @@ def warm_up() -> None:
     )
     lm_batch(np.zeros((1, 1, 1)), 1, chain, 0, Fp, np.eye(4)[None], w[None], lo, hi, 1e-4, 1e-3, 1e-3, 2, Q, conv, cost, pe, oe, its)
     W2, hh, cc = np.array([[0.0], [1.0]]), np.ones(1), np.empty((1, 4, 1))
-    spline_fit(W2, False, np.ones(1), np.ones(1), np.ones(1), hh, 1, 0.6, cc)
+    spline_fit(W2, False, np.zeros((2, 1), dtype=np.bool_), np.ones(1), np.ones(1), np.ones(1), hh, 1, 0.6, cc)
     joint_poses(np.zeros((1, 1)), chain, np.empty((1, 1, 4, 4)))
     frame_poses(np.zeros((1, 1)), chain, np.zeros(1, dtype=np.int64), np.eye(4)[None], np.empty((1, 1, 4, 4)))
     point_jacobian(np.tile(np.eye(4), (1, 1, 1, 1)), chain, 0, np.zeros((1, 3)), np.empty((1, 6, 1)))

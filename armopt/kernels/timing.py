@@ -15,10 +15,12 @@ from armopt.kernels._jit import JIT
 
 
 @njit(**JIT)
-def spline_coefficients(W, h, c):
+def spline_coefficients(W, h, c, pinned):
     """Cubic pieces c (K, 4, n) through W (K + 1, n) with knot intervals h (K,), at rest at both
     ends: the knot velocities m solve hᵢ mᵢ₋₁ + 2(hᵢ₋₁ + hᵢ) mᵢ + hᵢ₋₁ mᵢ₊₁ = 3 (hᵢ Δᵢ₋₁ + hᵢ₋₁ Δᵢ)
-    (Δ: chord slopes; m₀ = m_K = 0), a diagonally dominant tridiagonal system (Thomas algorithm)."""
+    (Δ: chord slopes; m₀ = m_K = 0), a diagonally dominant tridiagonal system (Thomas algorithm).
+    A knot ``pinned[i, j]`` has mᵢ = 0 for joint j instead of its row: the joint stops there (q̈ may
+    jump at that knot, C¹; its two sides are clamped splines)."""
     K, n = h.shape[0], W.shape[1]
     slope = np.empty((K, n))
     for k in range(K):
@@ -26,13 +28,17 @@ def spline_coefficients(W, h, c):
             slope[k, j] = (W[k + 1, j] - W[k, j]) / h[k]
     m = np.zeros((K + 1, n))
     if K > 1:
-        cp = np.empty(K - 1)
+        cp = np.empty((K - 1, n))
         dp = np.empty((K - 1, n))
         for r in range(K - 1):  # row r: knot i = r + 1
             hl, hr = h[r], h[r + 1]
-            denom = 2.0 * (hl + hr) - (hr * cp[r - 1] if r > 0 else 0.0)
-            cp[r] = hl / denom
             for j in range(n):
+                if pinned[r + 1, j]:  # the row mᵢ = 0: nothing carries over to the next row
+                    cp[r, j] = 0.0
+                    dp[r, j] = 0.0
+                    continue
+                denom = 2.0 * (hl + hr) - (hr * cp[r - 1, j] if r > 0 else 0.0)
+                cp[r, j] = hl / denom
                 rhs = 3.0 * (hr * slope[r, j] + hl * slope[r + 1, j])
                 if r > 0:
                     rhs -= hr * dp[r - 1, j]
@@ -41,7 +47,7 @@ def spline_coefficients(W, h, c):
             m[K - 1, j] = dp[K - 2, j]
         for r in range(K - 3, -1, -1):
             for j in range(n):
-                m[r + 1, j] = dp[r, j] - cp[r] * m[r + 2, j]
+                m[r + 1, j] = dp[r, j] - cp[r, j] * m[r + 2, j]
     for k in range(K):
         hk = h[k]
         for j in range(n):
@@ -74,10 +80,11 @@ def piece_ratios(c, h, vmax, amax, jmax, out):
 
 
 @njit(**JIT)
-def spline_fit(W, rest, vmax, amax, jmax, h, iterations, damping, c):
-    """Knot intervals h (K,) for the spline through W, in place, and its pieces c: the natural
-    spline of :func:`spline_coefficients`, or with ``rest`` the rest spline of
-    :func:`rest_spline_coefficients` (q̇ = q̈ = 0 at both ends); jerk is limited by jmax (inf: not).
+def spline_fit(W, rest, pinned, vmax, amax, jmax, h, iterations, damping, c):
+    """Knot intervals h (K,) for the spline through W, in place, and its pieces c: the spline of
+    :func:`spline_coefficients` (stopped at the ``pinned`` (K + 1, n) knots), or with ``rest`` the
+    rest spline of :func:`rest_spline_coefficients` (q̇ = q̈ = 0 at both ends; ``pinned`` unused);
+    jerk is limited by jmax (inf: not).
 
     Each round steps from the best timing so far: intervals whose piece has slack shrink by
     (its ratio)^damping (the pieces at a limit keep theirs), then the whole spline is scaled to
@@ -92,7 +99,7 @@ def spline_fit(W, rest, vmax, amax, jmax, h, iterations, damping, c):
     best_ratio = np.ones(K)
     best, stale = np.inf, 0
     for it in range(iterations + 1):
-        _coefficients(W, rest, h, c)
+        _coefficients(W, rest, pinned, h, c)
         piece_ratios(c, h, vmax, amax, jmax, ratio)
         scale = ratio.max()
         duration = scale * h.sum()
@@ -109,21 +116,21 @@ def spline_fit(W, rest, vmax, amax, jmax, h, iterations, damping, c):
         for k in range(K):
             h[k] = best_h[k] * best_ratio[k] ** damping
     h[:] = best_h
-    _coefficients(W, rest, h, c)
+    _coefficients(W, rest, pinned, h, c)
     piece_ratios(c, h, vmax, amax, jmax, ratio)
     final = ratio.max()
     if final > 1.0 - 1e-12:
         for k in range(K):
             h[k] *= final * (1.0 + 1e-11)
-        _coefficients(W, rest, h, c)
+        _coefficients(W, rest, pinned, h, c)
 
 
 @njit(**JIT)
-def _coefficients(W, rest, h, c):
+def _coefficients(W, rest, pinned, h, c):
     if rest:
         rest_spline_coefficients(W, h, c)
     else:
-        spline_coefficients(W, h, c)
+        spline_coefficients(W, h, c, pinned)
 
 
 @njit(**JIT)
@@ -278,7 +285,7 @@ def _rest_spline_part(W, v, a, j, iterations, subdivisions, damping, h_out, c_ou
     if T == 2:
         return k  # not reached: two waypoints are a straight segment
     c = np.empty((K1, 4, n))
-    spline_fit(Y, True, v, a, j, h, iterations, damping, c)
+    spline_fit(Y, True, np.zeros((1, 1), dtype=np.bool_), v, a, j, h, iterations, damping, c)
     s = subdivisions
     K2 = (T - 1) * s
     Y2 = np.empty((K2 + 1, n))
@@ -301,7 +308,7 @@ def _rest_spline_part(W, v, a, j, iterations, subdivisions, damping, h_out, c_ou
     for jj in range(n):
         Y2[K2, jj] = W[T - 1, jj]
     c2 = np.empty((K2, 4, n))
-    spline_fit(Y2, True, v, a, j, h2, iterations, damping, c2)
+    spline_fit(Y2, True, np.zeros((1, 1), dtype=np.bool_), v, a, j, h2, iterations, damping, c2)
     for p in range(K2):
         h_out[k] = h2[p]
         for q in range(4):

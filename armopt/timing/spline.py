@@ -29,6 +29,7 @@ def cubic_spline(
     *,
     iterations: int = DEFAULT_ITERATIONS,
     subdivisions: int = DEFAULT_SUBDIVISIONS,
+    position_limits: tuple[object, object] | None = None,
 ) -> TimedTrajectory:
     """The C² cubic spline through every waypoint, at rest at both ends, within the limits everywhere.
 
@@ -43,6 +44,13 @@ def cubic_spline(
     adjusted again, starting from the one-piece spline's timing. The waypoints are the
     knots ``s`` apart: ``trajectory.sample(trajectory.breaks[::s])[0]`` equals them.
 
+    With ``position_limits``, a joint whose spline would pass beyond them between two knots is
+    stopped at the knot nearer that limit (its velocity there pinned to 0: C¹ at that knot, for
+    that joint alone) and the spline fitted again, until no piece leaves the limits. A cubic at
+    rest at both of its knots is monotone, so this ends within the limits whenever the knots are
+    within them. (A waypoint on a joint limit, as the optimizer's bounds leave many, is otherwise
+    overshot by nearly every spline through it.)
+
     Consecutive repeated waypoints are merged (a zero-length segment carries no motion).
 
     Args:
@@ -50,15 +58,18 @@ def cubic_spline(
         vmax, amax: (n,) or scalar limits [rad/s], [rad/s²].
         iterations: knot-adjustment rounds per fit (0: uniform scaling only).
         subdivisions: pieces per segment (≥ 1).
+        position_limits: ``(lower, upper)``, each (n,) or scalar [rad or m], or None.
 
     Raises:
-        InvalidInputError: wrong shapes, NaN, limits that are not > 0, or bad iterations/subdivisions.
+        InvalidInputError: wrong shapes, NaN, limits that are not > 0, bad iterations/subdivisions,
+            or position limits whose lower exceeds their upper.
     """
     W = check_waypoints(waypoints)
     v, a = check_limits(vmax, amax, W.shape[1])
     for name, value, low in (("iterations", iterations, 0), ("subdivisions", subdivisions, 1)):
         if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
             raise InvalidInputError(f"{name} must be an integer >= {low}; got {value!r}")
+    bounds = None if position_limits is None else _position_limits(position_limits, W.shape[1])
     keep = np.concatenate([[True], np.any(np.diff(W, axis=0) != 0, axis=1)])
     W = np.ascontiguousarray(W[keep])
     n = W.shape[1]
@@ -68,15 +79,56 @@ def cubic_spline(
         return TimedTrajectory(np.array([0.0, 0.0]), c)
     dW = np.diff(W, axis=0)
     # Start: each segment at its slowest joint's cruise time, with room to accelerate.
-    h = np.max(np.abs(dW) / v, axis=1) + np.max(np.sqrt(np.abs(dW) / a), axis=1)
-    c = np.empty((len(h), 4, n))
-    kernels.spline_fit(W, False, v, a, np.full(len(v), np.inf), h, int(iterations), _DAMPING, c)
+    h0 = np.max(np.abs(dW) / v, axis=1) + np.max(np.sqrt(np.abs(dW) / a), axis=1)
+    pinned = np.zeros(W.shape, dtype=bool)
+    h, c = _fit(W, pinned, v, a, h0, int(iterations), bounds)
     if subdivisions > 1:
         s = int(subdivisions)
         tau = (np.arange(1, s) / s)[None, :, None] * h[:, None, None]  # (K, s − 1, 1)
         inner = c[:, None, 0] + tau * (c[:, None, 1] + tau * (c[:, None, 2] + tau * c[:, None, 3]))
         W2 = np.vstack([np.concatenate([W[:-1, None], inner], axis=1).reshape(-1, n), W[-1:]])
-        h = np.repeat(h / s, s)  # the one-piece spline's own timing: the fit can only shorten it
-        c = np.empty((len(h), 4, n))
-        kernels.spline_fit(W2, False, v, a, np.full(len(v), np.inf), h, int(iterations), _DAMPING, c)
+        pinned2 = np.zeros(W2.shape, dtype=bool)
+        pinned2[::s] = pinned
+        # The one-piece spline's own timing: the fit can only shorten it.
+        h, c = _fit(W2, pinned2, v, a, np.repeat(h / s, s), int(iterations), bounds)
     return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
+
+
+def _fit(W, pinned, v, a, h0, iterations, bounds):
+    """:func:`armopt.kernels.spline_fit` from the intervals h0, ``pinned`` (updated in place) grown
+    by the knots where a piece leaves ``bounds`` (lower, upper) until none does (at most one round
+    per knot and joint: each pins a knot not pinned before). Returns (h, c)."""
+    jmax = np.full(len(v), np.inf)
+    c = np.empty((len(h0), 4, W.shape[1]))
+    while True:
+        h = h0.copy()
+        kernels.spline_fit(W, False, pinned, v, a, jmax, h, iterations, _DAMPING, c)
+        if bounds is None:
+            return h, c
+        lo, hi = TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c).piece_position_bounds()
+        above, below = hi > bounds[1] + LIMIT_SLACK, lo < bounds[0] - LIMIT_SLACK
+        grown = False
+        for (k, j), upper in [(kj, True) for kj in zip(*np.nonzero(above))] + [(kj, False) for kj in zip(*np.nonzero(below))]:
+            near, far = (k, k + 1) if (W[k, j] >= W[k + 1, j]) == upper else (k + 1, k)
+            for i in (near, far):  # the knot nearer the limit; if it is stopped already, the other
+                if 0 < i < len(W) - 1 and not pinned[i, j]:
+                    pinned[i, j] = grown = True
+                    break
+        if not grown:
+            return h, c  # every offending piece is at rest at both ends (or the knots are outside)
+
+
+#: Overshoot beyond the position limits that is not corrected [rad or m] (rounding).
+LIMIT_SLACK = 1e-12
+
+
+def _position_limits(limits, n: int) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(limits, tuple | list) or len(limits) != 2:
+        raise InvalidInputError(f"position_limits must be (lower, upper); got {type(limits).__name__}")
+    try:
+        lower, upper = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in limits)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"position_limits must be two arrays of shape ({n},) or scalars") from None
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(lower > upper):
+        raise InvalidInputError("position_limits: each lower limit must be a number <= its upper limit")
+    return lower, upper

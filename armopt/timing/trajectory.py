@@ -117,14 +117,19 @@ class TimedTrajectory:
         return np.max(np.where(inside, np.maximum(peak, vertex), peak), axis=0)
 
     def position_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Exact (min, max) of every joint's position over the trajectory, each (n,).
+        """Exact (min, max) of every joint's position over the trajectory, each (n,)."""
+        lo, hi = self.piece_position_bounds()
+        return lo.min(axis=0), hi.max(axis=0)
+
+    def piece_position_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (min, max) of every joint's position on every piece, each (K, n).
 
         A cubic between knots can pass beyond both knot values; its extremes are at the piece ends
         or where the velocity (a quadratic) vanishes inside the piece.
         """
         c, h = self.coefficients, np.diff(self.breaks)[:, None]
-        ends = np.stack([c[:, 0], c[:, 0] + c[:, 1] * h + c[:, 2] * h**2 + c[:, 3] * h**3])  # (2, K, n)
-        lo, hi = ends.min(axis=(0, 1)), ends.max(axis=(0, 1))
+        end = c[:, 0] + c[:, 1] * h + c[:, 2] * h**2 + c[:, 3] * h**3
+        lo, hi = np.minimum(c[:, 0], end), np.maximum(c[:, 0], end)
         a, b, cc = 3 * c[:, 3], 2 * c[:, 2], c[:, 1]  # q̇ = a τ² + b τ + cc
         disc = b * b - 4 * a * cc
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -135,8 +140,8 @@ class TimedTrajectory:
             inside = (tau > 0) & (tau < h)
             tau = np.where(inside, tau, 0.0)
             q = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
-            lo = np.minimum(lo, np.where(inside, q, np.inf).min(axis=0))
-            hi = np.maximum(hi, np.where(inside, q, -np.inf).max(axis=0))
+            lo = np.minimum(lo, np.where(inside, q, np.inf))
+            hi = np.maximum(hi, np.where(inside, q, -np.inf))
         return lo, hi
 
     def peak_acceleration(self) -> np.ndarray:
