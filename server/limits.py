@@ -46,6 +46,11 @@ TIME_LIMIT_MARGIN = 10.0
 #: Wall-clock limit of one /v1/ik, /v1/timing or /v1/check request [s]: interrupted then, 422
 #: (the heaviest IK the bounds allow, 32 solutions x 1000 attempts x 10,000 iterations, ~10-15 s here).
 ROUTE_TIME_LIMIT = 30.0
+#: Wall-clock limit of building one registered robot's collision geometry [s] (the convex
+#: decomposition of its meshes: tens of seconds for a mesh-heavy robot, cold). Past it the build
+#: process is ended and the registration fails with a message, so one pathological mesh cannot
+#: hold back every registration after it.
+GEOMETRY_BUILD_TIME_LIMIT = 600.0
 #: Samples of a /v1/timing reply (``duration / sample_period + 1``) [1]: 4 arrays of
 #: 20,000 x joints numbers, ~10 MB of JSON for 7 joints.
 MAX_SAMPLES = 20_000

@@ -27,6 +27,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
+from armopt_server import limits
 from armopt_server.limits import FILE_PATH_PATTERN, MAX_JOINTS, MAX_LINKS, MAX_ROBOT_BYTES, ROBOT_ID_PATTERN
 
 import armopt
@@ -449,7 +450,8 @@ class _Builder:
     def build(self, staging: Path, base_link, tip_link, derive_srdf: bool) -> tuple[str, str | None]:
         """("ready", None) once the robot in ``staging`` loads with its collision geometry (and its
         SRDF is derived, if asked), else ("failed", why). Called by one thread at a time. A process
-        found dead before the request (killed while idle) is replaced and the request sent again."""
+        found dead before the request (killed while idle) is replaced and the request sent again;
+        one still busy after :data:`~armopt_server.limits.GEOMETRY_BUILD_TIME_LIMIT` is ended."""
         request = (str(staging), base_link, tip_link, derive_srdf)
         for attempt in range(2):
             try:
@@ -461,6 +463,12 @@ class _Builder:
                     return "failed", f"cannot start the process building the collision geometry: {exc}"
                 continue
             try:
+                if not conn.poll(limits.GEOMETRY_BUILD_TIME_LIMIT):
+                    self._lost()  # busy: killed
+                    return "failed", (
+                        f"building the collision geometry took longer than {limits.GEOMETRY_BUILD_TIME_LIMIT:g} s, the limit; "
+                        "give simpler collision meshes (fewer triangles, or convex ones) and register the robot again"
+                    )
                 return conn.recv()
             except (EOFError, OSError):
                 code = self._lost()
