@@ -132,7 +132,7 @@ REPAIRS = 3
 class TimeParameterization(str, Enum):
     SPLINE = "spline"  # C² cubic through the waypoints, a joint stopped on a limit it would pass (validated; refit through densified ones, then falls back to TRAPEZOID, if it cuts a corner)
     TRAPEZOID = "trapezoid"  # stop at every waypoint, phase-synchronized: exactly the validated polyline
-    JERK_LIMITED = "jerk_limited"  # jerk-limited spline, stops at corners (validated; falls back to jerk-limited stops at every waypoint)
+    JERK_LIMITED = "jerk_limited"  # jerk-limited spline, stops at corners and where it would pass a limit (validated; falls back to jerk-limited stops at every waypoint)
     TORQUE_LIMITED = "torque_limited"  # TOPP-RA under the URDF's effort limits (validated; falls back to stops at every waypoint)
     NONE = "none"
 
@@ -992,24 +992,28 @@ def _smooth_check(run: _Run, traj: TimedTrajectory) -> PathCheck | None:
 
 
 def _time_limited(run: _Run, Q: np.ndarray, method: TimeParameterization) -> Timing:
-    """Jerk- or torque-limited timing, kept if within the joint limits and collision-free, else the
-    same timing stopping at every waypoint (exactly the validated polyline)."""
+    """Jerk- or torque-limited timing, kept if within the joint limits and collision-free (refit
+    through densified waypoints, as the spline is, if it cuts a corner), else the same timing
+    stopping at every waypoint (exactly the validated polyline)."""
     robot, opts = run.robot, run.opts
     v = robot.velocity_limits * opts.velocity_scaling
     a = robot.acceleration_limits * opts.acceleration_scaling
 
-    def make(stop: bool) -> Callable[[], TimedTrajectory]:
+    def make(W: np.ndarray, stop: bool) -> Callable[[], TimedTrajectory]:
         if method is TimeParameterization.JERK_LIMITED:
             j = default_jerk_limits(a, robot.n) if opts.jerk_limits is None else opts.jerk_limits
-            return lambda: jerk_limited(Q, v, a, j, stop_at_waypoints=stop)
-        return lambda: torque_limited(robot, Q, v, a, opts.payload, stop_at_waypoints=stop)
+            return lambda: jerk_limited(W, v, a, j, stop_at_waypoints=stop, position_limits=(robot.lower, robot.upper))
+        return lambda: torque_limited(robot, W, v, a, opts.payload, stop_at_waypoints=stop)
 
     try:
-        traj = _timed(run, make(False))
-        checked = _smooth_check(run, traj)
-        if checked is not None:
-            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
-        stops = _timed(run, make(True))
+        Qs = Q
+        for _ in range(SPLINE_DENSIFY + 1):
+            traj = _timed(run, make(Qs, False))
+            checked = _smooth_check(run, traj)
+            if checked is not None:
+                return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+            Qs = tasks.densify(Qs)
+        stops = _timed(run, make(Q, True))
     except TimingError:
         return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)
     return _checked_stops(run, stops, method, "stops at every waypoint: the smooth timing left the limits or cut a corner")

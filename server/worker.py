@@ -235,14 +235,15 @@ def _timing(spec: RobotSpec | None, body: dict | TimingRequest) -> dict:
         jmax = payload = None
         if req.method == "jerk_limited":
             jmax = default_jerk_limits(amax, W.shape[1]) if req.jmax is None else np.asarray(req.jmax, dtype=float)
-            traj = jerk_limited(W, vmax, amax, jmax, subdivisions=max(req.subdivisions, 2))
+            limits = (robot.lower, robot.upper) if spec is not None else None
+            traj = jerk_limited(W, vmax, amax, jmax, subdivisions=max(req.subdivisions, 2), position_limits=limits)
         elif req.method == "torque_limited":
             if spec is None:
                 raise armopt.InvalidInputError("torque_limited needs 'robot' (its inertias and effort limits)")
             payload = req.payload
             traj = torque_limited(robot, W, vmax, amax, payload)
         elif req.method == "spline":
-            limits = (robot.lower, robot.upper) if spec is not None else None  # a joint stops on a limit it would pass
+            limits = (robot.lower, robot.upper) if spec is not None else None  # stopped on a limit it would pass
             traj = cubic_spline(W, vmax, amax, subdivisions=req.subdivisions, position_limits=limits)
         else:
             traj = point_to_point(W, vmax, amax)

@@ -149,3 +149,27 @@ def test_planner_times_jerk_limited():
     assert armopt.CollisionChecker(p.robot, p.scene).check_trajectory(r.trajectory).collision_free
     with pytest.raises(armopt.InvalidInputError, match="jerk_limits"):
         armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(jerk_limits=[1.0, 2.0]))
+
+
+def test_position_limits_stop_the_motion_at_the_waypoint_it_would_pass_a_limit_near():
+    """A waypoint on a joint limit (the optimizer's bounds leave many): the plain jerk-limited spline
+    passes the limit; with the limits it stops there alone and keeps every limit, densely sampled."""
+    lower, upper = np.array([-1.0, -0.1]), np.array([1.5, 0.4])
+    u = np.linspace(0, 1, 7)
+    W = np.column_stack([1.5 * u - 0.5, [0.0, 0.2, 0.35, 0.4, 0.2, 0.1, 0.0]])  # joint 1 on its upper limit at W[3]
+    v, a = np.array([1.0, 0.5]), np.array([2.0, 1.0])
+    j = default_jerk_limits(a)
+    assert corners(W, v, np.pi / 2).size == 0  # no corner: the plain one does not stop inside
+    lo, hi = jerk_limited(W, v, a, j).position_bounds()
+    assert hi[1] > upper[1] + 1e-4 or hi[0] > upper[0] + 1e-4
+    traj = jerk_limited(W, v, a, j, position_limits=(lower, upper))
+    _dense_within(traj, v, a, j)
+    _, q, _, _ = traj.resample(1e-4)
+    assert np.all(q >= lower - 1e-12) and np.all(q <= upper + 1e-12)
+    lo, hi = traj.position_bounds()
+    assert np.all(lo >= lower - 1e-12) and np.all(hi <= upper + 1e-12)
+    knots, speeds, _ = traj.sample(traj.breaks)
+    stops = {tuple(np.round(knots[i], 9) + 0.0) for i in np.nonzero(np.all(np.abs(speeds) < 1e-12, axis=1))[0]}
+    assert stops == {tuple(W[0]), tuple(W[3]), tuple(W[-1])}, stops  # at the limit's waypoint alone
+    with pytest.raises(armopt.InvalidInputError, match="position_limits"):
+        jerk_limited(W, v, a, j, position_limits=(upper, lower))

@@ -69,8 +69,13 @@ def jerk_limited(
     stop_at_waypoints: bool = False,
     iterations: int = DEFAULT_ITERATIONS,
     subdivisions: int = DEFAULT_SUBDIVISIONS,
+    position_limits: tuple[object, object] | None = None,
 ) -> TimedTrajectory:
     """A jerk-limited trajectory through the waypoints, at rest at both ends.
+
+    With ``position_limits``, a part between two stops whose spline passes beyond them also stops
+    at its waypoint nearest the limit it passes (the whole motion, v = a = 0), and is timed again,
+    until no part leaves the limits (a part of one segment is a straight S-curve: within them).
 
     Args:
         waypoints: (T, n) joint positions.
@@ -80,6 +85,7 @@ def jerk_limited(
             motion stops there (π: never, except where the path reverses exactly).
         stop_at_waypoints: stop at every waypoint, on the straight segments between them.
         iterations, subdivisions: knot-time rounds and pieces per segment of the spline.
+        position_limits: ``(lower, upper)``, each (n,) or scalar [rad or m], or None.
 
     Returns:
         A :class:`TimedTrajectory` with |q̇| ≤ vmax, |q̈| ≤ amax, |jerk| ≤ jmax everywhere and
@@ -89,6 +95,8 @@ def jerk_limited(
         InvalidInputError: wrong shapes, NaN, limits that are not > 0, bad options.
         TimingError: Ruckig rejected a segment.
     """
+    from armopt.timing.spline import LIMIT_SLACK, position_limit_arrays
+
     W = check_waypoints(waypoints)
     n = W.shape[1]
     v, a = check_limits(vmax, amax, n)
@@ -99,6 +107,7 @@ def jerk_limited(
     angle = float(corner_angle)
     if not 0.0 <= angle <= math.pi:
         raise InvalidInputError(f"corner_angle must be in [0, π] rad; got {corner_angle!r}")
+    bounds = None if position_limits is None else position_limit_arrays(position_limits, n)
     keep = np.concatenate([[True], np.any(np.diff(W, axis=0) != 0, axis=1)])
     W = np.ascontiguousarray(W[keep])
     if len(W) == 1:
@@ -108,9 +117,30 @@ def jerk_limited(
     if len(W) == 2 and not stop_at_waypoints:
         return _ruckig(W[0], W[1], v, a, j)  # point to point: time-synchronized, time-optimal
     cuts = np.arange(len(W)) if stop_at_waypoints else np.concatenate([[0], corners(W, v, angle), [len(W) - 1]])
-    # Between two stops: the straight segment (one S-curve); otherwise the rest spline.
-    h, c = jerk_parts(W, cuts.astype(np.int64), v, a, j, int(iterations), int(subdivisions), _DAMPING)
-    return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
+
+    def part(cut: np.ndarray) -> TimedTrajectory:
+        # Between two stops: the straight segment (one S-curve); otherwise the rest spline.
+        h, c = jerk_parts(W, cut.astype(np.int64), v, a, j, int(iterations), int(subdivisions), _DAMPING)
+        return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
+
+    if bounds is None:
+        return part(cuts)
+    from armopt.timing.trapezoid import concatenate
+
+    runs = [(int(i0), int(i1), part(np.array([i0, i1]))) for i0, i1 in zip(cuts[:-1], cuts[1:])]
+    done = []
+    while runs:
+        i0, i1, traj = runs.pop(0)
+        lo, hi = traj.position_bounds()
+        over = np.maximum(hi - bounds[1], bounds[0] - lo)
+        k = int(np.argmax(over))
+        if over[k] <= LIMIT_SLACK or i1 - i0 < 2:
+            done.append((i0, traj))
+            continue
+        inner = W[i0 + 1 : i1, k]
+        stop = i0 + 1 + int(np.argmax(inner) if hi[k] - bounds[1][k] >= bounds[0][k] - lo[k] else np.argmin(inner))
+        runs[:0] = [(i0, stop, part(np.array([i0, stop]))), (stop, i1, part(np.array([stop, i1])))]
+    return concatenate([traj for _, traj in sorted(done, key=lambda d: d[0])])
 
 
 def corners(W: np.ndarray, vmax: np.ndarray, corner_angle: float) -> np.ndarray:

@@ -69,7 +69,7 @@ def cubic_spline(
     for name, value, low in (("iterations", iterations, 0), ("subdivisions", subdivisions, 1)):
         if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
             raise InvalidInputError(f"{name} must be an integer >= {low}; got {value!r}")
-    bounds = None if position_limits is None else _position_limits(position_limits, W.shape[1])
+    bounds = None if position_limits is None else position_limit_arrays(position_limits, W.shape[1])
     keep = np.concatenate([[True], np.any(np.diff(W, axis=0) != 0, axis=1)])
     W = np.ascontiguousarray(W[keep])
     n = W.shape[1]
@@ -122,7 +122,8 @@ def _fit(W, pinned, v, a, h0, iterations, bounds):
 LIMIT_SLACK = 1e-12
 
 
-def _position_limits(limits, n: int) -> tuple[np.ndarray, np.ndarray]:
+def position_limit_arrays(limits, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` as two (n,) arrays, checked."""
     if not isinstance(limits, tuple | list) or len(limits) != 2:
         raise InvalidInputError(f"position_limits must be (lower, upper); got {type(limits).__name__}")
     try:
