@@ -96,8 +96,10 @@ def cubic_spline(
 
 def _fit(W, pinned, v, a, h0, iterations, bounds):
     """:func:`armopt.kernels.spline_fit` from the intervals h0, ``pinned`` (updated in place) grown
-    by the knots where a piece leaves ``bounds`` (lower, upper) until none does (at most one round
-    per knot and joint: each pins a knot not pinned before). Returns (h, c)."""
+    by the knots where a piece leaves ``bounds`` (lower, upper) until none does. Each round pins
+    every offending piece's knot at once, and only knots not pinned before, so it ends; a few
+    rounds in practice (a 10,000 × 7 random walk with 40 % of its values on a limit: 7 fits, 1 s).
+    Returns (h, c)."""
     jmax = np.full(len(v), np.inf)
     c = np.empty((len(h0), 4, W.shape[1]))
     while True:
