@@ -171,6 +171,16 @@ def test_ik_timing_and_check_round_trips(server):
         np.testing.assert_allclose(traj.sample(traj.breaks[::3])[0], W, atol=1e-9)  # 3 pieces per segment
         one = client.time_parameterize(W, robot="iiwa14", subdivisions=1)
         np.testing.assert_allclose(one.sample(one.breaks)[0], W, atol=1e-9)
+        # A waypoint on a joint limit: the robot's spline stops that joint there, within its limits;
+        # the same path with bare rates (no robot, no position limits) passes it.
+        Wl = np.array([iiwa.named_states["ready"], iiwa.named_states["ready"], q])
+        Wl[1, 0] = iiwa.upper[0]
+        Wl[0, 0] = iiwa.upper[0] - 0.8
+        Wl[2, 0], Wl[2, 3] = iiwa.upper[0] - 0.1, -0.3  # the other joints' longer move at its end makes the spline swing past
+        on = client.time_parameterize(Wl, robot="iiwa14")
+        assert on.position_bounds()[1][0] <= iiwa.upper[0] + 1e-12
+        bare = client.time_parameterize(Wl, vmax=iiwa.velocity_limits.tolist(), amax=iiwa.acceleration_limits.tolist())
+        assert bare.position_bounds()[1][0] > iiwa.upper[0] + 0.05
         free = client.check("iiwa14", q=iiwa.named_states["ready"])
         assert free["in_collision"] is False and free["min_distance"] > 0
         box = [{"name": "block", "shape": "box", "size": [0.3, 0.3, 0.3], "position": iiwa.fk(q)[:3, 3].tolist()}]
