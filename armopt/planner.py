@@ -358,6 +358,8 @@ def plan(
     robot = robot_with(robot, attached, opts.link_padding, allowed_contacts)
     if checker is not None and checker.robot is not robot:
         checker = None  # built for the robot without the attached objects / padding
+    if checker is not None:
+        checker.reset()  # the same plan whatever the checker was asked before
     q_start = robot.check_configuration(start, "start")
     if TimeParameterization(opts.time_parameterization) is TimeParameterization.TORQUE_LIMITED:
         dynamics_model(robot, opts.payload)  # no inertias or efforts: say so before planning

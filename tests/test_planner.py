@@ -339,3 +339,25 @@ def test_refined_waypoints_thread_a_gap_the_coarse_ones_do_not():
     assert res.success, res.message
     assert res.diagnostics.attempts[-1].init.split("+")[0].endswith("@16") and len(res.waypoints) >= 16
     _assert_valid(res, p, checker)
+
+
+def test_a_plan_on_a_reused_checker_is_the_plan_on_a_fresh_one():
+    """coal's functors keep warm-start state: plan() resets a checker it is given, so what the
+    checker was asked before (other configurations, another plan) does not change the result."""
+    need_bench()
+    p = armopt.load_problem(BENCH / "mbm" / "fetch_dev" / "bookshelf_small" / "0003.json")
+    goal = armopt.JointGoal(p.goal_joints)
+    fresh = armopt.plan(p.robot, p.scene, p.start, goal)
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    rng = np.random.default_rng(0)
+    Q = p.robot.lower + rng.random((6, p.robot.n)) * (p.robot.upper - p.robot.lower)
+    first = checker.trajectory_distances(Q, 0.1)
+    for _ in range(5):
+        checker.trajectory_distances(p.robot.lower + rng.random((6, p.robot.n)) * (p.robot.upper - p.robot.lower), 0.1)
+    checker.reset()
+    np.testing.assert_array_equal(checker.trajectory_distances(Q, 0.1).discrete.distance, first.discrete.distance)
+    reused = armopt.plan(p.robot, p.scene, p.start, goal, checker=checker)
+    assert fresh.success and reused.success
+    np.testing.assert_array_equal(reused.waypoints, fresh.waypoints)
+    again = armopt.plan(p.robot, p.scene, p.start, goal, checker=checker)
+    np.testing.assert_array_equal(again.waypoints, fresh.waypoints)

@@ -132,6 +132,14 @@ class CollisionChecker:
         self._sync_scene()
         return self.model.link_poses(self.robot, Q)
 
+    def reset(self) -> None:
+        """Forget what earlier queries left behind: coal's distance functors keep warm-start state,
+        so a reused checker's distances can differ from a fresh one's in their last digits (up to
+        ~1e-7 m, measured on Fetch against a cylinder), enough to send an optimization elsewhere.
+        :func:`armopt.plan` calls it on a checker it is given, so a plan does not depend on what
+        the checker was asked before. Costs the functors' remaking on first use."""
+        self._narrow.reset()
+
     # ------------------------------------------------------------------ public queries
     def distances(self, q: object, max_distance: float | None = None) -> Contacts:
         """Every robot–obstacle and robot–robot pair closer than ``max_distance`` [m] at ``q`` (n,),

@@ -136,6 +136,13 @@ class NarrowPhase:
         self._self_index = {pair: k for k, pair in enumerate(model.pair_list)}
         self.set_obstacles(obstacles)
 
+    def reset(self) -> None:
+        """Forget every functor (made again on first use): coal's distance functors keep warm-start
+        state between calls, so without this a query's last digits depend on the queries before."""
+        self._pair_fn = {}
+        self._self_fn = [None] * len(self.model.pair_list)
+        self.set_obstacles(self.obstacles)
+
     def swept_hull(self, l: int):
         """Body l's scratch swept hull (its reduced hull at two poses, rounded by its margin) and
         a writable view of its points, rewritten per segment."""
