@@ -255,3 +255,34 @@ def test_upload_set_is_exactly_what_the_urdf_references(tmp_path):
     assert absolute.endswith("/abs.stl") and absolute in found.urdf and str(tmp_path) not in found.urdf
     missing = referenced_files(urdf, urdf_text=urdf.read_text().replace("link.stl", "gone.stl"))
     assert missing.missing == ["package://my_arm/meshes/gone.stl"]
+
+
+VISUAL_ONLY = """<robot name="visual_only">
+  <link name="base"><collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision></link>
+  <link name="camera"><visual><geometry><box size="0.02 0.02 0.02"/></geometry></visual></link>
+  <link name="arm"><visual><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.05 0.05"/></geometry></visual>
+    <collision><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.05 0.05"/></geometry></collision></link>
+  <link name="jaw"><visual><origin xyz="0.05 0 0"/><geometry><box size="0.1 0.04 0.04"/></geometry></visual></link>
+  <joint name="mount" type="fixed"><parent link="base"/><child link="camera"/><origin xyz="0 0 0.1"/></joint>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0 0 0.2"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="wrist" type="fixed"><parent link="arm"/><child link="jaw"/><origin xyz="0.3 0 0"/></joint>
+</robot>"""
+
+
+def test_links_without_collision_geometry_are_named_once(caplog):
+    # SO-100 as example-robot-data ships it: its gripper and jaw have meshes to show, none to collide.
+    from armopt.collision.robot_geometry import visual_only_links
+
+    with caplog.at_level("WARNING", logger="armopt"):
+        robot = armopt.Robot.from_urdf_string(VISUAL_ONLY)
+        checker = armopt.CollisionChecker(robot, armopt.Scene())
+        armopt.CollisionChecker(robot, armopt.Scene())
+    said = [r.getMessage() for r in caplog.records if "no <collision> element" in r.getMessage()]
+    assert len(said) == 1 and "links jaw have visual geometry" in said[0]  # the camera does not move: not named
+    assert visual_only_links(robot) == ["camera", "jaw"] and visual_only_links(robot, moving=True) == ["jaw"]
+    # What the warning is about: a box where the jaw is, and no contact.
+    scene = armopt.Scene()
+    scene.add_box("on_jaw", size=[0.05, 0.05, 0.05], position=robot.fk(np.zeros(1), "jaw")[:3, 3] + [0.05, 0, 0])
+    assert not armopt.CollisionChecker(robot, scene).in_collision(np.zeros(1))
+    assert "camera" not in checker.link_names and "arm" in checker.link_names

@@ -550,10 +550,34 @@ _BODIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 def link_geometry(robot: Robot) -> list[LinkGeometry]:
     """Processed geometry of every link of ``robot`` that has collision elements, in URDF order
-    (built on first use from the disk cache, then kept with the robot)."""
+    (built on first use from the disk cache, then kept with the robot).
+
+    A link the planning group moves that has a ``<visual>`` but no ``<collision>`` element (SO-100's
+    gripper and jaw, the z1's link01 and link05 as example-robot-data ships them) collides with
+    nothing: said once, as a warning, when the geometry is built (:func:`visual_only_links`)."""
     out = _LINKS.get(robot)
     if out is None:
         out = _LINKS[robot] = [g for g in (build_link_geometry(robot, link) for link in robot.urdf.links) if g is not None]
+        moving = visual_only_links(robot, moving=True)
+        if moving:
+            logger.warning(
+                "robot %s: links %s have visual geometry but no <collision> element, so they are never checked for "
+                "collisions and may pass through obstacles and the robot; give them <collision> elements (their visual meshes, "
+                "or primitives around them) to have them checked",
+                robot.name,
+                ", ".join(moving),
+            )
+    return out
+
+
+def visual_only_links(robot: Robot, moving: bool = False) -> list[str]:
+    """The links of ``robot`` with ``<visual>`` but no ``<collision>`` elements (which armopt never
+    checks), in URDF order; with ``moving``, only those that a joint of the planning group moves."""
+    out = []
+    for link in robot.urdf.links:
+        if link.visuals and not link.collisions:
+            if not moving or int(robot.chain.frame_joint[robot.frame_id(link.name)]) >= 0:
+                out.append(link.name)
     return out
 
 
