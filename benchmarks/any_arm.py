@@ -4,28 +4,38 @@
     python benchmarks/any_arm.py [--motions 20] [--only NAME]
     python benchmarks/any_arm.py --groups      # the default-group rule against the robots' own SRDFs
 
-For each robot: load time (cold, then again in a fresh process with the geometry cache warm, if the
-library caches it), the planning group armopt chose (or the one named here, for robots whose default
-is ambiguous: two arms, a mobile base), then ``--motions`` random start/goal pairs in an empty scene
+For each robot: load time in a fresh process (after armopt's import: the URDF read, the group
+resolved, every link's collision geometry built and one collision query), cold with an empty
+geometry cache, then warm in another fresh process on the cache the first one filled (numba's
+compiled-code cache is left as it is); the planning group armopt chose (its SRDF group, or the
+chain base->tip it picked or was given here, for robots whose default is ambiguous: two arms, a
+mobile base), then ``--motions`` random start/goal pairs in an empty scene
 and in a cluttered one (boxes and spheres placed around the arm's reach, start and goal collision-free).
 Every success is re-checked with the exact continuous check of the waypoint path and the timed
 trajectory. A random motion in clutter may have no path at all: for each failure the line gives
-its status, and whether a long RRT-Connect (``--reference`` seconds, 50 000 samples) finds a path
-that passes the exact check (a motion the planner missed) or not (likely none exists). Nothing
-here was tuned on: the robots are run once to report.
+its status, and for how many of them a long RRT-Connect (``--reference`` seconds, 50 000 samples)
+finds a path that passes the exact check (motions the planner missed; the others likely have
+none). An exception from loading or planning is printed with its traceback and counted, and the
+run goes on. Nothing here was tuned on: the robots are run once to report.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import re
+import subprocess
+import sys
+import tempfile
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
 from _common import pin_to_one_core
 
 import armopt
+from armopt.collision.robot_geometry import visual_only_links
 
 
 def _erd() -> Path | None:
@@ -56,6 +66,7 @@ def robots() -> list[dict]:
             dict(name="erd/panda", urdf=R / "panda_description/urdf/panda.urdf", srdf=R / "panda_description/srdf/panda.srdf"),
             dict(name="erd/ur3", urdf=R / "ur_description/urdf/ur3_robot.urdf"),
             dict(name="erd/ur5", urdf=R / "ur_description/urdf/ur5_robot.urdf", srdf=R / "ur_description/srdf/ur5.srdf"),
+            dict(name="erd/ur3_gripper", urdf=R / "ur_description/urdf/ur3_gripper.urdf", srdf=R / "ur_description/srdf/ur3_gripper.srdf"),
             dict(name="erd/ur10", urdf=R / "ur_description/urdf/ur10_robot.urdf"),
             dict(name="erd/ur5_gripper", urdf=R / "ur_description/urdf/ur5_gripper.urdf", srdf=R / "ur_description/srdf/ur5_gripper.srdf"),
             dict(name="erd/kinova", urdf=R / "kinova_description/robots/kinova.urdf", srdf=R / "kinova_description/srdf/kinova.srdf"),
@@ -77,6 +88,11 @@ def robots() -> list[dict]:
                 name="erd/tiago_dual_both",
                 urdf=R / "tiago_description/robots/tiago_dual.urdf",
                 joints=[f"arm_{s}_{i}_joint" for s in ("left", "right") for i in range(1, 8)],
+            ),
+            dict(
+                name="erd/tiago_pro_left",
+                urdf=R / "tiago_pro_description/robots/tiago_pro.urdf",
+                joints=[f"arm_left_{i}_joint" for i in range(1, 8)],
             ),
             dict(
                 name="erd/talos_left",
@@ -240,36 +256,86 @@ def reference(checker, a, b, seconds: float) -> bool:
     return found.path is not None and checker.check_path(found.path).collision_free
 
 
-def run(spec: dict, n_motions: int, seconds: float) -> None:
+def _group_label(robot: armopt.Robot) -> str:
+    """The SRDF group planned (else '-': the joints given here, or the default chain), its base and tips."""
+    return f"{robot.group_name or '-'} {robot.base_link}->{','.join(robot.tip_links)}"
+
+
+def load_seconds(name: str, cache: Path) -> float | str:
+    """Seconds to load ``name`` (the URDF read, the group resolved, every link's collision geometry
+    built) in a fresh process whose geometry cache is ``cache``; the error's last line if it fails."""
+    env = dict(os.environ, ARMOPT_CACHE_DIR=str(cache))
+    out = subprocess.run(
+        [sys.executable, __file__, "--time-load", name], env=env, capture_output=True, text=True, timeout=1800, check=False
+    )
+    lines = out.stdout.strip().splitlines()
+    if out.returncode != 0 or not lines:
+        err = (out.stderr.strip().splitlines() or [f"exit code {out.returncode}"])[-1]
+        return err[:120]
+    return float(lines[-1])
+
+
+def time_load(name: str) -> None:
+    """Print the seconds one load of ``name`` takes in this process, after armopt's import."""
+    (spec,) = [s for s in robots() if s["name"] == name]
     t0 = time.perf_counter()
+    robot = load(spec)
+    armopt.CollisionChecker(robot, armopt.Scene()).in_collision(robot.clip(np.zeros(robot.n)))
+    print(time.perf_counter() - t0)
+
+
+def run(spec: dict, n_motions: int, seconds: float, load_times: bool) -> None:
     try:
         robot = load(spec)
     except armopt.ArmoptError as exc:
-        print(f"{spec['name']:24} LOAD FAILED: {type(exc).__name__}: {exc}")
+        print(f"{spec['name']:24} LOAD FAILED: {type(exc).__name__}: {exc}", flush=True)
         return
-    t_load = time.perf_counter() - t0
+    except Exception as exc:  # not a typed armopt error: a bug in armopt, shown as such
+        print(f"{spec['name']:24} LOAD CRASHED: {type(exc).__name__}: {exc}", flush=True)
+        traceback.print_exc()
+        return
     rng = np.random.default_rng(0)
-    line = f"{spec['name']:24} {robot.n:2d} DOF  load {t_load:5.2f} s  group {robot.group_name or '-'}  tip {robot.tip_link}"
+    line = f"{spec['name']:24} {robot.n:2d} DOF"
+    if load_times:
+        with tempfile.TemporaryDirectory() as cache:
+            cold, warm = load_seconds(spec["name"], Path(cache)), load_seconds(spec["name"], Path(cache))
+        fmt = lambda t: f"{t:5.1f} s" if isinstance(t, float) else f"failed ({t})"  # noqa: E731
+        line += f"  load cold {fmt(cold)} warm {fmt(warm)}"
+    line += f"  group {_group_label(robot)}"
+    bare = visual_only_links(robot, moving=True)
+    if bare:
+        line += f" (moving links without collision geometry: {', '.join(bare)})"
     for label, scene in (("empty", armopt.Scene()), ("clutter", clutter(robot, rng))):
         checker = armopt.CollisionChecker(robot, scene)
         pairs = motions(robot, checker, n_motions, rng)
-        ok, false, times, failed, missed = 0, 0, [], {}, 0
+        ok, false, times = 0, 0, []
+        failed: dict[str, list[int]] = {}  # status -> [count, of which the reference found a path]
         for a, b in pairs:
             t = time.perf_counter()
-            r = armopt.plan(robot, scene, a, armopt.JointGoal(b), checker=checker)
+            try:
+                r = armopt.plan(robot, scene, a, armopt.JointGoal(b), checker=checker)
+            except Exception as exc:  # an exception from plan() on valid input is a bug: counted and shown
+                times.append(time.perf_counter() - t)
+                failed.setdefault(f"raised {type(exc).__name__}", [0, 0])[0] += 1
+                traceback.print_exc()
+                continue
             times.append(time.perf_counter() - t)
             if r.success:
                 valid = checker.check_path(r.waypoints).collision_free and checker.check_trajectory(r.trajectory).collision_free
                 ok += valid
                 false += not valid
             else:
-                failed[r.status.value] = failed.get(r.status.value, 0) + 1
-                missed += seconds > 0 and reference(checker, a, b, seconds)
+                entry = failed.setdefault(r.status.value, [0, 0])
+                entry[0] += 1
+                entry[1] += seconds > 0 and reference(checker, a, b, seconds)
         med = np.median(times) * 1e3 if times else float("nan")
-        line += f" | {label}: {ok}/{len(pairs)} ok, {false} false, median {med:5.0f} ms"
+        line += f" | {label} ({len(scene)} obstacles): {ok}/{len(pairs)} ok, {false} false, median {med:5.0f} ms"
         if failed:
-            why = ", ".join(f"{k} {v}" for k, v in sorted(failed.items()))
-            line += f" (failed: {why}; a path exists for {missed})" if seconds > 0 else f" (failed: {why})"
+            if seconds > 0:
+                why = ", ".join(f"{k} {n} (a path exists for {m})" for k, (n, m) in sorted(failed.items()))
+            else:
+                why = ", ".join(f"{k} {n}" for k, (n, _) in sorted(failed.items()))
+            line += f" [failed: {why}]"
     print(line, flush=True)
 
 
@@ -279,16 +345,22 @@ def main() -> None:
     parser.add_argument("--only", default="")
     parser.add_argument("--reference", type=float, default=20.0, help="seconds of RRT-Connect per failure (0: none)")
     parser.add_argument("--groups", action="store_true", help="compare the default-group rule with the SRDFs' groups, then stop")
+    parser.add_argument("--no-load-times", action="store_true", help="skip the cold and warm loads in fresh processes")
+    parser.add_argument("--time-load", default="", help=argparse.SUPPRESS)  # one load, in the process load_seconds starts
     args = parser.parse_args()
     if args.groups:
         compare_groups()
         return
+    if args.time_load:
+        time_load(args.time_load)
+        return
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
     pin_to_one_core()
     specs = [s for s in robots() if args.only in s["name"]]
     if not specs:
         print("no robots found: pip install example-robot-data pybullet")
     for spec in specs:
-        run(spec, args.motions, args.reference)
+        run(spec, args.motions, args.reference, not args.no_load_times)
 
 
 if __name__ == "__main__":
