@@ -236,7 +236,15 @@ class PlanStatus(str, Enum):
 
 @dataclass
 class Attempt:
-    """One initialization's run: its kind, the optimizer's status, and the validation verdict."""
+    """One initialization's run: its kind, the optimizer's status, and the validation verdict.
+
+    Attributes:
+        init: the initialization, with ``+repaired`` / ``+densified`` for each repair run after it.
+        opt_status, iterations: the last optimization's status and QP solves.
+        status: the verdict on its result; min_clearance: the exact check's minimum distance [m].
+        time: wall-clock time of the whole attempt [s]: every optimization, validation, timing
+            and repair of this initialization.
+    """
 
     __pydantic_config__ = schema.LENIENT
 
@@ -384,8 +392,9 @@ def plan(
     for init in _all_initializations(run, goals, Q_line):
         if run.out_of_time():
             break
+        t_attempt = time.perf_counter()
         outcome = _attempt(run, init)
-        run.diag.attempts.append(outcome.attempt())
+        run.diag.attempts.append(outcome.attempt(time.perf_counter() - t_attempt))
         if outcome.status is PlanStatus.SUCCESS:
             return _finish_success(run, outcome)
         if best is None or outcome.score > best.score:
@@ -515,8 +524,8 @@ class _Outcome:
         """Best failure to report: the collision with the largest clearance, then any other."""
         return self.check.min_distance if self.status is PlanStatus.COLLISION else -np.inf
 
-    def attempt(self) -> Attempt:
-        return Attempt(self.init, self.opt.status.value, self.opt.iterations, self.status, float(self.check.min_distance), self.opt.time)
+    def attempt(self, seconds: float) -> Attempt:
+        return Attempt(self.init, self.opt.status.value, self.opt.iterations, self.status, float(self.check.min_distance), seconds)
 
 
 @dataclass

@@ -114,6 +114,9 @@ def test_impossible_motion_returns_failure_with_a_status():
     inits = [a.init for a in res.diagnostics.attempts]
     assert inits == ["straight", "via1", "via2", "straight@16", "via1@16", "via2@16"], inits  # then no sampled path exists
     assert "closest approach" in res.message
+    # Each attempt's time is all of it (optimizations, validations, repairs), not its last optimization's.
+    spent, times = sum(a.time for a in res.diagnostics.attempts), res.diagnostics.times
+    assert times["optimize"] + times["validate"] <= spent <= times["total"]
 
 
 def test_optimizer_budget_too_small_never_reports_success(dev_problem_files, monkeypatch):
