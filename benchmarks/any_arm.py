@@ -143,7 +143,7 @@ def _body(tree, link: str) -> str:
 
 
 def compare_groups() -> None:
-    """For each arm group of each SRDF (a group with "arm" in its name, or the only group): the
+    """For each arm group of each SRDF (a group with "arm" in its name, or the SRDF's only group): the
     group armopt picks without the SRDF from that group's base link, against the SRDF's joints
     and tip (a tip on the same rigid body, e.g. a flange bolted to the hand, counts as the same)."""
     import warnings
@@ -169,10 +169,16 @@ def compare_groups() -> None:
         arm_groups = [
             g for g in doc.groups if re.search("arm", g, re.I) and not re.search("hand|gripper|torso|arms|all|both|whole", g, re.I)
         ]
-        arm_groups = arm_groups or list(doc.groups)[:1]
+        if not arm_groups and len(doc.groups) == 1:
+            arm_groups = list(doc.groups)
         if not arm_groups:
-            rule = resolve_group(tree, None)
-            print(f"{Path(urdf).stem:34} {'(no groups)':22} {len(rule.joints):8d} {'- -> ' + rule.tip_links[0]:48} -")
+            label = "(no groups)" if not doc.groups else "(no arm group)"  # Romeo's arm groups are commented out
+            try:
+                rule = resolve_group(tree, None)
+            except armopt.ArmoptError as exc:
+                print(f"{Path(urdf).stem:34} {label:22} {'':8} rule from the root: {exc}"[:160])
+                continue
+            print(f"{Path(urdf).stem:34} {label:22} {len(rule.joints):8d} {'- -> ' + rule.tip_links[0]:48} -")
             continue
         for name in arm_groups:
             try:
