@@ -291,23 +291,32 @@ def time_load(name: str) -> None:
 
 
 def run(spec: dict, n_motions: int, seconds: float, load_times: bool) -> None:
-    try:
-        robot = load(spec)
-    except armopt.ArmoptError as exc:
-        print(f"{spec['name']:24} LOAD FAILED: {type(exc).__name__}: {exc}", flush=True)
-        return
-    except Exception as exc:  # not a typed armopt error: a bug in armopt, shown as such
-        print(f"{spec['name']:24} LOAD CRASHED: {type(exc).__name__}: {exc}", flush=True)
-        traceback.print_exc()
-        return
-    rng = np.random.default_rng(0)
-    line = f"{spec['name']:24} {robot.n:2d} DOF"
-    if load_times:
-        with tempfile.TemporaryDirectory() as cache:
+    loads = ""
+    with tempfile.TemporaryDirectory() as cache:
+        if load_times:
             cold, warm = load_seconds(spec["name"], Path(cache)), load_seconds(spec["name"], Path(cache))
-        fmt = lambda t: f"{t:5.1f} s" if isinstance(t, float) else f"failed ({t})"  # noqa: E731
-        line += f"  load cold {fmt(cold)} warm {fmt(warm)}"
-    line += f"  group {_group_label(robot)}"
+            fmt = lambda t: f"{t:5.1f} s" if isinstance(t, float) else f"failed ({t})"  # noqa: E731
+            loads = f"  load cold {fmt(cold)} warm {fmt(warm)}"
+        saved = os.environ.get("ARMOPT_CACHE_DIR")
+        if load_times:
+            os.environ["ARMOPT_CACHE_DIR"] = cache  # the geometry just built, not a third build
+        try:
+            robot = load(spec)
+            armopt.CollisionChecker(robot, armopt.Scene())  # every link's geometry, while the cache is there
+        except armopt.ArmoptError as exc:
+            print(f"{spec['name']:24} LOAD FAILED: {type(exc).__name__}: {exc}", flush=True)
+            return
+        except Exception as exc:  # not a typed armopt error: a bug in armopt, shown as such
+            print(f"{spec['name']:24} LOAD CRASHED: {type(exc).__name__}: {exc}", flush=True)
+            traceback.print_exc()
+            return
+        finally:
+            if saved is None:
+                os.environ.pop("ARMOPT_CACHE_DIR", None)
+            else:
+                os.environ["ARMOPT_CACHE_DIR"] = saved
+    rng = np.random.default_rng(0)
+    line = f"{spec['name']:24} {robot.n:2d} DOF{loads}  group {_group_label(robot)}"
     bare = visual_only_links(robot, moving=True)
     if bare:
         line += f" (moving links without collision geometry: {', '.join(bare)})"
