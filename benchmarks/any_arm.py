@@ -74,6 +74,12 @@ def robots() -> list[dict]:
             dict(name="erd/z1", urdf=R / "z1_description/urdf/z1.urdf", srdf=R / "z1_description/srdf/z1.srdf"),
             dict(name="erd/so100", urdf=R / "so_arm_description/urdf/so100.urdf"),
             dict(name="erd/so101", urdf=R / "so_arm_description/urdf/so101.urdf"),
+            dict(name="erd/b1_z1", urdf=R / "b1_description/urdf/b1-z1.urdf", srdf=R / "b1_description/srdf/b1-z1.srdf"),
+            dict(
+                name="erd/anymal_kinova",
+                urdf=R / "anymal_b_simple_description/robots/anymal-kinova.urdf",
+                srdf=R / "anymal_b_simple_description/srdf/anymal-kinova.srdf",
+            ),
             dict(
                 name="erd/baxter_both",
                 urdf=R / "baxter_description/urdf/baxter.urdf",
