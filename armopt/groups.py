@@ -260,8 +260,12 @@ def resolve_group(
     """The group a robot plans, from the first of: ``joints``, ``group``, ``base_link``/``tip_link``,
     the SRDF's default group, the URDF's flange chain.
 
-    The SRDF's default group is its largest group that is not made of other groups (most movable
-    joints; the first declared on a tie), e.g. Fetch's ``arm_with_torso``, the Panda's ``panda_arm``.
+    The SRDF's default group is its largest one-limbed group that is not made of other groups
+    (most movable joints; the first declared on a tie), e.g. Fetch's ``arm_with_torso``, the
+    Panda's ``panda_arm``. One-limbed: its joints lie on one chain (one tip), so that a group of
+    several limbs written out joint by joint (b1-z1's ``whole_body``, its four legs) is never the
+    default over its arm, as two arms are not without an SRDF; only an SRDF whose every group
+    has several limbs has one of those as its default.
     Without an SRDF, the chain runs from the root to the last movable joint before the tree
     branches (a hand with two fingers, a torso with two arms) or ends, extended along fixed
     joints to the flange: never a finger chosen for being on the longest chain.
@@ -434,17 +438,29 @@ def _srdf_group(tree: Tree, srdf: Srdf, name: str, stack: tuple) -> tuple[list[s
 
 
 def _default_srdf_group(tree: Tree, srdf: Srdf) -> str | None:
-    best, size = None, 0
+    """The SRDF's default group (see :func:`resolve_group`): one-limbed before several limbs, then
+    the most joints, then the first declared."""
+    best, rank = None, (False, 0)
     for name, el in srdf.groups.items():
         if any(child.tag == "group" for child in el):
             continue
         try:
-            n = len(_srdf_group(tree, srdf, name, ())[0])
+            names = _srdf_group(tree, srdf, name, ())[0]
         except (RobotModelError, UnknownNameError):
             continue
-        if n > size:
-            best, size = name, n
+        if not names:
+            continue
+        r = (_limbs(tree, names) == 1, len(names))
+        if r > rank:
+            best, rank = name, r
     return best
+
+
+def _limbs(tree: Tree, names: list[str]) -> int:
+    """How many tips the joints ``names`` end in: joints of the set that no other joint of it hangs from."""
+    planned = set(names)
+    above = {a for n in names for a in tree.movable_ancestors(tree.joints[n]) if a in planned}
+    return sum(n not in above for n in names)
 
 
 def _flange_tip(tree: Tree, start: str) -> str:

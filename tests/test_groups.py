@@ -120,3 +120,49 @@ def test_a_held_jaw_named_like_its_link_is_held_at_its_value():
     opened = armopt.Robot.from_urdf(path, package_dirs=_erd(), fixed_joints={"gripper": 0.5})
     A, B = rest.fk(np.zeros(5), "jaw")[:3, :3], opened.fk(np.zeros(5), "jaw")[:3, :3]
     assert np.isclose(np.arccos((np.trace(A.T @ B) - 1) / 2), 0.5, atol=1e-9)
+
+
+LEGGED_ARM = """<robot name="legged_arm">
+  <link name="trunk"><collision><geometry><box size="0.4 0.2 0.1"/></geometry></collision></link>
+{limbs}
+</robot>"""
+LIMB = """  <link name="{s}_1"/><link name="{s}_2"/><link name="{s}_3"/>
+  <joint name="{s}_a" type="revolute"><parent link="{parent}"/><child link="{s}_1"/><origin xyz="{x} 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+  <joint name="{s}_b" type="revolute"><parent link="{s}_1"/><child link="{s}_2"/><origin xyz="0 0 -0.2"/>
+    <axis xyz="0 1 0"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+  <joint name="{s}_c" type="revolute"><parent link="{s}_2"/><child link="{s}_3"/><origin xyz="0 0 -0.2"/>
+    <axis xyz="0 1 0"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+"""
+
+
+def test_srdf_default_is_the_arm_not_a_larger_group_of_legs():
+    # b1-z1 as example-robot-data ships it: "whole_body" lists the four legs' 12 joints one by one
+    # (not as <group> references), "arm" the arm's 7; the largest group alone would plan the legs.
+    limbs = "".join(LIMB.format(s=s, parent="trunk", x=x) for s, x in (("fl", 0.2), ("fr", 0.2), ("hl", -0.2), ("hr", -0.2)))
+    limbs += LIMB.format(s="arm", parent="trunk", x=0.0).replace("0 0 -0.2", "0 0 0.2")
+    limbs += """  <link name="arm_4"/><joint name="arm_d" type="revolute"><parent link="arm_3"/><child link="arm_4"/>
+    <origin xyz="0 0 0.2"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+"""  # an arm longer than a leg (z1: 7 joints, a leg 3), shorter than all four legs
+    urdf = LEGGED_ARM.format(limbs=limbs)
+    legs = "".join(f'<joint name="{s}_{j}"/>' for s in ("fl", "fr", "hl", "hr") for j in "abc")
+    srdf = (
+        '<robot name="legged_arm">'
+        + "".join(f'<group name="{s}_leg"><chain base_link="trunk" tip_link="{s}_3"/></group>' for s in ("fl", "fr"))
+        + '<group name="arm"><chain base_link="trunk" tip_link="arm_4"/></group>'
+        + f'<group name="whole_body">{legs}</group></robot>'
+    )
+    robot = armopt.Robot.from_urdf_string(urdf, srdf)
+    assert robot.group_name == "arm" and robot.joint_names == ["arm_a", "arm_b", "arm_c", "arm_d"] and robot.tip_link == "arm_4"
+    assert armopt.Robot.from_urdf_string(urdf, srdf, group="whole_body").n == 12  # still there to be asked for
+    # Every group with several limbs: the largest of them, as before.
+    only_legs = srdf.replace('<group name="arm"><chain base_link="trunk" tip_link="arm_4"/></group>', "")
+    only_legs = only_legs.replace("_leg", "_pair").replace(
+        '<chain base_link="trunk" tip_link="fl_3"/>', '<joint name="fl_a"/><joint name="hl_a"/>'
+    )
+    only_legs = only_legs.replace('<chain base_link="trunk" tip_link="fr_3"/>', '<joint name="fr_a"/><joint name="hr_a"/>')
+    assert armopt.Robot.from_urdf_string(urdf, only_legs).group_name == "whole_body"
+    tree = _tree("b1_description/urdf/b1-z1.urdf")
+    srdf_b1 = Srdf.parse((_erd() / "b1_description/srdf/b1-z1.srdf").read_bytes().decode("utf-8"))
+    g = resolve_group(tree, srdf_b1)
+    assert g.name == "arm" and g.joints[:6] == [f"joint{i}" for i in range(1, 7)]
