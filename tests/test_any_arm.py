@@ -278,6 +278,7 @@ def test_links_without_collision_geometry_are_named_once(caplog):
         robot = armopt.Robot.from_urdf_string(VISUAL_ONLY)
         checker = armopt.CollisionChecker(robot, armopt.Scene())
         armopt.CollisionChecker(robot, armopt.Scene())
+        armopt.plan(robot, armopt.Scene(), [0.0], armopt.JointGoal([0.5]), armopt.PlanOptions(link_padding={"arm": 0.01}))  # a view
     said = [r.getMessage() for r in caplog.records if "no <collision> element" in r.getMessage()]
     assert len(said) == 1 and "links jaw have visual geometry" in said[0]  # the camera does not move: not named
     assert visual_only_links(robot) == ["camera", "jaw"] and visual_only_links(robot, moving=True) == ["jaw"]
