@@ -264,8 +264,8 @@ def resolve_group(
     (most movable joints; the first declared on a tie), e.g. Fetch's ``arm_with_torso``, the
     Panda's ``panda_arm``. One-limbed: its joints lie on one chain (one tip), so that a group of
     several limbs written out joint by joint (b1-z1's ``whole_body``, its four legs) is never the
-    default over its arm, as two arms are not without an SRDF; only an SRDF whose every group
-    has several limbs has one of those as its default.
+    default over its arm (without an SRDF, a robot with two arms has no default at all); only an
+    SRDF whose every group has several limbs has one of those as its default.
     Without an SRDF, the chain runs from the root to the last movable joint before the tree
     branches (a hand with two fingers, a torso with two arms) or ends, extended along fixed
     joints to the flange: never a finger chosen for being on the longest chain.
