@@ -107,6 +107,12 @@ ENDPOINT_TOLERANCE_FRACTION = 0.5
 #: Wall-clock budget of the sampled initialization [s] (at most half the plan's remaining time;
 #: chosen by hand on Fetch dev problems, where its RRT mostly finds no path within 10 s in a cage).
 RRT_TIME_LIMIT = 2.0
+#: Fraction of the time limit after which the sampled initialization is tried next, if the lines
+#: before it have not all been tried (they can take longer than the whole limit in clutter: a UR3
+#: of example-robot-data, 16 lines in ~20 s, its RRT path found in ~1 s). Chosen by hand; on the
+#: Fetch dev problems, the only dev set whose plans run that long, the same success within
+#: run-to-run noise (94.0 % both, side by side at load ~1.5).
+SAMPLED_AFTER = 0.4
 #: Deepest penetration [m] along a result that is still repaired: deeper, its optimizer failed to
 #: push the path out (a hull that misses a rotating link's arc misses it by less), and another
 #: initialization is a better use of the time. Measured on the MotionBenchMaker Fetch dev problems,
@@ -812,11 +818,25 @@ def _contact_report(checker: CollisionChecker, q: np.ndarray) -> str:
 
 
 def _initializations(run: _Run, goals: _Goals, rng):
+    """The lines of :func:`_lines`, then a sampled path (:func:`_sampled`) — or earlier, once
+    :data:`SAMPLED_AFTER` of the time limit has gone, so that it is tried within the limit
+    whatever the lines cost (its RRT draws from its own generator: the lines are the same either
+    way)."""
+    sampled = run.opts.sampled_initialization and not run.path
+    for init in _lines(run, goals, rng):
+        if sampled and run.elapsed() >= SAMPLED_AFTER * run.opts.time_limit:
+            sampled = False
+            yield from _sampled(run, goals.joints[0], np.random.default_rng([run.opts.seed, 1]))
+        yield init
+    if sampled:
+        yield from _sampled(run, goals.joints[0], np.random.default_rng([run.opts.seed, 1]))
+
+
+def _lines(run: _Run, goals: _Goals, rng):
     """Straight lines to every goal first, then lines through collision-free via points; if all
-    fail, the same lines again with twice the waypoints (``refine_waypoints``); then a sampled path
-    (:func:`_sampled`). Each is made lazily: most plans never need them. Further goals (other IK
-    solutions) are asked for once the first goal's straight line has been tried; ``goals.joints``
-    grows by them."""
+    fail, the same lines again with twice the waypoints (``refine_waypoints``). Each is made
+    lazily: most plans never need them. Further goals (other IK solutions) are asked for once the
+    first goal's straight line has been tried; ``goals.joints`` grows by them."""
     q_start, opts = run.q_start, run.opts
     T, joints = opts.n_waypoints, goals.joints
     yield Initialization("straight", np.linspace(q_start, joints[0], T), joints[0])
@@ -833,8 +853,6 @@ def _initializations(run: _Run, goals: _Goals, rng):
             yield Initialization(f"straight@{T2}", np.linspace(q_start, g, T2), g)
         for i, (via, g) in enumerate(vias):
             yield Initialization(f"via{i + 1}@{T2}", _through(q_start, via, g, T2), g)
-    if opts.sampled_initialization and not run.path:
-        yield from _sampled(run, joints[0], rng)
 
 
 def _via_points(run: _Run, joints: list[np.ndarray], rng):

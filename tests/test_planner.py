@@ -254,10 +254,15 @@ def test_resample_keeps_the_vertices_and_adds_points_on_the_longer_segments():
     assert len(resample(P, 2)) == 3  # never fewer than its own vertices
 
 
-def test_the_sampled_path_is_kept_as_it_is_when_optimizing_it_fails(dev_problem_files, monkeypatch):
+@pytest.mark.parametrize("sampled_after", [None, 0.0])
+def test_the_sampled_path_is_kept_as_it_is_when_optimizing_it_fails(dev_problem_files, monkeypatch, sampled_after):
     """With an optimizer that always returns the (colliding) straight line, the RRT path,
-    validated by the exact check as it is, is the plan ("rrt (as sampled)")."""
+    validated by the exact check as it is, is the plan ("rrt (as sampled)"): after the lines, or
+    before those left once ``SAMPLED_AFTER`` of the time limit has gone."""
     import armopt.planner as planner
+
+    if sampled_after is not None:
+        monkeypatch.setattr(planner, "SAMPLED_AFTER", sampled_after)
 
     def unchanged(run, Q0, q_goal):
         Q = np.linspace(Q0[0], Q0[-1], len(Q0))
@@ -274,9 +279,9 @@ def test_the_sampled_path_is_kept_as_it_is_when_optimizing_it_fails(dev_problem_
     checker = armopt.CollisionChecker(p.robot, p.scene)
     opts = armopt.PlanOptions(max_initializations=1, time_limit=60.0)
     res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts, checker=checker)
-    inits = [a.init for a in res.diagnostics.attempts]
-    assert inits[0].startswith("straight") and res.diagnostics.attempts[0].status is armopt.PlanStatus.COLLISION
-    assert any(i.startswith("rrt") for i in inits)
+    inits = [a.init.split("+")[0] for a in res.diagnostics.attempts]
+    assert inits == (["straight", "straight@16"] if sampled_after is None else []) + ["rrt", "rrt (as sampled)"], inits
+    assert all(a.status is armopt.PlanStatus.COLLISION for a in res.diagnostics.attempts[:-1])
     _assert_valid(res, p, checker)
     np.testing.assert_allclose(res.waypoints[-1], p.goal_joints, atol=1e-3)
     assert inits[-1] == "rrt (as sampled)" and res.diagnostics.attempts[-1].opt_status == "not_optimized"
