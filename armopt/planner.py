@@ -351,7 +351,8 @@ def plan(
         goal: a :class:`JointGoal`, a :class:`PoseGoal`, or a list of PoseGoals for several frames
             at once (each arm of a two-armed group its own pose).
         options: :class:`PlanOptions`.
-        checker: a :class:`CollisionChecker` to reuse (must be for this robot and scene).
+        checker: a :class:`CollisionChecker` to reuse (must be for this robot and scene; used by
+            one thread at a time; reset first, :meth:`CollisionChecker.reset`).
         callback: ``callback(Q, record)`` after every QP solve, Q the (T, n) iterate (live progress).
         constraints: :class:`armopt.PoseConstraint` / :class:`armopt.LinearMotion` path constraints,
             optimized at every waypoint and proven on the timed trajectory (:mod:`armopt.constraints`).
@@ -1034,14 +1035,19 @@ def _time_limited(run: _Run, Q: np.ndarray, method: TimeParameterization) -> Tim
             return lambda: jerk_limited(W, v, a, j, stop_at_waypoints=stop, position_limits=(robot.lower, robot.upper))
         return lambda: torque_limited(robot, W, v, a, opts.payload, stop_at_waypoints=stop)
 
-    try:
-        Qs = Q
-        for _ in range(SPLINE_DENSIFY + 1):
+    Qs = Q
+    for attempt in range(SPLINE_DENSIFY + 1):
+        try:
             traj = _timed(run, make(Qs, False))
-            checked = _smooth_check(run, traj)
-            if checked is not None:
-                return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
-            Qs = tasks.densify(Qs)
+        except TimingError:
+            if attempt == 0:
+                return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)
+            break  # a refit through densified waypoints failed: the stops below
+        checked = _smooth_check(run, traj)
+        if checked is not None:
+            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+        Qs = tasks.densify(Qs)
+    try:
         stops = _timed(run, make(Q, True))
     except TimingError:
         return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)

@@ -132,7 +132,9 @@ Path = Annotated[list[Vector], Field(min_length=1, max_length=L.MAX_PATH_WAYPOIN
 
 
 class TimingRequest(BaseModel):
-    """Time a joint path: give ``robot`` (its limits, scaled) or ``vmax``/``amax`` directly."""
+    """Time a joint path: give ``robot`` (its limits, scaled; the spline and jerk-limited timings
+    then also keep its position limits, stopping a joint on a waypoint at a limit it would pass)
+    or ``vmax``/``amax`` directly."""
 
     model_config = _example({"waypoints": [_START, _GOAL], "robot": "iiwa14", "sample_period": 0.05})
     waypoints: Path

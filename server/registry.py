@@ -464,7 +464,9 @@ class _Builder:
                 continue
             try:
                 if not conn.poll(limits.GEOMETRY_BUILD_TIME_LIMIT):
-                    self._lost()  # busy: killed
+                    if self._proc is not None:
+                        self._proc.kill()  # at once: its build is what ran out of time
+                    self._lost()
                     return "failed", (
                         f"building the collision geometry took longer than {limits.GEOMETRY_BUILD_TIME_LIMIT:g} s, the limit; "
                         "give simpler collision meshes (fewer triangles, or convex ones) and register the robot again"

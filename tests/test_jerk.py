@@ -173,3 +173,21 @@ def test_position_limits_stop_the_motion_at_the_waypoint_it_would_pass_a_limit_n
     assert stops == {tuple(W[0]), tuple(W[3]), tuple(W[-1])}, stops  # at the limit's waypoint alone
     with pytest.raises(armopt.InvalidInputError, match="position_limits"):
         jerk_limited(W, v, a, j, position_limits=(upper, lower))
+
+
+def test_position_limits_on_a_long_path_fit_each_segment_a_few_times(monkeypatch):
+    """10,000 waypoints (the /v1/timing maximum) touching their limits again and again: the parts
+    that pass a limit are split all at once, round by round, so each segment is fitted a few times
+    (splitting one stop at a time refitted the rest of the path each time: 39 s here, not 0.3 s)."""
+    import armopt.timing.jerk as jerk
+
+    u = np.linspace(0, 60, 10_000)
+    W = np.clip(np.column_stack([np.sin(u), np.cos(0.7 * u)]), -0.95, 0.95)
+    fitted = []
+    real = jerk.jerk_parts
+    monkeypatch.setattr(jerk, "jerk_parts", lambda Wx, cut, *a: fitted.append(int(cut[-1] - cut[0])) or real(Wx, cut, *a))
+    traj = jerk_limited(W, 1.0, 2.0, position_limits=(-0.95, 0.95))
+    assert sum(fitted) <= 4 * (len(W) - 1), sum(fitted)
+    lo, hi = traj.position_bounds()
+    assert np.all(lo >= -0.95 - 1e-12) and np.all(hi <= 0.95 + 1e-12)
+    np.testing.assert_allclose(traj.sample(traj.duration)[0], W[-1], atol=1e-9)

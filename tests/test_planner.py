@@ -369,3 +369,61 @@ def test_a_plan_on_a_reused_checker_is_the_plan_on_a_fresh_one():
     np.testing.assert_array_equal(reused.waypoints, fresh.waypoints)
     again = armopt.plan(p.robot, p.scene, p.start, goal, checker=checker)
     np.testing.assert_array_equal(again.waypoints, fresh.waypoints)
+
+
+@pytest.mark.parametrize("method", ["spline", "jerk_limited"])
+def test_a_plan_through_a_waypoint_on_a_limit_is_timed_smoothly_within_the_limits(method):
+    """Fetch's table_under_pick/0004: its waypoints put the torso on its upper limit, which a plain
+    spline (and the plain jerk-limited one) passes by 27 mm; the planner's timing stops the torso
+    there instead of falling back to stops at every waypoint."""
+    need_bench()
+    p = armopt.load_problem(BENCH / "mbm" / "fetch_dev" / "table_under_pick" / "0004.json")
+    robot = p.robot
+    res = armopt.plan(robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), armopt.PlanOptions(time_parameterization=method))
+    assert res.success and res.diagnostics.timing == method, res.diagnostics.timing
+    v, a = robot.velocity_limits, robot.acceleration_limits
+    plain = armopt.timing.cubic_spline(res.waypoints, v, a) if method == "spline" else armopt.timing.jerk_limited(res.waypoints, v, a)
+    assert np.max(plain.position_bounds()[1] - robot.upper) > 0.01
+    _, q, _, _ = res.trajectory.resample(1e-3)
+    assert np.all(q >= robot.lower - planner_limit_tolerance()) and np.all(q <= robot.upper + planner_limit_tolerance())
+
+
+def planner_limit_tolerance() -> float:
+    return armopt.planner.LIMIT_TOLERANCE
+
+
+def test_jerk_limited_timing_that_cuts_a_corner_is_refit_through_densified_waypoints(monkeypatch):
+    """As the spline: a jerk-limited timing refused (as one cutting a corner) is fitted again
+    through the waypoints and their midpoints before the motion stops at every waypoint; a refit
+    that raises falls back to those stops, not to a failure."""
+    import armopt.planner as planner
+
+    p = armopt.load_problem(scene_path("table"))
+    checker = armopt.CollisionChecker(p.robot, p.scene)
+    real, calls = planner._smooth_check, []
+
+    def first_cuts_a_corner(run, traj):
+        calls.append(traj)
+        return None if len(calls) == 1 else real(run, traj)
+
+    monkeypatch.setattr(planner, "_smooth_check", first_cuts_a_corner)
+    opts = armopt.PlanOptions(time_parameterization="jerk_limited")
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts, checker=checker)
+    _assert_valid(res, p, checker)
+    assert res.diagnostics.timing == "jerk_limited" and len(calls) == 2
+    Qd = armopt.tasks.densify(res.waypoints)  # the refit passes every midpoint too
+    assert all(np.min(np.max(np.abs(res.trajectory.resample(1e-3)[1] - q), axis=1)) < 1e-2 for q in Qd)
+
+    real_jerk, stops = planner.jerk_limited, []
+
+    def refit_raises(W, *a, stop_at_waypoints=False, **k):
+        stops.append(stop_at_waypoints)
+        if not stop_at_waypoints and len(stops) > 1:
+            raise armopt.timing.TimingError("Ruckig refused a segment")
+        return real_jerk(W, *a, stop_at_waypoints=stop_at_waypoints, **k)
+
+    calls.clear()
+    monkeypatch.setattr(planner, "jerk_limited", refit_raises)
+    res = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints), opts, checker=checker)
+    assert res.success and stops == [False, False, True], stops
+    assert res.diagnostics.timing.startswith("jerk_limited (stops at every waypoint")

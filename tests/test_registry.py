@@ -206,12 +206,11 @@ def test_one_build_process_serves_every_registration(tmp_path, monkeypatch):
     # next build gets a new process.
     from armopt_server import limits
 
-    monkeypatch.setattr(limits, "GEOMETRY_BUILD_TIME_LIMIT", 0.0)
-    with pytest.raises(RobotBuildFailed, match="took longer than 0 s, the limit; give simpler collision meshes"):
-        built("slow", trimesh.creation.icosphere(subdivisions=3).export(file_type="stl"))
+    with monkeypatch.context() as m:
+        m.setattr(limits, "GEOMETRY_BUILD_TIME_LIMIT", 0.0)
+        with pytest.raises(RobotBuildFailed, match="took longer than 0 s, the limit; give simpler collision meshes"):
+            built("slow", trimesh.creation.icosphere(subdivisions=3).export(file_type="stl"))
     assert not children() - before
-    monkeypatch.undo()
-    monkeypatch.setenv("ARMOPT_CACHE_DIR", str(tmp_path / "cache"))
     assert built("third", trimesh.creation.icosphere(subdivisions=3).export(file_type="stl")).id == "third"
     assert len(children() - before) == 1 and children() - before != builder
     registry.close()  # the service's stop: the build process ends

@@ -179,6 +179,8 @@ def test_ik_timing_and_check_round_trips(server):
         Wl[2, 0], Wl[2, 3] = iiwa.upper[0] - 0.1, -0.3  # the other joints' longer move at its end makes the spline swing past
         on = client.time_parameterize(Wl, robot="iiwa14")
         assert on.position_bounds()[1][0] <= iiwa.upper[0] + 1e-12
+        jerky = client.time_parameterize(Wl, robot="iiwa14", method="jerk_limited")
+        assert jerky.position_bounds()[1][0] <= iiwa.upper[0] + 1e-12
         bare = client.time_parameterize(Wl, vmax=iiwa.velocity_limits.tolist(), amax=iiwa.acceleration_limits.tolist())
         assert bare.position_bounds()[1][0] > iiwa.upper[0] + 0.05
         free = client.check("iiwa14", q=iiwa.named_states["ready"])

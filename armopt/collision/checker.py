@@ -65,6 +65,9 @@ DEFAULT_MAX_DISTANCE = 0.05
 class CollisionChecker:
     """Signed distances between ``robot`` and ``scene`` (and the robot with itself).
 
+    A checker keeps scratch state (coal functors, transforms, swept hulls): use one from one
+    thread at a time (a checker per thread; they share the robot's collision model).
+
     Args:
         robot: the robot; its collision bodies are its links' convex pieces
             (:func:`armopt.collision.robot_geometry.collision_bodies`).

@@ -95,7 +95,7 @@ def jerk_limited(
         InvalidInputError: wrong shapes, NaN, limits that are not > 0, bad options.
         TimingError: Ruckig rejected a segment.
     """
-    from armopt.timing.spline import LIMIT_SLACK, position_limit_arrays
+    from armopt.timing.spline import held_limits, position_limit_arrays
 
     W = check_waypoints(waypoints)
     n = W.shape[1]
@@ -127,20 +127,39 @@ def jerk_limited(
         return part(cuts)
     from armopt.timing.trapezoid import concatenate
 
+    lower, upper = held_limits(bounds, W)
     runs = [(int(i0), int(i1), part(np.array([i0, i1]))) for i0, i1 in zip(cuts[:-1], cuts[1:])]
-    done = []
-    while runs:
-        i0, i1, traj = runs.pop(0)
-        lo, hi = traj.position_bounds()
-        over = np.maximum(hi - bounds[1], bounds[0] - lo)
-        k = int(np.argmax(over))
-        if over[k] <= LIMIT_SLACK or i1 - i0 < 2:
-            done.append((i0, traj))
-            continue
-        inner = W[i0 + 1 : i1, k]
-        stop = i0 + 1 + int(np.argmax(inner) if hi[k] - bounds[1][k] >= bounds[0][k] - lo[k] else np.argmin(inner))
-        runs[:0] = [(i0, stop, part(np.array([i0, stop]))), (stop, i1, part(np.array([stop, i1])))]
-    return concatenate([traj for _, traj in sorted(done, key=lambda d: d[0])])
+    while True:  # rounds: every part that passes a limit is split at once (parts only shrink)
+        out, split = [], False
+        for i0, i1, traj in runs:
+            stops = _limit_stops(W, i0, i1, traj, lower, upper) if i1 - i0 >= 2 else []
+            if not stops:
+                out.append((i0, i1, traj))
+                continue
+            split = True
+            edges = [i0, *stops, i1]
+            out += [(e0, e1, part(np.array([e0, e1]))) for e0, e1 in zip(edges[:-1], edges[1:])]
+        runs = out
+        if not split:
+            return concatenate([traj for _, _, traj in runs])
+
+
+def _limit_stops(W: np.ndarray, i0: int, i1: int, traj: TimedTrajectory, lower: np.ndarray, upper: np.ndarray) -> list[int]:
+    """The interior waypoints of the part W[i0..i1] (timed as ``traj``) to stop at: for each joint
+    that passes a limit, its waypoints that are local extremes within that overshoot of the limit
+    (if none is, the one nearest the limit)."""
+    from armopt.timing.spline import LIMIT_SLACK
+
+    lo, hi = traj.position_bounds()
+    inner = np.arange(i0 + 1, i1)
+    stops: set[int] = set()
+    for sign, over in ((1.0, hi - upper), (-1.0, lower - lo)):
+        for k in np.nonzero(over > LIMIT_SLACK)[0]:
+            w = sign * W[:, k]
+            limit = upper[k] if sign > 0 else -lower[k]
+            near = inner[(w[inner] >= w[inner - 1]) & (w[inner] >= w[inner + 1]) & (w[inner] >= limit - over[k])]
+            stops.update(near.tolist() if len(near) else [int(inner[np.argmax(w[inner])])])
+    return sorted(stops)
 
 
 def corners(W: np.ndarray, vmax: np.ndarray, corner_angle: float) -> np.ndarray:

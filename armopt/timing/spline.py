@@ -44,12 +44,14 @@ def cubic_spline(
     adjusted again, starting from the one-piece spline's timing. The waypoints are the
     knots ``s`` apart: ``trajectory.sample(trajectory.breaks[::s])[0]`` equals them.
 
-    With ``position_limits``, a joint whose spline would pass beyond them between two knots is
-    stopped at the knot nearer that limit (its velocity there pinned to 0: C¹ at that knot, for
-    that joint alone) and the spline fitted again, until no piece leaves the limits. A cubic at
+    With ``position_limits``, a joint whose spline would pass beyond them between two waypoints is
+    stopped at the waypoint nearer that limit (its velocity there pinned to 0: C¹ at that knot, for
+    that joint alone; in the subdivided refit, once both waypoints of a segment are stopped, at a
+    knot between them) and the spline fitted again, until no piece leaves the limits. A cubic at
     rest at both of its knots is monotone, so this ends within the limits whenever the knots are
     within them. (A waypoint on a joint limit, as the optimizer's bounds leave many, is otherwise
-    overshot by nearly every spline through it.)
+    overshot by nearly every spline through it.) A joint whose waypoints themselves pass a limit is
+    not held to that side (:func:`held_limits`).
 
     Consecutive repeated waypoints are merged (a zero-length segment carries no motion).
 
@@ -80,6 +82,8 @@ def cubic_spline(
     dW = np.diff(W, axis=0)
     # Start: each segment at its slowest joint's cruise time, with room to accelerate.
     h0 = np.max(np.abs(dW) / v, axis=1) + np.max(np.sqrt(np.abs(dW) / a), axis=1)
+    if bounds is not None:
+        bounds = held_limits(bounds, W)
     pinned = np.zeros(W.shape, dtype=bool)
     h, c = _fit(W, pinned, v, a, h0, int(iterations), bounds)
     if subdivisions > 1:
@@ -90,15 +94,17 @@ def cubic_spline(
         pinned2 = np.zeros(W2.shape, dtype=bool)
         pinned2[::s] = pinned
         # The one-piece spline's own timing: the fit can only shorten it.
-        h, c = _fit(W2, pinned2, v, a, np.repeat(h / s, s), int(iterations), bounds)
+        h, c = _fit(W2, pinned2, v, a, np.repeat(h / s, s), int(iterations), bounds, stride=s)
     return TimedTrajectory(np.concatenate([[0.0], np.cumsum(h)]), c)
 
 
-def _fit(W, pinned, v, a, h0, iterations, bounds):
+def _fit(W, pinned, v, a, h0, iterations, bounds, stride=1):
     """:func:`armopt.kernels.spline_fit` from the intervals h0, ``pinned`` (updated in place) grown
     by the knots where a piece leaves ``bounds`` (lower, upper) until none does. Each round pins
     every offending piece's knot at once, and only knots not pinned before, so it ends; a few
     rounds in practice (a 10,000 × 7 random walk with 40 % of its values on a limit: 7 fits, 1 s).
+    With ``stride`` s > 1 (the subdivided fit: the waypoints are every s-th knot) the knot pinned
+    is the waypoint of the piece's segment nearer the limit, or the other, before its own ends.
     Returns (h, c)."""
     jmax = np.full(len(v), np.inf)
     c = np.empty((len(h0), 4, W.shape[1]))
@@ -111,13 +117,29 @@ def _fit(W, pinned, v, a, h0, iterations, bounds):
         above, below = hi > bounds[1] + LIMIT_SLACK, lo < bounds[0] - LIMIT_SLACK
         grown = False
         for (k, j), upper in [(kj, True) for kj in zip(*np.nonzero(above))] + [(kj, False) for kj in zip(*np.nonzero(below))]:
-            near, far = (k, k + 1) if (W[k, j] >= W[k + 1, j]) == upper else (k + 1, k)
-            for i in (near, far):  # the knot nearer the limit; if it is stopped already, the other
-                if 0 < i < len(W) - 1 and not pinned[i, j]:
-                    pinned[i, j] = grown = True
+            g0 = (k // stride) * stride  # the waypoints around piece k
+            candidates = [g0, g0 + stride, k, k + 1] if stride > 1 else [k, k + 1]
+            for pair in (candidates[:2], candidates[2:]):
+                if not pair:
+                    continue
+                a0, a1 = pair
+                near, far = (a0, a1) if (W[a0, j] >= W[a1, j]) == upper else (a1, a0)
+                free = [i for i in (near, far) if 0 < i < len(W) - 1 and not pinned[i, j]]
+                if free:  # the knot nearer the limit; if it is stopped already, the other
+                    pinned[free[0], j] = grown = True
                     break
         if not grown:
-            return h, c  # every offending piece is at rest at both ends (or the knots are outside)
+            return h, c  # every offending piece is at rest at both ends
+
+
+def held_limits(bounds: tuple[np.ndarray, np.ndarray], W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``bounds`` less each side that a joint's own waypoints W pass (±inf there): stopping cannot
+    bring such a joint back (e.g. a continuous joint's unwrapped angle beyond armopt's ±2π)."""
+    lower, upper = bounds
+    return (
+        np.where(W.min(axis=0) < lower - LIMIT_SLACK, -np.inf, lower),
+        np.where(W.max(axis=0) > upper + LIMIT_SLACK, np.inf, upper),
+    )
 
 
 #: Overshoot beyond the position limits that is not corrected [rad or m] (rounding).
@@ -126,7 +148,7 @@ LIMIT_SLACK = 1e-12
 
 def position_limit_arrays(limits, n: int) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` as two (n,) arrays, checked."""
-    if not isinstance(limits, tuple | list) or len(limits) != 2:
+    if not isinstance(limits, tuple | list | np.ndarray) or len(limits) != 2:
         raise InvalidInputError(f"position_limits must be (lower, upper); got {type(limits).__name__}")
     try:
         lower, upper = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in limits)
