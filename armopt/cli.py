@@ -25,7 +25,7 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"robot   {robot.name}: {robot.n} joints {robot.joint_names}")
     print(f"scene   {args.scene}: {len(scene)} obstacles {scene.names}")
     print(
-        f"bodies  {len(set(checker.link_names))} links in {len(checker.link_names)} convex pieces, {len(checker.self_pairs)} self-collision pairs"
+        f"bodies  {len(set(checker.link_names))} links in {len(checker.link_names)} convex pieces, {len(set(checker.self_pairs))} self-collision link pairs ({len(checker.self_pairs)} piece pairs)"
     )
     for label, q in (("start", problem.start), ("goal", goal)):
         print(f"{label:7} min distance {checker.min_distance(q) * 1000:7.1f} mm, in collision: {checker.in_collision(q)}")

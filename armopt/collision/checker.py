@@ -107,7 +107,9 @@ class CollisionChecker:
 
     @property
     def self_pairs(self) -> list[tuple[str, str]]:
-        """The link pairs checked for self-collision."""
+        """The (link, link) names of every pair of convex pieces checked for self-collision, in the
+        model's order (``model.self_pairs``): a link pair appears once per pair of their pieces;
+        ``set(checker.self_pairs)`` gives the link pairs."""
         names = self.model.link_names
         return [(names[a], names[b]) for a, b in self.model.self_pairs]
 
