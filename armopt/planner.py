@@ -165,7 +165,7 @@ class PlanOptions:
             again with twice as many waypoints (shorter segments: a rotating link's swept hull
             hugs its arc, and the optimizer can thread a narrower gap). Measured on the
             MotionBenchMaker Fetch dev problems: 79.1 → 95.5 % success (bookshelves and the cage),
-            median plan time 532 → 505 ms; tried before the sampled path, which rarely finds one
+            median plan time 532 → 545 ms (benchmarks/mbm.py, one run each); tried before the sampled path, which rarely finds one
             there within its budget. The Panda, UR5 and Baxter dev problems never reach it.
         sampled_initialization: after the straight lines and via points, an RRT-Connect path (:mod:`armopt.rrt`)
             as an initialization, and as it is when its optimization does not validate (on the
@@ -976,13 +976,10 @@ def _time(run: _Run, Q: np.ndarray) -> Timing:
     v = robot.velocity_limits * opts.velocity_scaling
     a = robot.acceleration_limits * opts.acceleration_scaling
     if method is TimeParameterization.SPLINE:
-        Qs = Q
-        for _ in range(SPLINE_DENSIFY + 1):
-            traj = _timed(run, functools.partial(cubic_spline, Qs, v, a, position_limits=(robot.lower, robot.upper)))
-            checked = _smooth_check(run, traj)
-            if checked is not None:
-                return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
-            Qs = tasks.densify(Qs)  # the polyline's midpoints as knots: the spline hugs its corners closer
+        limits = (robot.lower, robot.upper)
+        smooth = _smooth(run, Q, method, lambda W: functools.partial(cubic_spline, W, v, a, position_limits=limits))
+        if smooth is not None:
+            return smooth
     traj = _timed(run, lambda: point_to_point(Q, v, a))  # phase-synchronized: the polyline just validated
     fallback = "" if method is TimeParameterization.TRAPEZOID else "the spline left the limits or cut a corner"
     return _checked_stops(run, traj, TimeParameterization.TRAPEZOID, fallback)
@@ -1010,6 +1007,26 @@ def _timed(run: _Run, make: Callable[[], TimedTrajectory]) -> TimedTrajectory:
     return traj
 
 
+def _smooth(run: _Run, Q: np.ndarray, method: TimeParameterization, make) -> Timing | None:
+    """The smooth timing ``make(W)()`` of Q, kept if :func:`_smooth_check` passes it, else fitted
+    again through densified waypoints (the polyline's midpoints as knots: it hugs its corners
+    closer), :data:`SPLINE_DENSIFY` times; None if none is kept (the caller stops at every
+    waypoint). A :class:`TimingError` on Q itself is raised; on a refit, it ends the refits."""
+    Qs = Q
+    for attempt in range(SPLINE_DENSIFY + 1):
+        try:
+            traj = _timed(run, make(Qs))
+        except TimingError:
+            if attempt == 0:
+                raise
+            return None
+        checked = _smooth_check(run, traj)
+        if checked is not None:
+            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
+        Qs = tasks.densify(Qs)
+    return None
+
+
 def _smooth_check(run: _Run, traj: TimedTrajectory) -> PathCheck | None:
     """The exact check of a smooth trajectory that stays within the limits and is collision-free
     (None if it is not: the caller then stops at every waypoint)."""
@@ -1035,19 +1052,10 @@ def _time_limited(run: _Run, Q: np.ndarray, method: TimeParameterization) -> Tim
             return lambda: jerk_limited(W, v, a, j, stop_at_waypoints=stop, position_limits=(robot.lower, robot.upper))
         return lambda: torque_limited(robot, W, v, a, opts.payload, stop_at_waypoints=stop)
 
-    Qs = Q
-    for attempt in range(SPLINE_DENSIFY + 1):
-        try:
-            traj = _timed(run, make(Qs, False))
-        except TimingError:
-            if attempt == 0:
-                return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)
-            break  # a refit through densified waypoints failed: the stops below
-        checked = _smooth_check(run, traj)
-        if checked is not None:
-            return Timing(PlanStatus.SUCCESS, traj, method, check=checked)
-        Qs = tasks.densify(Qs)
     try:
+        smooth = _smooth(run, Q, method, lambda W: make(W, False))
+        if smooth is not None:
+            return smooth
         stops = _timed(run, make(Q, True))
     except TimingError:
         return Timing(PlanStatus.TORQUE_LIMITS, None, TimeParameterization.NONE)

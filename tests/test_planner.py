@@ -385,11 +385,8 @@ def test_a_plan_through_a_waypoint_on_a_limit_is_timed_smoothly_within_the_limit
     plain = armopt.timing.cubic_spline(res.waypoints, v, a) if method == "spline" else armopt.timing.jerk_limited(res.waypoints, v, a)
     assert np.max(plain.position_bounds()[1] - robot.upper) > 0.01
     _, q, _, _ = res.trajectory.resample(1e-3)
-    assert np.all(q >= robot.lower - planner_limit_tolerance()) and np.all(q <= robot.upper + planner_limit_tolerance())
-
-
-def planner_limit_tolerance() -> float:
-    return armopt.planner.LIMIT_TOLERANCE
+    tol = armopt.planner.LIMIT_TOLERANCE
+    assert np.all(q >= robot.lower - tol) and np.all(q <= robot.upper + tol)
 
 
 def test_jerk_limited_timing_that_cuts_a_corner_is_refit_through_densified_waypoints(monkeypatch):
@@ -412,7 +409,8 @@ def test_jerk_limited_timing_that_cuts_a_corner_is_refit_through_densified_waypo
     _assert_valid(res, p, checker)
     assert res.diagnostics.timing == "jerk_limited" and len(calls) == 2
     Qd = armopt.tasks.densify(res.waypoints)  # the refit passes every midpoint too
-    assert all(np.min(np.max(np.abs(res.trajectory.resample(1e-3)[1] - q), axis=1)) < 1e-2 for q in Qd)
+    _, q_timed, _, _ = res.trajectory.resample(1e-3)
+    assert all(np.min(np.max(np.abs(q_timed - q), axis=1)) < 1e-2 for q in Qd)
 
     real_jerk, stops = planner.jerk_limited, []
 

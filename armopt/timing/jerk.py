@@ -31,7 +31,9 @@ import numpy as np
 from armopt._validate import as_positive_vector
 from armopt.errors import ArmoptError, InvalidInputError
 from armopt.kernels.timing import jerk_parts
+from armopt.timing.spline import LIMIT_SLACK, held_limits, position_limit_arrays
 from armopt.timing.trajectory import TimedTrajectory, check_limits, check_waypoints
+from armopt.timing.trapezoid import concatenate
 
 #: Jerk limit when the robot gives none (URDF has no jerk): ``DEFAULT_JERK_SCALE × amax`` [1/s], i.e.
 #: a joint ramps its acceleration from 0 to its limit in 0.1 s. That keeps the acceleration's
@@ -95,8 +97,6 @@ def jerk_limited(
         InvalidInputError: wrong shapes, NaN, limits that are not > 0, bad options.
         TimingError: Ruckig rejected a segment.
     """
-    from armopt.timing.spline import held_limits, position_limit_arrays
-
     W = check_waypoints(waypoints)
     n = W.shape[1]
     v, a = check_limits(vmax, amax, n)
@@ -125,8 +125,6 @@ def jerk_limited(
 
     if bounds is None:
         return part(cuts)
-    from armopt.timing.trapezoid import concatenate
-
     lower, upper = held_limits(bounds, W)
     runs = [(int(i0), int(i1), part(np.array([i0, i1]))) for i0, i1 in zip(cuts[:-1], cuts[1:])]
     while True:  # rounds: every part that passes a limit is split at once (parts only shrink)
@@ -148,8 +146,6 @@ def _limit_stops(W: np.ndarray, i0: int, i1: int, traj: TimedTrajectory, lower: 
     """The interior waypoints of the part W[i0..i1] (timed as ``traj``) to stop at: for each joint
     that passes a limit, its waypoints that are local extremes within that overshoot of the limit
     (if none is, the one nearest the limit)."""
-    from armopt.timing.spline import LIMIT_SLACK
-
     lo, hi = traj.position_bounds()
     inner = np.arange(i0 + 1, i1)
     stops: set[int] = set()

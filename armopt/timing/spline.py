@@ -117,12 +117,8 @@ def _fit(W, pinned, v, a, h0, iterations, bounds, stride=1):
         above, below = hi > bounds[1] + LIMIT_SLACK, lo < bounds[0] - LIMIT_SLACK
         grown = False
         for (k, j), upper in [(kj, True) for kj in zip(*np.nonzero(above))] + [(kj, False) for kj in zip(*np.nonzero(below))]:
-            g0 = (k // stride) * stride  # the waypoints around piece k
-            candidates = [g0, g0 + stride, k, k + 1] if stride > 1 else [k, k + 1]
-            for pair in (candidates[:2], candidates[2:]):
-                if not pair:
-                    continue
-                a0, a1 = pair
+            g0 = (k // stride) * stride  # the waypoints around piece k, then its own ends
+            for a0, a1 in [(g0, g0 + stride), (k, k + 1)] if stride > 1 else [(k, k + 1)]:
                 near, far = (a0, a1) if (W[a0, j] >= W[a1, j]) == upper else (a1, a0)
                 free = [i for i in (near, far) if 0 < i < len(W) - 1 and not pinned[i, j]]
                 if free:  # the knot nearer the limit; if it is stopped already, the other
