@@ -522,6 +522,22 @@ def _motion_coefficients(checker, joint_speed, Tj, C):
     return lin, quad
 
 
+def _body_radius(clear, speed, A1, B2):
+    """numpy reference of kernels.collision.body_step: the larger of d / speed and the root of
+    A1 δ + B2 δ² / 2 = d (elementwise; inf with nothing to hit)."""
+    dl = np.maximum(clear, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_lever = np.where(speed > 0, dl / speed, np.inf)
+        disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)
+        r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
+    return np.maximum(r_lever, r_local)
+
+
+def _pair_radius(clear, speed):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(speed > 0, np.maximum(clear, 0.0) / speed, np.inf)
+
+
 def test_refining_only_the_bounds_that_widen_the_step_gives_the_step_of_refining_all(rng):
     """The continuous check's selective refinement (UR5 pieces: many near bounds per step) gives
     every probe the step it would get with every near bound replaced by the pieces' distance, and
@@ -549,17 +565,56 @@ def test_refining_only_the_bounds_that_widen_the_step_gives_the_step_of_refining
                 d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
             for a, p in zip(*np.nonzero(d_self <= limit)):
                 d_self[a, p] = narrow.body_body(T[a], *m.pair_list[p], p)
-            validator.confirm(T, d_obs, d_self, tol)
+            validator.confirm(T, d_obs, d_self, tol, list(zip(*np.nonzero(d_obs <= tol))), list(zip(*np.nonzero(d_self <= tol))))
             if selective:
                 validator.refine(T, d_obs, d_self, sp_obs, sp_self, A1, B2, tol)
                 near = (raw.d_obs > tol) & (raw.d_obs <= pc.NARROW_DISTANCE)
                 skipped += np.count_nonzero(near & (d_obs == raw.d_obs))
             clear = d_obs.min(axis=2)
-            steps.append(np.minimum(pc.body_radius(clear, sp_obs, A1, B2).min(axis=1), pc.pair_radius(d_self, sp_self).min(axis=1)))
+            steps.append(np.minimum(_body_radius(clear, sp_obs, A1, B2).min(axis=1), _pair_radius(d_self, sp_self).min(axis=1)))
             values.append((d_obs, d_self))
         np.testing.assert_allclose(steps[1], steps[0], rtol=1e-9, atol=0)
         assert np.all(values[1][0] <= values[0][0] + 1e-9) and np.all(values[1][1] <= values[0][1] + 1e-9)
     assert skipped > 20  # the selection left near bounds unrefined (79 here)
+
+
+def test_the_compiled_triage_and_refine_selection_equal_their_numpy_reference(rng):
+    """near_entries and refine_candidates (the continuous check's per-probe passes over every
+    bound) pick the entries the numpy formulation picks, in its order, with its steps."""
+    from armopt.kernels import collision as ck
+
+    tol, narrow = 1e-4, 0.05
+    for A, L, O, P in [(3, 4, 2, 5), (1, 1, 0, 0), (5, 6, 3, 0), (2, 3, 0, 7)]:
+        for _ in range(20):
+            d_obs = rng.uniform(-0.01, 0.12, (A, L, O))
+            d_obs[rng.random(d_obs.shape) < 0.2] = np.inf
+            d_self = rng.uniform(-0.01, 0.12, (A, P))
+            sp_obs, sp_self = rng.uniform(0, 2, (A, L)), rng.uniform(0, 2, (A, P))
+            sp_obs[rng.random(sp_obs.shape) < 0.2] = 0.0
+            sp_self[rng.random(sp_self.shape) < 0.2] = 0.0
+            A1, B2 = rng.uniform(0, 1, (A, L)), rng.uniform(0, 1, (A, L))
+            for refine_all in (0, 10**6):
+                many, obs, pairs = ck.near_entries(d_obs, d_self, narrow, tol, refine_all)
+                assert many == (np.count_nonzero(d_obs <= narrow) + np.count_nonzero(d_self <= narrow) > refine_all)
+                bound = tol if many else narrow
+                np.testing.assert_array_equal(obs, np.argwhere(d_obs <= bound).reshape(-1, 3))
+                np.testing.assert_array_equal(pairs, np.argwhere(d_self <= bound).reshape(-1, 2))
+            offsets, keys, steps, fixed = ck.refine_candidates(d_obs, d_self, sp_obs, sp_self, A1, B2, tol, narrow)
+            r_obs = _body_radius(d_obs, sp_obs[:, :, None], A1[:, :, None], B2[:, :, None])
+            r_self = _pair_radius(d_self, sp_self)
+            cand_obs, cand_self = (d_obs > tol) & (d_obs <= narrow), (d_self > tol) & (d_self <= narrow)
+            ref_fixed = np.minimum(
+                np.where(cand_obs, np.inf, r_obs).reshape(A, -1).min(axis=1, initial=np.inf),
+                np.where(cand_self, np.inf, r_self).min(axis=1, initial=np.inf),
+            )
+            np.testing.assert_array_equal(fixed, ref_fixed)
+            for a in range(A):
+                ko = np.flatnonzero((cand_obs[a] & (r_obs[a] < ref_fixed[a])).ravel())
+                ks = np.flatnonzero(cand_self[a] & (r_self[a] < ref_fixed[a]))
+                ref_steps = np.concatenate([r_obs[a].ravel()[ko], r_self[a, ks]])
+                order = np.argsort(ref_steps, kind="stable")
+                np.testing.assert_array_equal(keys[offsets[a] : offsets[a + 1]], np.concatenate([ko, L * O + ks])[order])
+                np.testing.assert_array_equal(steps[offsets[a] : offsets[a + 1]], ref_steps[order])
 
 
 def test_a_probe_clears_only_what_keeps_the_margin():

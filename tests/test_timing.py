@@ -122,6 +122,21 @@ def test_cubic_spline_interpolates_is_c2_and_stays_within_limits(rng):
         assert max(np.max(s.peak_velocity() / v), np.max(s.peak_acceleration() / a)) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_piece_peak_velocities_are_each_pieces_exact_peak(rng):
+    """piece_peak_velocity: every piece's exact max |q̇| per joint (what the continuous check bounds
+    each piece's motion by) is at least every dense sample on the piece and reached by one of them."""
+    W = np.cumsum(rng.normal(0.0, 0.4, size=(7, 3)), axis=0)
+    s = cubic_spline(W, np.full(3, 1.5), np.full(3, 3.0))
+    peaks = s.piece_peak_velocity()
+    assert peaks.shape == (len(s.breaks) - 1, 3)
+    np.testing.assert_array_equal(peaks.max(axis=0), s.peak_velocity())
+    for k in range(len(peaks)):
+        _, qd, _ = s.sample(np.linspace(s.breaks[k], s.breaks[k + 1], 4001))
+        dense = np.abs(qd).max(axis=0)
+        assert np.all(peaks[k] >= dense - 1e-12)
+        np.testing.assert_allclose(peaks[k], dense, rtol=1e-5, atol=1e-12)
+
+
 def test_piece_ratios_equal_densely_sampled_peaks(rng):
     """The knot adjustment's per-piece ratios are the exact peaks, not bounds: dense sampling agrees."""
     from armopt.kernels.timing import piece_ratios, spline_coefficients

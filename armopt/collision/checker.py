@@ -255,14 +255,8 @@ class CollisionChecker:
         if not isinstance(trajectory, TimedTrajectory):
             raise InvalidInputError(f"trajectory must be an armopt.TimedTrajectory; got {type(trajectory).__name__}")
         tol = positive_float(tolerance, "tolerance")
-        c, t0 = trajectory.coefficients, trajectory.breaks[:-1]
-        h = np.diff(trajectory.breaks)
-        piece = TimedTrajectory(np.array([0.0, 1.0]), c[:1])  # scratch for per-piece peaks
-        speed = np.empty((len(h), trajectory.n_joints))
-        for k in range(len(h)):
-            piece.breaks[1] = h[k]
-            piece.coefficients = c[k : k + 1]
-            speed[k] = piece.peak_velocity() * h[k]
+        t0, h = trajectory.breaks[:-1], np.diff(trajectory.breaks)
+        speed = trajectory.piece_peak_velocity() * h[:, None]
         self._sync_scene()
         return self._validator.advance(lambda idx, u: trajectory.sample(t0[idx] + u * h[idx])[0], speed, tol, max_iterations)
 

@@ -121,7 +121,6 @@ class NarrowPhase:
     def __init__(self, model: CollisionModel, obstacles: ObstacleSet):
         self.model = model
         self._swept: list = [None] * model.n_bodies  # (hull, its points as a writable view), made on first use
-        self._pair_fn: dict = {}  # (id, id) -> (functor, shape, shape): the shapes kept alive with it
         self._req = coal.DistanceRequest()
         self._req.enable_signed_distance = True
         self._res = coal.DistanceResult()
@@ -139,7 +138,6 @@ class NarrowPhase:
     def reset(self) -> None:
         """Forget every functor (made again on first use): coal's distance functors keep warm-start
         state between calls, so without this a query's last digits depend on the queries before."""
-        self._pair_fn = {}
         self._self_fn = [None] * len(self.model.pair_list)
         self.set_obstacles(self.obstacles)
 
@@ -155,9 +153,11 @@ class NarrowPhase:
         return entry
 
     def set_obstacles(self, obstacles: ObstacleSet) -> None:
-        """Use ``obstacles`` from now on (one coal functor per body–obstacle pair: cheaper per call than coal.distance)."""
+        """Use ``obstacles`` from now on (one coal functor per body–obstacle pair and per swept hull–obstacle
+        pair: cheaper per call than coal.distance)."""
         self.obstacles = obstacles
         self._obstacle_fn = [[None] * len(obstacles) for _ in self.model.shapes]
+        self._swept_fn = [[None] * len(obstacles) for _ in self.model.shapes]
 
     def obstacle_fn(self, l: int, o: int):
         """The coal functor of body l and obstacle o."""
@@ -196,19 +196,43 @@ class NarrowPhase:
         tf_b.setTransform(T[b, :3, :3], T[b, :3, 3])
         return self.distance(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), tf_a, tf_b)
 
+    def listed(self, T: np.ndarray, obs: list, pairs: list, d_obs: np.ndarray, d_self: np.ndarray) -> None:
+        """The pieces' distances of the listed entries, written into d_obs (A, L, O) and d_self
+        (A, P) (``obs``: (a, l, o) and ``pairs``: (a, p), row-major; T (A, L, 4, 4) the body poses
+        of probe a): :meth:`body_obstacle` and :meth:`body_body` of each, with each body pose
+        made a coal transform once per probe."""
+        pool, at = self._body_tf, [-1] * T.shape[1]
+
+        def tf(a: int, l: int) -> coal.Transform3s:
+            out = pool[l]
+            if at[l] != a:
+                out.setTransform(T[a, l, :3, :3], T[a, l, :3, 3])
+                at[l] = a
+            return out
+
+        res, req = self._res, self._req
+        clear = res.clear
+        fns, ob_tf = self._obstacle_fn, self.obstacles.transforms
+        for a, l, o in obs:
+            fn = fns[l][o]
+            if fn is None:
+                fn = self.obstacle_fn(l, o)
+            clear()
+            d_obs[a, l, o] = fn(tf(a, l), ob_tf[o], req, res)
+        pair_list, self_fns = self.model.pair_list, self._self_fn
+        for a, p in pairs:
+            i, j = pair_list[p]
+            fn = self_fns[p]
+            if fn is None:
+                fn = self.self_fn(p)
+            clear()
+            d_self[a, p] = fn(tf(a, i), tf(a, j), req, res)
+
     def _self_fn_for(self, a: int, b: int):
         k = self._self_index.get((a, b))
         if k is not None:
             return self.self_fn(k)
         return coal.ComputeDistance(self.model.shapes[a], self.model.shapes[b])
-
-    def _pair_fn_of(self, shape1, shape2):
-        """The coal functor of two shapes (kept with them)."""
-        key = (id(shape1), id(shape2))
-        entry = self._pair_fn.get(key)
-        if entry is None:
-            entry = self._pair_fn[key] = (coal.ComputeDistance(shape1, shape2), shape1, shape2)
-        return entry[0]
 
     # ------------------------------------------------------------------ batched
     def discrete(self, T: np.ndarray, max_distance: float) -> tuple[Contacts, int]:
@@ -277,13 +301,16 @@ class NarrowPhase:
         W = np.matmul(model.reduced_padded[bodies], Tb[..., :3, :3].transpose(0, 1, 3, 2)) + Tb[..., None, :3, 3]
         seg, link, obst, dist, pts, nrm = [], [], [], [], [], []
         r = REDUCED_HULL_VERTICES
-        res, req, identity = self._res, self._req, self._identity
+        res, req, identity, swept_fns = self._res, self._req, self._identity, self._swept_fn
         for s, l, o, b in zip(*(h.tolist() for h in hits), column.tolist()):
             hull, buf = self.swept_hull(l)
             buf[:r] = W[s, b]
             buf[r:] = W[s + 1, b]
             res.clear()
-            d = self._pair_fn_of(hull, obstacles.shapes[o])(identity, obstacles.transforms[o], req, res)
+            fn = swept_fns[l][o]
+            if fn is None:
+                fn = swept_fns[l][o] = coal.ComputeDistance(hull, obstacles.shapes[o])
+            d = fn(identity, obstacles.transforms[o], req, res)
             if d <= max_distance:  # witnesses read back only for the pairs kept
                 seg.append(s)
                 link.append(l)

@@ -99,7 +99,6 @@ class PathValidator:
         without touching first; so a motion where any probe saw a contact is never called free.
         """
         model, narrow = self.model, self.narrow
-        pairs = model.pair_list
         S = len(joint_speed)
         speed_obs = joint_speed @ model.motion_lever.T  # (S, L): bound on link point speed per unit u
         speed_self = joint_speed @ model.self_lever.T  # (S, P)
@@ -112,19 +111,14 @@ class PathValidator:
             idx = np.flatnonzero(active)
             u = probe[idx]
             T, d_obs, d_self, A1, B2 = self.probe(configs(idx, u), joint_speed[idx])
-            near_obs, near_self = d_obs <= NARROW_DISTANCE, d_self <= NARROW_DISTANCE
-            many = np.count_nonzero(near_obs) + np.count_nonzero(near_self) > REFINE_ALL
             # Sphere bounds within NARROW_DISTANCE (with many of them, those within tol and then
             # those that can widen the step: refine) are replaced by the pieces' distances, and
             # those within tol confirmed on the exact geometry: that decides the contacts.
-            if many:
-                near_obs, near_self = d_obs <= tol, d_self <= tol
-            for a, l, o in zip(*(h.tolist() for h in np.nonzero(near_obs))):
-                d_obs[a, l, o] = narrow.body_obstacle(T[a, l], l, o)
-            for a, p in zip(*(h.tolist() for h in np.nonzero(near_self))):
-                i, j = pairs[p]
-                d_self[a, p] = narrow.body_body(T[a], i, j, p)
-            self.confirm(T, d_obs, d_self, tol)
+            many, near_obs, near_self = ck.near_entries(d_obs, d_self, NARROW_DISTANCE, tol, REFINE_ALL)
+            near_obs, near_self = near_obs.tolist(), near_self.tolist()
+            narrow.listed(T, near_obs, near_self, d_obs, d_self)
+            # A piece's distance is at least its sphere bound: only the replaced ones can be within tol.
+            self.confirm(T, d_obs, d_self, tol, near_obs, near_self)
             if many:
                 self.refine(T, d_obs, d_self, speed_obs[idx], speed_self[idx], A1, B2, tol)
             # Radius δ each probe clears (per body the larger of the two bounds' solutions) and its
@@ -168,39 +162,21 @@ class PathValidator:
         apart (a Fetch finger's piece 0.095 mm from its torso's, the meshes 2.2 mm; the UR5's
         forearm and wrist pieces overlapping by 0.05 mm at a start whose meshes are 6.7 mm apart)."""
         narrow, pairs = self.narrow, self.model.pair_list
-        cand_obs = (d_obs > tol) & (d_obs <= NARROW_DISTANCE)
-        cand_self = (d_self > tol) & (d_self <= NARROW_DISTANCE)
-        if not (cand_obs.any() or cand_self.any()):
-            return
-        A = d_obs.shape[0]
-        r_obs = body_radius(d_obs, sp_obs[:, :, None], A1[:, :, None], B2[:, :, None])  # (A, L, O) step per bound
-        r_self = pair_radius(d_self, sp_self)
-        fixed = np.minimum(
-            np.where(cand_obs, np.inf, r_obs).reshape(A, -1).min(axis=1, initial=np.inf),
-            np.where(cand_self, np.inf, r_self).min(axis=1, initial=np.inf),
-        )
-        # Only bounds whose step is below the probe's step without them can matter.
-        cand_obs &= r_obs < fixed[:, None, None]
-        cand_self &= r_self < fixed[:, None]
-        n_obs = cand_obs.reshape(A, -1).shape[1]
+        offsets, keys, steps, fixed = ck.refine_candidates(d_obs, d_self, sp_obs, sp_self, A1, B2, tol, NARROW_DISTANCE)
+        n_obs = d_obs.shape[1] * d_obs.shape[2]
         memo: dict[tuple, float] = {}
-        for a in np.flatnonzero(cand_obs.reshape(A, -1).any(axis=1) | cand_self.any(axis=1)).tolist():
-            ko = np.flatnonzero(cand_obs[a].ravel())
-            ks = np.flatnonzero(cand_self[a])
-            steps = np.concatenate([r_obs[a].ravel()[ko], r_self[a, ks]])
-            keys = np.concatenate([ko, n_obs + ks])
-            best = fixed[a]
-            for k in np.argsort(steps, kind="stable").tolist():
-                if steps[k] >= best:
+        for a in np.flatnonzero(np.diff(offsets)).tolist():
+            best = float(fixed[a])
+            for key, step in zip(keys[offsets[a] : offsets[a + 1]].tolist(), steps[offsets[a] : offsets[a + 1]].tolist()):
+                if step >= best:
                     break
-                key = int(keys[k])
                 if key < n_obs:
                     l, o = divmod(key, d_obs.shape[2])
                     d = narrow.body_obstacle(T[a, l], l, o)
                     if d <= tol:  # the pieces within the tolerance: the exact geometry decides, as in confirm
                         d = self.confirmed(T, a, l, o, False, d, tol, memo)
                     d_obs[a, l, o] = d
-                    step = _body_step(d, float(sp_obs[a, l]), float(A1[a, l]), float(B2[a, l]))
+                    step = ck.body_step(d, float(sp_obs[a, l]), float(A1[a, l]), float(B2[a, l]))
                 else:
                     p = key - n_obs
                     i, j = pairs[p]
@@ -212,16 +188,19 @@ class PathValidator:
                     step = max(d, 0.0) / sp if sp > 0 else math.inf
                 best = min(best, step)
 
-    def confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float) -> None:
+    def confirm(self, T: np.ndarray, d_obs: np.ndarray, d_self: np.ndarray, tol: float, obs: list, pairs: list) -> None:
         """Where a piece is within ``tol`` of an obstacle or another link, replace its clearance by
         the exact one of its link (in place): the pieces contain the mesh, so a mesh point in a piece
-        is at least the link's exact clearance away, and the motion bounds of the piece still hold."""
+        is at least the link's exact clearance away, and the motion bounds of the piece still hold.
+        Only the entries listed (``obs``: (a, l, o), ``pairs``: (a, p), row-major) are looked at."""
         memo: dict[tuple, float] = {}
-        for a, l, o in zip(*(h.tolist() for h in np.nonzero(d_obs <= tol))):
-            d_obs[a, l, o] = self.confirmed(T, a, l, o, False, float(d_obs[a, l, o]), tol, memo)
-        for a, p in zip(*(h.tolist() for h in np.nonzero(d_self <= tol))):
-            i, j = self.model.pair_list[p]
-            d_self[a, p] = self.confirmed(T, a, i, j, True, float(d_self[a, p]), tol, memo)
+        for a, l, o in obs:
+            if d_obs[a, l, o] <= tol:
+                d_obs[a, l, o] = self.confirmed(T, a, l, o, False, float(d_obs[a, l, o]), tol, memo)
+        for a, p in pairs:
+            if d_self[a, p] <= tol:
+                i, j = self.model.pair_list[p]
+                d_self[a, p] = self.confirmed(T, a, i, j, True, float(d_self[a, p]), tol, memo)
 
     def confirmed(self, T: np.ndarray, a: int, l: int, o: int, other_is_link: bool, d: float, tol: float, memo: dict) -> float:
         """A piece clearance ``d`` <= ``tol`` of body l and obstacle o (or body o) at probe a (body
@@ -270,29 +249,3 @@ class PathValidator:
             a, b = self.model.self_pairs[col - self.model.n_bodies]
             body = (names[a], names[b])
         return PathCheck(False, piece, u, float(clear[col]), body, min_seen, it)
-
-
-def body_radius(clear, speed, A1, B2):
-    """The parameter radius a body's clearance clears: the larger of the lever bound's d / speed and
-    the local bound's root of A1 δ + B2 δ² / 2 = d (elementwise; inf with nothing to hit)."""
-    dl = np.maximum(clear, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r_lever = np.where(speed > 0, dl / speed, np.inf)
-        disc = np.sqrt(A1 * A1 + 2.0 * B2 * dl)
-        # Nothing to hit (no obstacle, no self pair): d = inf clears everything (inf/inf is NaN).
-        r_local = np.where((A1 + disc > 0) & np.isfinite(dl), 2.0 * dl / (A1 + disc), np.inf)
-    return np.maximum(r_lever, r_local)
-
-
-def _body_step(d: float, speed: float, a1: float, b2: float) -> float:
-    """:func:`body_radius` of one clearance (finite)."""
-    dl = max(d, 0.0)
-    r_lever = dl / speed if speed > 0 else math.inf
-    den = a1 + math.sqrt(a1 * a1 + 2.0 * b2 * dl)
-    return max(r_lever, 2.0 * dl / den if den > 0 else math.inf)
-
-
-def pair_radius(clear, speed):
-    """The parameter radius a self pair's clearance clears (elementwise)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(speed > 0, np.maximum(clear, 0.0) / speed, np.inf)

@@ -39,6 +39,7 @@ from scipy.spatial import ConvexHull
 
 from armopt.collision.geometry import ConvexGeometry, coal_box, load_mesh, primitive_points
 from armopt.errors import InvalidInputError, RobotModelError
+from armopt.kernels import collision as ck
 
 if TYPE_CHECKING:
     from armopt.robot import Robot
@@ -154,17 +155,14 @@ class ExactGeometry:
 
 def winding_number(vertices: np.ndarray, faces: np.ndarray, p: np.ndarray) -> float:
     """Generalized winding number of a triangle mesh at point p: the sum of the triangles' signed
-    solid angles over 4π (Van Oosterom and Strackee's formula); 1 inside a closed outward mesh, 0 outside.
+    solid angles over 4π (Van Oosterom and Strackee's formula); 1 inside a closed outward mesh, 0 outside
+    (compiled: :func:`armopt.kernels.collision.winding_number`).
 
     .. math:: w(p) = \\frac{1}{4\\pi} \\sum_f 2 \\operatorname{atan2}(a \\cdot (b \\times c),\\;
         |a||b||c| + (a \\cdot b)|c| + (b \\cdot c)|a| + (c \\cdot a)|b|)
     """
-    tri = vertices[faces] - p  # (F, 3, 3)
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
-    det = np.einsum("ij,ij->i", a, np.cross(b, c))
-    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la + np.einsum("ij,ij->i", c, a) * lb
-    return float(np.sum(2.0 * np.arctan2(det, den)) / (4.0 * np.pi))
+    V, F = np.ascontiguousarray(vertices, dtype=float), np.ascontiguousarray(faces, dtype=np.int64)
+    return float(ck.winding_number(V, F, np.ascontiguousarray(p, dtype=float)))
 
 
 @dataclass(frozen=True)

@@ -397,3 +397,141 @@ def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, margin, radiu
                 best_r = min(best_r, max(d - margin, 0.0) / sp)
         radius[a] = best_r
         row_min[a] = best_d
+
+
+@njit(**JIT)
+def near_entries(d_obs, d_self, narrow, tol, refine_all):
+    """The continuous check's triage of one batch of probes' sphere bounds (d_obs (A, L, O),
+    d_self (A, P)): ``many`` when more than ``refine_all`` of them are at most ``narrow``; then the
+    indices of those at most ``tol``, else of those at most ``narrow``, row-major: (m, 3) of d_obs
+    and (k, 2) of d_self. One pass instead of numpy's comparison, count and nonzero over Baxter's
+    ~5,700 bounds per probe."""
+    A, L, O = d_obs.shape
+    P = d_self.shape[1]
+    count = 0
+    for a in range(A):
+        for l in range(L):
+            for o in range(O):
+                if d_obs[a, l, o] <= narrow:
+                    count += 1
+        for p in range(P):
+            if d_self[a, p] <= narrow:
+                count += 1
+    many = count > refine_all
+    bound = tol if many else narrow
+    m = k = 0
+    for a in range(A):
+        for l in range(L):
+            for o in range(O):
+                if d_obs[a, l, o] <= bound:
+                    m += 1
+        for p in range(P):
+            if d_self[a, p] <= bound:
+                k += 1
+    obs = np.empty((m, 3), dtype=np.int64)
+    pairs = np.empty((k, 2), dtype=np.int64)
+    m = k = 0
+    for a in range(A):
+        for l in range(L):
+            for o in range(O):
+                if d_obs[a, l, o] <= bound:
+                    obs[m, 0], obs[m, 1], obs[m, 2] = a, l, o
+                    m += 1
+    for a in range(A):
+        for p in range(P):
+            if d_self[a, p] <= bound:
+                pairs[k, 0], pairs[k, 1] = a, p
+                k += 1
+    return many, obs, pairs
+
+
+@njit(**JIT)
+def body_step(d, speed, a1, b2):
+    """The parameter radius a body's clearance ``d`` clears: the larger of the lever bound's
+    d / speed and the local bound's root of a1 δ + b2 δ² / 2 = d (inf with nothing to hit)."""
+    dl = max(d, 0.0)
+    r_lever = dl / speed if speed > 0 else np.inf
+    disc = math.sqrt(a1 * a1 + 2.0 * b2 * dl)
+    den = a1 + disc
+    r_local = 2.0 * dl / den if den > 0 and math.isfinite(dl) else np.inf
+    return max(r_lever, r_local)
+
+
+@njit(**JIT)
+def refine_candidates(d_obs, d_self, sp_obs, sp_self, A1, B2, tol, narrow):
+    """The bounds :meth:`armopt.collision.path_check.PathValidator.refine` may replace: per probe
+    a, those in (tol, narrow] whose step (:func:`body_step`; a self pair's d / speed) is below
+    ``fixed[a]``, the smallest step of every other bound; sorted by step (stable: ties by key),
+    probe a's at offsets[a]:offsets[a + 1]. A key is l·O + o for a body–obstacle bound and
+    L·O + p for a self pair. Returns (offsets (A + 1,), keys, steps, fixed (A,))."""
+    A, L, O = d_obs.shape
+    P = d_self.shape[1]
+    n_obs = L * O
+    fixed = np.full(A, np.inf)
+    r_obs = np.empty((A, L, O))
+    r_self = np.empty((A, P))
+    for a in range(A):
+        f = np.inf
+        for l in range(L):
+            for o in range(O):
+                r = body_step(d_obs[a, l, o], sp_obs[a, l], A1[a, l], B2[a, l])
+                r_obs[a, l, o] = r
+                if not (d_obs[a, l, o] > tol and d_obs[a, l, o] <= narrow):
+                    f = min(f, r)
+        for p in range(P):
+            sp = sp_self[a, p]
+            r = max(d_self[a, p], 0.0) / sp if sp > 0 else np.inf
+            r_self[a, p] = r
+            if not (d_self[a, p] > tol and d_self[a, p] <= narrow):
+                f = min(f, r)
+        fixed[a] = f
+    offsets = np.zeros(A + 1, dtype=np.int64)
+    for a in range(A):
+        c = 0
+        for l in range(L):
+            for o in range(O):
+                if d_obs[a, l, o] > tol and d_obs[a, l, o] <= narrow and r_obs[a, l, o] < fixed[a]:
+                    c += 1
+        for p in range(P):
+            if d_self[a, p] > tol and d_self[a, p] <= narrow and r_self[a, p] < fixed[a]:
+                c += 1
+        offsets[a + 1] = offsets[a] + c
+    keys = np.empty(offsets[A], dtype=np.int64)
+    steps = np.empty(offsets[A])
+    for a in range(A):
+        c = offsets[a]
+        for l in range(L):
+            for o in range(O):
+                if d_obs[a, l, o] > tol and d_obs[a, l, o] <= narrow and r_obs[a, l, o] < fixed[a]:
+                    keys[c], steps[c] = l * O + o, r_obs[a, l, o]
+                    c += 1
+        for p in range(P):
+            if d_self[a, p] > tol and d_self[a, p] <= narrow and r_self[a, p] < fixed[a]:
+                keys[c], steps[c] = n_obs + p, r_self[a, p]
+                c += 1
+        s, e = offsets[a], offsets[a + 1]
+        order = np.argsort(steps[s:e], kind="mergesort")
+        keys[s:e] = keys[s:e][order]
+        steps[s:e] = steps[s:e][order]
+    return offsets, keys, steps, fixed
+
+
+@njit(**JIT)
+def winding_number(vertices, faces, p):
+    """Generalized winding number of a triangle mesh (vertices (V, 3), faces (F, 3) int64) at
+    point p (3,): the sum of the triangles' signed solid angles over 4π (Van Oosterom and
+    Strackee's formula); 1 inside a closed outward mesh, 0 outside. One pass over the faces
+    (numpy's took ~3 ms a call on a UR5 link's mesh, with a dozen temporaries)."""
+    total = 0.0
+    for f in range(faces.shape[0]):
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = vertices[i, 0] - p[0], vertices[i, 1] - p[1], vertices[i, 2] - p[2]
+        bx, by, bz = vertices[j, 0] - p[0], vertices[j, 1] - p[1], vertices[j, 2] - p[2]
+        cx, cy, cz = vertices[k, 0] - p[0], vertices[k, 1] - p[1], vertices[k, 2] - p[2]
+        la = math.sqrt(ax * ax + ay * ay + az * az)
+        lb = math.sqrt(bx * bx + by * by + bz * bz)
+        lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+        det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la + (cx * ax + cy * ay + cz * az) * lb
+        total += 2.0 * math.atan2(det, den)
+    return total / (4.0 * math.pi)

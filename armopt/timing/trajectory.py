@@ -107,6 +107,10 @@ class TimedTrajectory:
 
     def peak_velocity(self) -> np.ndarray:
         """Exact max |q̇| per joint over the whole trajectory, (n,)."""
+        return self.piece_peak_velocity().max(axis=0)
+
+    def piece_peak_velocity(self) -> np.ndarray:
+        """Exact max |q̇| of every joint on every piece, (K, n)."""
         c, h = self.coefficients, np.diff(self.breaks)[:, None]
         ends = np.stack([c[:, 1], c[:, 1] + 2 * c[:, 2] * h + 3 * c[:, 3] * h * h])
         peak = np.abs(ends).max(axis=0)
@@ -114,7 +118,7 @@ class TimedTrajectory:
             tau = np.where(c[:, 3] != 0, -c[:, 2] / (3 * c[:, 3]), -1.0)
         inside = (tau > 0) & (tau < h)
         vertex = np.abs(c[:, 1] + 2 * c[:, 2] * tau + 3 * c[:, 3] * tau * tau)
-        return np.max(np.where(inside, np.maximum(peak, vertex), peak), axis=0)
+        return np.where(inside, np.maximum(peak, vertex), peak)
 
     def position_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact (min, max) of every joint's position over the trajectory, each (n,)."""
