@@ -206,22 +206,29 @@ def test_health_answers_while_plans_run(server):
     slow = json.loads(scene_path("table").read_text())
     slow["robot"] = "iiwa14"
     slow["options"] = {"max_initializations": 8, "n_waypoints": 40}
-    done = []
-    threads = [
-        threading.Thread(target=lambda: done.append(httpx.post(base + "/v1/plan", json=slow, timeout=120).status_code)) for _ in range(3)
-    ]
+    done, spans = [], []  # each plan request's (status, sent, answered)
+
+    def post() -> None:
+        t0 = time.perf_counter()
+        status = httpx.post(base + "/v1/plan", json=slow, timeout=120).status_code
+        done.append(status)
+        spans.append((t0, time.perf_counter()))
+
+    threads = [threading.Thread(target=post) for _ in range(3)]
     for t in threads:
         t.start()
-    latencies = []
+    probes = []  # each health probe's (sent, answered)
     while any(t.is_alive() for t in threads):
         t0 = time.perf_counter()
         assert httpx.get(base + "/v1/health", timeout=5).status_code == 200
-        latencies.append(time.perf_counter() - t0)
+        probes.append((t0, time.perf_counter()))
         time.sleep(0.05)
     for t in threads:
         t.join()
-    assert done == [200, 200, 200] and len(latencies) >= 3
-    assert max(latencies) < 2.0  # never queued behind a solve
+    assert done == [200, 200, 200]
+    # Answered while a plan request was in flight (3 requests on 2 solvers: one waits for another).
+    assert any(a0 < p0 and p1 < a1 for p0, p1 in probes for a0, a1 in spans)
+    assert max(p1 - p0 for p0, p1 in probes) < 2.0  # never queued behind a solve
 
 
 def test_the_token_protects_every_route_but_health(tmp_path):
