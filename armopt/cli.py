@@ -305,19 +305,45 @@ def _view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_at_least(low: int):
+    """An argparse type: an integer >= ``low`` (argparse prints the error and exits 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}; got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}; got {value}")
+        return value
+
+    return parse
+
+
+def _port(text: str) -> int:
+    """An argparse type: a TCP port, 1-65535 (uvicorn would otherwise bind ``port % 65536``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a port number 1-65535; got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number 1-65535; got {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="armopt", description="armopt: trajectory optimization for robot arms")
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level to stderr")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="load the bundled robot and scene and print collision figures")
     demo.add_argument("--scene", default="table", help="a bundled scene (table, shelf, ur5e_table)")
-    demo.add_argument("--waypoints", type=int, default=30)
-    demo.add_argument("--repeats", type=int, default=20)
+    demo.add_argument("--waypoints", type=_int_at_least(2), default=30)
+    demo.add_argument("--repeats", type=_int_at_least(1), default=20)
     demo.set_defaults(func=_demo)
     serve = sub.add_parser("serve", help="run the REST service and the browser viewer")
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
-    serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--viewer-port", type=int, default=8080)
+    serve.add_argument("--port", type=_port, default=8000)
+    serve.add_argument("--viewer-port", type=_port, default=8080)
     serve.add_argument("--viewer-host", default="127.0.0.1", help="the viewer's bind address (default 127.0.0.1, whatever --host is)")
     serve.add_argument("--no-viewer", action="store_true")
     serve.add_argument("--data-dir", default="armopt-data", help="SQLite plan store and registered robots")
@@ -366,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     view = sub.add_parser("view", help="show a problem file (planned here) or a server's plan id in the browser")
     view.add_argument("target", help="a problem file, or a plan id on --server")
     view.add_argument("--server", default="http://127.0.0.1:8000")
-    view.add_argument("--viewer-port", type=int, default=8081)
+    view.add_argument("--viewer-port", type=_port, default=8081)
     view.set_defaults(func=_view)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)

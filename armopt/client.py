@@ -22,7 +22,7 @@ import urllib3
 
 from armopt import schema
 from armopt.attached import AttachedObject
-from armopt.errors import ArmoptError, InvalidInputError
+from armopt.errors import ArmoptError, InvalidInputError, RobotModelError
 from armopt.ik import IKResult
 from armopt.planner import JointGoal, PlanOptions, PlanResult, PoseGoal
 from armopt.problem import GoalSpec
@@ -195,7 +195,7 @@ class Client:
         Args:
             robot_id: the id to register it under.
             urdf: the URDF file (in its ROS package tree, or anywhere with ``package_dirs``).
-            srdf: the SRDF file.
+            srdf: the SRDF file (or its XML text).
             package_dirs: where its ``package://`` names are found, as for :meth:`armopt.Robot.from_urdf`.
             package_dir: one such folder (older spelling of ``package_dirs``).
             wait: wait until the server has built the robot's collision geometry (see
@@ -204,6 +204,7 @@ class Client:
             **kw: further registration fields (``base_link``, ``tip_link``).
 
         Raises:
+            RobotModelError: the URDF or SRDF file cannot be read.
             InvalidInputError: a mesh the URDF names is not found here (nothing is sent).
             BadRequestError: the server refused the robot, saying why.
         """
@@ -217,7 +218,12 @@ class Client:
                 "pass package_dirs= (the folders holding its packages)"
             )
         files = {key: base64.b64encode(path.read_bytes()).decode() for key, path in found.files.items()}
-        body = {"id": robot_id, "urdf": found.urdf, "srdf": Path(srdf).read_text() if srdf else None, "files": files, **kw}
+        try:
+            # As for armopt.Robot.from_urdf: a path, or the SRDF's XML text itself.
+            srdf_text = None if not srdf else srdf if isinstance(srdf, str) and srdf.lstrip().startswith("<") else Path(srdf).read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RobotModelError(f"cannot read SRDF file: {exc}") from exc
+        body = {"id": robot_id, "urdf": found.urdf, "srdf": srdf_text, "files": files, **kw}
         info = self._request("POST", "/v1/robots", json=body)
         if wait and info.get("geometry", "ready") != "ready":
             return self.wait_for_robot(robot_id, wait_timeout)

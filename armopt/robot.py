@@ -269,7 +269,12 @@ class Robot:
 
     def check_configuration(self, q: object, name: str = "q") -> np.ndarray:
         """``q`` as a float array of shape (n,) or (k, n); raises InvalidInputError otherwise."""
-        arr = np.asarray(q, dtype=float) if not isinstance(q, np.ndarray) else q
+        try:
+            arr = np.asarray(q, dtype=float) if not isinstance(q, np.ndarray) else q
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(
+                f"{name} must be {self.n} numbers (joint values in the order {self.joint_names}); got {q!r:.80}"
+            ) from exc
         if np.ndim(arr) == 2:
             return as_float_array(arr, name, (None, self.n))
         if np.ndim(arr) != 1 or np.shape(arr)[0] != self.n:

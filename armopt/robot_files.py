@@ -87,7 +87,10 @@ class RobotFiles:
 def referenced_files(urdf_path: str | Path, package_dirs=(), *, urdf_text: str | None = None) -> RobotFiles:
     """Every file ``urdf_path``'s meshes need (see the module docstring)."""
     urdf_path = Path(urdf_path)
-    text = urdf_text if urdf_text is not None else urdf_path.read_bytes().decode("utf-8")
+    try:
+        text = urdf_text if urdf_text is not None else urdf_path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RobotModelError(f"cannot read robot file: {exc}") from exc
     if isinstance(package_dirs, (str, Path)):
         package_dirs = [package_dirs]
     resolver = MeshResolver(urdf_path.parent, tuple(Path(p) for p in package_dirs))

@@ -112,6 +112,8 @@ class Viewer:
         self._plots: list = []
         self._traj: TimedTrajectory | None = None
         self._robot_id: str | None = None
+        self._group: tuple[str, armopt.Robot] | None = None  # the shown plan's robot id and planning group
+        self._groups: dict[tuple, armopt.Robot] = {}
         self.plan_id: str | None = None
         self.live_iteration: int | None = None
         self.progress_messages = 0
@@ -151,7 +153,8 @@ class Viewer:
         if record is None:
             return False
         with self._lock:
-            robot = self._robot(record["robot"])
+            robot = self._group_for(record["robot"], record["request"])
+            self._group = (record["robot"], robot)
             self._scene(record["request"].get("obstacles", []))
             self._attached(robot, record["request"].get("attached", []))
             self.plan_id = plan_id
@@ -190,7 +193,7 @@ class Viewer:
                     node.remove()
             return
         with self._lock:
-            robot = self._robot(msg["robot"], show=self._robot_id in (None, msg["robot"]))
+            robot = self._group_for(msg["robot"], msg, show=self._robot_id in (None, msg["robot"]))
             Q = np.asarray(msg["waypoints"])
             P = robot.fk(Q)[:, :3, 3]
             old = self._nodes.pop("live", None)
@@ -223,6 +226,18 @@ class Viewer:
                 vis.show_visual = other == robot_id
             self._robot_id = robot_id
         return entry[1]
+
+    def _group_for(self, robot_id: str, request: dict, show: bool = True) -> armopt.Robot:
+        """The robot as a plan request planned it: its ``joint_names`` (another group than the
+        registered one) with ``fixed_joints`` held, as the solver built it (``worker._group_robot``)."""
+        robot = self._robot(robot_id, show=show)
+        names, fixed = request.get("joint_names"), request.get("fixed_joints") or {}
+        if not fixed and (names is None or sorted(names) == sorted(robot.joint_names)):
+            return robot
+        key = (robot_id, tuple(names or ()), tuple(sorted(fixed.items())))
+        if key not in self._groups:
+            self._groups[key] = self.registry.get(robot_id).load(joints=names, fixed_joints=fixed)
+        return self._groups[key]
 
     def _scene(self, obstacles: list[dict]) -> None:
         for key in [k for k in self._nodes if k.startswith("obstacle:")]:
@@ -313,9 +328,12 @@ class Viewer:
             if self._traj is None or self._robot_id is None:
                 return
             vis, robot, names = self._urdfs[self._robot_id]
+            if self._group is not None and self._group[0] == self._robot_id:
+                robot = self._group[1]
             q = self._traj.sample(t)[0]
             index = {n: i for i, n in enumerate(robot.joint_names)}
-            vis.update_cfg(np.array([q[index[n]] if n in index else 0.0 for n in names]))
+            held = robot.fixed_joints
+            vis.update_cfg(np.array([q[index[n]] if n in index else held.get(n, 0.0) for n in names]))
             for h, link, T_link_obj in getattr(self, "_held", ()):
                 T = robot.fk(q, link) @ T_link_obj
                 h.position, h.wxyz = T[:3, 3], armopt.matrix_to_pose(T)[1]

@@ -135,6 +135,7 @@ def plan(spec: RobotSpec, body: dict | PlanRequest, plan_id: str, live: bool = F
                 if now - last[0] >= 0.05:  # at most 20 updates a second
                     last[0] = now
                     message = {"plan_id": plan_id, "robot": spec.id, "iteration": record.iteration, "merit": record.new_merit}
+                    message |= {"joint_names": req.joint_names, "fixed_joints": req.fixed_joints}  # the viewer's group
                     progress.put(("progress", {**message, "waypoints": Q.tolist()}))
 
         t_plan = time.perf_counter()

@@ -27,3 +27,14 @@ def test_plan_reports_bad_files_with_exit_code_2(tmp_path):
     bad.write_text('{"start": [0]}')
     r = _run("plan", str(bad))
     assert r.returncode == 2 and "armopt: error:" in r.stderr and "goal" in r.stderr
+
+
+def test_bad_numbers_on_the_command_line_are_usage_errors():
+    for args in (("demo", "--waypoints", "-5"), ("demo", "--repeats", "0"), ("serve", "--port", "99999")):
+        r = _run(*args, timeout=60)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and "must be" in r.stderr, (args, r.stderr)
+
+
+def test_register_says_when_its_files_cannot_be_read(tmp_path):
+    r = _run("register", "x", str(tmp_path / "missing.urdf"), "--server", "http://127.0.0.1:9", timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "cannot read robot file" in r.stderr, r.stderr

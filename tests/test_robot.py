@@ -182,6 +182,9 @@ def test_bad_configurations_raise_clear_errors(panda):
     with pytest.raises(armopt.UnknownNameError, match="panda_hand") as err:
         panda.fk(np.zeros(7), "panda_hnd")
     assert "panda_hand" in err.value.known
+    for bad in ("abc", ["a"] * 7, [0, 0, 0, {}, 0, 0, 0]):  # not numbers: a typed error, not numpy's ValueError
+        with pytest.raises(armopt.InvalidInputError, match="7 numbers"):
+            panda.fk(bad)
 
 
 def test_malformed_urdf_and_unknown_links():

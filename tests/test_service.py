@@ -600,3 +600,17 @@ def test_attached_objects_round_trip_in_plan_ik_and_check(server):
             client.check("iiwa14", q=q, attached=[armopt.AttachedObject("x", "nowhere", "sphere", radius=0.1)])
         with pytest.raises(BadRequestError, match="unknown collision link 'nowhere'"):
             client.plan("iiwa14", q, armopt.JointGoal(q + 0.2), options=armopt.PlanOptions(link_padding={"nowhere": 0.1}))
+
+
+def test_the_viewer_shows_a_plan_of_another_group_than_the_registered_one(tmp_path):
+    """A plan whose request names its own group (joint_names, fixed_joints) is drawn with that
+    group: the viewer answered 503 ('q must have shape (k, 7); got (201, 3)') before."""
+    with running_server(tmp_path / "data", viewer=True) as (base, _):
+        with Client(base) as client:
+            names = ["iiwa_joint_1", "iiwa_joint_2", "iiwa_joint_3"]
+            plan = client.plan(
+                "iiwa14", [0.0, 0.3, 0.0], armopt.JointGoal([0.5, 0.4, 0.1]), joint_names=names, fixed_joints={"iiwa_joint_4": -1.0}
+            )
+            assert plan.success, plan.message
+            assert client.show(plan.id)["plan_id"] == plan.id
+            assert client.viewer_state()["plan_id"] == plan.id
