@@ -62,5 +62,15 @@ def positive_float(value: object, name: str, *, allow_zero: bool = False) -> flo
     return out
 
 
+def check_robot(robot: object) -> None:
+    """InvalidInputError unless ``robot`` is an :class:`armopt.Robot`."""
+    from armopt.robot import Robot
+
+    if not isinstance(robot, Robot):
+        raise InvalidInputError(
+            f"robot must be an armopt.Robot (armopt.Robot.from_urdf(path) or armopt.load_robot(...)); got {type(robot).__name__}"
+        )
+
+
 def _fmt(shape: Sequence[int | None]) -> str:
     return "(" + ", ".join("k" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"

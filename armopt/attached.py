@@ -84,11 +84,11 @@ def _object_body(robot, a: AttachedObject, index: int) -> LinkCollision:
         raise InvalidInputError(f"{where}: name must be a non-empty string")
     if a.shape not in _SHAPES:
         raise InvalidInputError(f"{where}: shape must be one of {list(_SHAPES)}; got {a.shape!r}")
-    if a.link not in robot.frame_names:
-        raise UnknownNameError("link", a.link, robot.frame_names)
+    if a.link not in robot.frame_names:  # a link, or any other frame (a joint's, a tool frame)
+        raise UnknownNameError("link", a.link, robot.link_names)
     for t in a.touch_links:
         if t not in robot.frame_names:
-            raise UnknownNameError("touch link", t, robot.frame_names)
+            raise UnknownNameError("touch link", t, robot.link_names)
     s = Scene()  # the Scene's own checks of every keyword, the pose in the link frame
     if a.shape == "box":
         ob = s.add_box(a.name, a.size, a.position, a.quaternion_wxyz)

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import Field, computed_field
 
 from armopt import schema, tasks
-from armopt._validate import as_positive_vector, positive_float
+from armopt._validate import as_positive_vector, check_robot, positive_float
 from armopt.attached import robot_with
 from armopt.collision import CONTACT_TOLERANCE, CollisionChecker, PathCheck
 from armopt.errors import InvalidInputError
@@ -368,6 +368,7 @@ def plan(
         InvalidInputError: malformed start, goal or options.
     """
     t_start = time.perf_counter()
+    check_robot(robot)
     opts = options or PlanOptions()
     _check_options(opts)
     robot = robot_with(robot, attached, opts.link_padding, allowed_contacts)
@@ -757,8 +758,8 @@ def _run_stages(run: _Run, init: Initialization) -> _Outcome:
 def _check_options(o: PlanOptions) -> None:
     if not isinstance(o, PlanOptions):
         raise InvalidInputError(f"options must be armopt.PlanOptions; got {type(o).__name__}")
-    if not isinstance(o.n_waypoints, int) or o.n_waypoints < 3:
-        raise InvalidInputError(f"n_waypoints must be an integer >= 3; got {o.n_waypoints!r}")
+    if not isinstance(o.n_waypoints, int) or not 3 <= o.n_waypoints <= schema.MAX_PLAN_WAYPOINTS:
+        raise InvalidInputError(f"n_waypoints must be an integer in [3, {schema.MAX_PLAN_WAYPOINTS}]; got {o.n_waypoints!r}")
     if not isinstance(o.swept_substeps, int) or not 1 <= o.swept_substeps <= 16:
         raise InvalidInputError(f"swept_substeps must be an integer in [1, 16]; got {o.swept_substeps!r}")
     for name in ("d_safe", "collision_coeff", "time_limit"):

@@ -33,6 +33,9 @@ _OBSTACLE_RGB = (120, 140, 170)
 _ATTACHED_RGB = (230, 140, 40)  # objects held by the robot
 
 
+#: Planning groups other than the registered one (a plan request's ``joint_names``/``fixed_joints``)
+#: the viewer keeps loaded, the most recently shown; older ones are loaded again when shown.
+VIEWER_GROUPS = 8
 #: The cookie that carries the viewer's proof of the token once a browser opened ``/?token=...``.
 TOKEN_COOKIE = "armopt_viewer"
 
@@ -235,9 +238,13 @@ class Viewer:
         if not fixed and (names is None or sorted(names) == sorted(robot.joint_names)):
             return robot
         key = (robot_id, tuple(names or ()), tuple(sorted(fixed.items())))
-        if key not in self._groups:
-            self._groups[key] = self.registry.get(robot_id).load(joints=names, fixed_joints=fixed)
-        return self._groups[key]
+        group = self._groups.pop(key, None)  # re-inserted: the dict's order is the use order
+        if group is None:
+            group = self.registry.get(robot_id).load(joints=names, fixed_joints=fixed)
+            while len(self._groups) >= VIEWER_GROUPS:  # requests choose groups: keep a few, not all
+                self._groups.pop(next(iter(self._groups)))
+        self._groups[key] = group
+        return group
 
     def _scene(self, obstacles: list[dict]) -> None:
         for key in [k for k in self._nodes if k.startswith("obstacle:")]:

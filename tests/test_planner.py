@@ -211,6 +211,9 @@ def test_trapezoid_timing_follows_the_validated_polyline():
         (dict(goal=armopt.JointGoal([0.0] * 6)), "7 joint values"),
         (dict(goal="home"), "JointGoal, an armopt.PoseGoal or a list of PoseGoals"),
         (dict(options=armopt.PlanOptions(n_waypoints=2)), "n_waypoints"),
+        (dict(options=armopt.PlanOptions(n_waypoints=3000)), r"n_waypoints must be an integer in \[3, 256\]"),
+        (dict(robot=None), "robot must be an armopt.Robot"),
+        (dict(robot="iiwa14"), "robot must be an armopt.Robot"),
         (dict(options=armopt.PlanOptions(swept_substeps=0)), "swept_substeps"),
         (dict(options=armopt.PlanOptions(velocity_scaling=1.5)), "velocity_scaling"),
         (dict(options=armopt.PlanOptions(d_check=0.001)), "d_check"),
@@ -219,10 +222,10 @@ def test_trapezoid_timing_follows_the_validated_polyline():
     ],
 )
 def test_bad_input_raises(iiwa, kwargs, message):
-    args = dict(start=iiwa.named_states["ready"], goal=armopt.JointGoal(iiwa.named_states["side"]), options=None)
+    args = dict(robot=iiwa, start=iiwa.named_states["ready"], goal=armopt.JointGoal(iiwa.named_states["side"]), options=None)
     args.update(kwargs)
     with pytest.raises(armopt.ArmoptError, match=message):
-        armopt.plan(iiwa, armopt.Scene(), args["start"], args["goal"], args["options"])
+        armopt.plan(args["robot"], armopt.Scene(), args["start"], args["goal"], args["options"])
 
 
 def test_rrt_connect_finds_a_path_whose_edges_keep_the_margin(dev_problem_files):

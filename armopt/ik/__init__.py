@@ -14,6 +14,7 @@ from enum import Enum
 import numpy as np
 
 from armopt import schema
+from armopt._validate import check_robot
 from armopt.errors import InvalidInputError
 from armopt.ik import multi
 from armopt.ik.batch import BatchIKResult, solve_batch
@@ -105,6 +106,7 @@ def solve_ik(
         UnknownNameError: unknown frame.
     """
     t0 = time.perf_counter()
+    check_robot(robot)
     opts = options or IKOptions()
     try:
         meth = Method(method)
