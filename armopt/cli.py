@@ -117,7 +117,7 @@ def _plan(args: argparse.Namespace) -> int:
         with Client(args.server, token=os.environ.get("ARMOPT_TOKEN")) as client:
             result = client.plan_problem(problem, robot, args.goal)
     else:
-        p = armopt.load_problem(args.file)
+        p = armopt.load_problem(args.file, root=args.root)
         result = armopt.plan(p.robot, p.scene, p.start, p.goal(args.goal))
     print(_summary(result, time.perf_counter() - t0))
     return 0 if result.success else 1
@@ -347,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--viewer-host", default="127.0.0.1", help="the viewer's bind address (default 127.0.0.1, whatever --host is)")
     serve.add_argument("--no-viewer", action="store_true")
     serve.add_argument("--data-dir", default="armopt-data", help="SQLite plan store and registered robots")
-    serve.add_argument("--workers", type=int, default=None, help="solver processes (default: one per core)")
+    serve.add_argument("--workers", type=_int_at_least(1), default=None, help="solver processes (default: one per core)")
     serve.add_argument("--no-demo", action="store_true", help="do not plan the bundled demo scene at start")
     serve.add_argument("--log-level", default="info")
     serve.add_argument(
@@ -360,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     plan.add_argument("--server", help="e.g. http://127.0.0.1:8000 (token from $ARMOPT_TOKEN)")
     plan.add_argument("--robot", help="robot id on the server (default: the URDF file's name)")
     plan.add_argument("--goal", choices=["joints", "pose"], default="joints")
+    plan.add_argument("--root", help="the bench folder robot paths are relative to (default: found above the file)")
     plan.set_defaults(func=_plan)
     register = sub.add_parser("register", help="upload a robot (URDF, SRDF and the meshes they name) to a server")
     register.add_argument("id", help="the id to register it under")

@@ -30,7 +30,7 @@ def test_plan_reports_bad_files_with_exit_code_2(tmp_path):
 
 
 def test_bad_numbers_on_the_command_line_are_usage_errors():
-    for args in (("demo", "--waypoints", "-5"), ("demo", "--repeats", "0"), ("serve", "--port", "99999")):
+    for args in (("demo", "--waypoints", "-5"), ("demo", "--repeats", "0"), ("serve", "--port", "99999"), ("serve", "--workers", "0")):
         r = _run(*args, timeout=60)
         assert r.returncode == 2 and "Traceback" not in r.stderr and "must be" in r.stderr, (args, r.stderr)
 
