@@ -593,10 +593,10 @@ def test_the_compiled_triage_and_refine_selection_equal_their_numpy_reference(rn
             sp_obs[rng.random(sp_obs.shape) < 0.2] = 0.0
             sp_self[rng.random(sp_self.shape) < 0.2] = 0.0
             A1, B2 = rng.uniform(0, 1, (A, L)), rng.uniform(0, 1, (A, L))
-            for refine_all in (0, 10**6):
-                many, obs, pairs = ck.near_entries(d_obs, d_self, narrow, tol, refine_all)
+            for refine_all, t in [(0, tol), (10**6, tol), (0, 0.08), (10**6, 0.08)]:  # 0.08: a tolerance above narrow
+                many, obs, pairs = ck.near_entries(d_obs, d_self, narrow, t, refine_all)
                 assert many == (np.count_nonzero(d_obs <= narrow) + np.count_nonzero(d_self <= narrow) > refine_all)
-                bound = tol if many else narrow
+                bound = t if many else narrow
                 np.testing.assert_array_equal(obs, np.argwhere(d_obs <= bound).reshape(-1, 3))
                 np.testing.assert_array_equal(pairs, np.argwhere(d_self <= bound).reshape(-1, 2))
             offsets, keys, steps, fixed = ck.refine_candidates(d_obs, d_self, sp_obs, sp_self, A1, B2, tol, narrow)

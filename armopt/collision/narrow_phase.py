@@ -18,6 +18,7 @@ would depend on what the process computed before. A checker's own functors see o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import coal
@@ -196,20 +197,26 @@ class NarrowPhase:
         tf_b.setTransform(T[b, :3, :3], T[b, :3, 3])
         return self.distance(self._self_fn_for(a, b) if pair is None else self.self_fn(pair), tf_a, tf_b)
 
+    def _transforms(self, T: np.ndarray) -> Callable[[int, int], coal.Transform3s]:
+        """``tf(k, l)``: body l's pose T[k, l] (T (K, L, 4, 4)) as its scratch coal transform, set
+        again only when k changes (queries in k order set each pose once)."""
+        pool, at = self._body_tf, [-1] * T.shape[1]  # body l's scratch transform holds its pose at k = at[l]
+
+        def tf(k: int, l: int) -> coal.Transform3s:
+            out = pool[l]
+            if at[l] != k:
+                out.setTransform(T[k, l, :3, :3], T[k, l, :3, 3])
+                at[l] = k
+            return out
+
+        return tf
+
     def listed(self, T: np.ndarray, obs: list, pairs: list, d_obs: np.ndarray, d_self: np.ndarray) -> None:
         """The pieces' distances of the listed entries, written into d_obs (A, L, O) and d_self
         (A, P) (``obs``: (a, l, o) and ``pairs``: (a, p), row-major; T (A, L, 4, 4) the body poses
         of probe a): :meth:`body_obstacle` and :meth:`body_body` of each, with each body pose
         made a coal transform once per probe."""
-        pool, at = self._body_tf, [-1] * T.shape[1]
-
-        def tf(a: int, l: int) -> coal.Transform3s:
-            out = pool[l]
-            if at[l] != a:
-                out.setTransform(T[a, l, :3, :3], T[a, l, :3, 3])
-                at[l] = a
-            return out
-
+        tf = self._transforms(T)
         res, req = self._res, self._req
         clear = res.clear
         fns, ob_tf = self._obstacle_fn, self.obstacles.transforms
@@ -240,15 +247,7 @@ class NarrowPhase:
         the narrow-phase calls made. (The loop is the optimizer's inner loop: a pair's witness points
         are read back only when it is within the distance, and each body pose becomes a coal
         transform once.)"""
-        pool, at = self._body_tf, [-1] * T.shape[1]  # body l's scratch transform holds its pose at waypoint at[l]
-
-        def tf(t: int, l: int) -> coal.Transform3s:
-            out = pool[l]
-            if at[l] != t:
-                out.setTransform(T[t, l, :3, :3], T[t, l, :3, 3])
-                at[l] = t
-            return out
-
+        tf = self._transforms(T)
         rows: list[tuple] = []
         points, other_points, normals = [], [], []
         res, req = self._res, self._req

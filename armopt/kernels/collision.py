@@ -408,26 +408,18 @@ def near_entries(d_obs, d_self, narrow, tol, refine_all):
     ~5,700 bounds per probe."""
     A, L, O = d_obs.shape
     P = d_self.shape[1]
-    count = 0
+    obs_narrow = obs_tol = self_narrow = self_tol = 0
     for a in range(A):
         for l in range(L):
             for o in range(O):
-                if d_obs[a, l, o] <= narrow:
-                    count += 1
+                obs_narrow += d_obs[a, l, o] <= narrow
+                obs_tol += d_obs[a, l, o] <= tol
         for p in range(P):
-            if d_self[a, p] <= narrow:
-                count += 1
-    many = count > refine_all
+            self_narrow += d_self[a, p] <= narrow
+            self_tol += d_self[a, p] <= tol
+    many = obs_narrow + self_narrow > refine_all
     bound = tol if many else narrow
-    m = k = 0
-    for a in range(A):
-        for l in range(L):
-            for o in range(O):
-                if d_obs[a, l, o] <= bound:
-                    m += 1
-        for p in range(P):
-            if d_self[a, p] <= bound:
-                k += 1
+    m, k = (obs_tol, self_tol) if many else (obs_narrow, self_narrow)
     obs = np.empty((m, 3), dtype=np.int64)
     pairs = np.empty((k, 2), dtype=np.int64)
     m = k = 0
