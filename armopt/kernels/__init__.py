@@ -21,16 +21,20 @@ from armopt.kernels.collision import (
     ObstacleArrays,
     ProbeOutput,
     SphereTree,
+    body_step,
+    near_entries,
     point_distances,
     probe_bounds,
+    refine_candidates,
     sphere_bounds,
     step_radii,
     support_points,
     swept_sphere_bounds,
+    winding_number,
 )
 from armopt.kernels.ik import GAUSS_NEWTON, GRADIENT, LM, evaluate, lm_batch, solve_seed
 from armopt.kernels.kinematics import ChainArrays, frame_poses, joint_poses, normal_jacobians, point_jacobian
-from armopt.kernels.timing import piece_ratios, rest_spline_coefficients, spline_coefficients, spline_fit
+from armopt.kernels.timing import jerk_parts, piece_ratios, rest_spline_coefficients, spline_coefficients, spline_fit
 
 __all__ = [
     "GAUSS_NEWTON",
@@ -42,15 +46,19 @@ __all__ = [
     "ObstacleArrays",
     "ProbeOutput",
     "SphereTree",
+    "body_step",
     "evaluate",
     "frame_poses",
+    "jerk_parts",
     "joint_poses",
     "lm_batch",
+    "near_entries",
     "piece_ratios",
     "point_distances",
     "normal_jacobians",
     "point_jacobian",
     "probe_bounds",
+    "refine_candidates",
     "solve_seed",
     "sphere_bounds",
     "rest_spline_coefficients",
@@ -60,6 +68,7 @@ __all__ = [
     "support_points",
     "swept_sphere_bounds",
     "warm_up",
+    "winding_number",
 ]
 
 
@@ -95,6 +104,9 @@ def warm_up() -> None:
     lm_batch(np.zeros((1, 1, 1)), 1, chain, 0, Fp, np.eye(4)[None], w[None], lo, hi, 1e-4, 1e-3, 1e-3, 2, Q, conv, cost, pe, oe, its)
     W2, hh, cc = np.array([[0.0], [1.0]]), np.ones(1), np.empty((1, 4, 1))
     spline_fit(W2, False, np.zeros((2, 1), dtype=np.bool_), np.ones(1), np.ones(1), np.ones(1), hh, 1, 0.6, cc)
+    W3 = np.array([[0.0], [1.0], [0.5]])
+    for cuts in (np.array([0, 1, 2]), np.array([0, 2])):  # straight S-curves, the rest spline
+        jerk_parts(W3, cuts, np.ones(1), np.ones(1), np.ones(1), 2, 2, 0.6)
     joint_poses(np.zeros((1, 1)), chain, np.empty((1, 1, 4, 4)))
     frame_poses(np.zeros((1, 1)), chain, np.zeros(1, dtype=np.int64), np.eye(4)[None], np.empty((1, 1, 4, 4)))
     point_jacobian(np.tile(np.eye(4), (1, 1, 1, 1)), chain, 0, np.zeros((1, 3)), np.empty((1, 6, 1)))
@@ -115,3 +127,7 @@ def warm_up() -> None:
     idx = np.zeros(1, dtype=np.int64)
     step_radii(np.ones((1, 1, 1)), np.ones((1, 0)), idx, one, np.ones((1, 0)), one, one, 1e-4, np.empty(1), np.empty(1))
     support_points(T, np.zeros((1, 3)), np.array([0, 1]), idx, idx, np.ones((1, 3)), np.empty((1, 3)), np.empty((1, 3)))
+    near_entries(np.ones((1, 1, 1)), np.ones((1, 0)), 0.05, 1e-4, 24)
+    refine_candidates(np.ones((1, 1, 1)), np.ones((1, 0)), one, np.ones((1, 0)), one, one, 1e-4, 0.05)
+    body_step(0.1, 1.0, 1.0, 1.0)
+    winding_number(np.eye(3), np.array([[0, 1, 2]], dtype=np.int64), np.zeros(3))
