@@ -109,6 +109,8 @@ def _plan(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     result: armopt.PlanResult  # a RemotePlan from a server
+    if args.server and args.root:
+        raise armopt.InvalidInputError("--root is for planning here: with --server the robot is the one registered there (--robot)")
     if args.server:
         from armopt.client import Client
 
@@ -279,7 +281,7 @@ def _view(args: argparse.Namespace) -> int:
 
         import armopt
 
-        p = armopt.load_problem(args.target)
+        p = armopt.load_problem(args.target, root=args.root)
         result = armopt.plan(p.robot, p.scene, p.start, armopt.JointGoal(p.goal_joints))
         print(_summary(result, result.diagnostics.times.get("total", 0.0)))
         data = Path(tempfile.mkdtemp(prefix="armopt-view-"))
@@ -360,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     plan.add_argument("--server", help="e.g. http://127.0.0.1:8000 (token from $ARMOPT_TOKEN)")
     plan.add_argument("--robot", help="robot id on the server (default: the URDF file's name)")
     plan.add_argument("--goal", choices=["joints", "pose"], default="joints")
-    plan.add_argument("--root", help="the bench folder robot paths are relative to (default: found above the file)")
+    plan.add_argument("--root", help="the bench folder robot paths are relative to (default: found above the file; not with --server)")
     plan.set_defaults(func=_plan)
     register = sub.add_parser("register", help="upload a robot (URDF, SRDF and the meshes they name) to a server")
     register.add_argument("id", help="the id to register it under")
@@ -394,6 +396,7 @@ def main(argv: list[str] | None = None) -> int:
     view.add_argument("target", help="a problem file, or a plan id on --server")
     view.add_argument("--server", default="http://127.0.0.1:8000")
     view.add_argument("--viewer-port", type=_port, default=8081)
+    view.add_argument("--root", help="for a problem file: the bench folder robot paths are relative to (default: found above it)")
     view.set_defaults(func=_view)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)

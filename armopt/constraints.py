@@ -294,15 +294,8 @@ def check_trajectory(robot, trajectory, items: list[_Item], max_samples: int = 2
     tol = np.concatenate([it.tol for it in items])
     levers = [frame_levers(robot, it.frame_id) for it in items]
     # Per piece: the exact peak joint speeds, then each frame's speed bounds V [m/s], W [rad/s].
-    from armopt.timing import TimedTrajectory
-
     h = np.diff(breaks)
-    scratch = TimedTrajectory(np.array([0.0, 1.0]), trajectory.coefficients[:1])
-    speed = np.empty((len(h), trajectory.n_joints))
-    for k in range(len(h)):
-        scratch.breaks[1] = max(h[k], 1e-300)
-        scratch.coefficients = trajectory.coefficients[k : k + 1]
-        speed[k] = scratch.peak_velocity()
+    speed = trajectory.piece_peak_velocity()
     rate_piece = np.concatenate([it.rates(speed @ lv, speed @ tn) for it, (lv, tn) in zip(items, levers)], axis=1)  # (P, C)
 
     def errors(t: np.ndarray) -> np.ndarray:

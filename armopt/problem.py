@@ -257,4 +257,4 @@ def _find_root(source: Path | None, urdf: str) -> Path:
         for parent in source.resolve().parents:
             if (parent / urdf).is_file():
                 return parent
-    raise ProblemFileError(f"cannot find the robot {urdf!r} above {source}; pass root= (the bench folder; armopt plan/batch --root)")
+    raise ProblemFileError(f"cannot find the robot {urdf!r} above {source}; pass root= (the bench folder; armopt plan/view/batch --root)")

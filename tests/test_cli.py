@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 from armopt.assets import scene_path
+from tests.conftest import BENCH, need_bench
 
 
 def _run(*args, timeout=300):
@@ -38,3 +39,18 @@ def test_bad_numbers_on_the_command_line_are_usage_errors():
 def test_register_says_when_its_files_cannot_be_read(tmp_path):
     r = _run("register", "x", str(tmp_path / "missing.urdf"), "--server", "http://127.0.0.1:9", timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "cannot read robot file" in r.stderr, r.stderr
+
+
+def test_plan_and_view_take_the_bench_root(tmp_path):
+    """A problem file copied away from its bench folder plans with --root; without it, the error
+    names the option."""
+    need_bench()
+    problem = sorted((BENCH / "mbm" / "panda_dev").glob("*/*.json"))[0]
+    copy = tmp_path / "p.json"
+    copy.write_text(problem.read_text())
+    r = _run("plan", str(copy), timeout=300)
+    assert r.returncode == 2 and "--root" in r.stderr, r.stderr
+    r = _run("plan", str(copy), "--root", str(BENCH), timeout=300)
+    assert r.returncode == 0 and "success" in r.stdout, r.stdout + r.stderr
+    r = _run("plan", str(copy), "--root", str(BENCH), "--server", "http://127.0.0.1:9", timeout=60)
+    assert r.returncode == 2 and "--root is for planning here" in r.stderr, r.stderr

@@ -617,6 +617,22 @@ def test_the_compiled_triage_and_refine_selection_equal_their_numpy_reference(rn
                 np.testing.assert_array_equal(steps[offsets[a] : offsets[a + 1]], ref_steps[order])
 
 
+def test_a_tolerance_above_the_narrow_distance_asks_the_exact_geometry():
+    """With a tolerance above NARROW_DISTANCE, a sphere bound within it but beyond the narrow
+    distance is confirmed on the exact geometry like any other (0.11 m apart, tolerance 0.1 m: free;
+    the listed entries alone took its 65 mm sphere bound for a contact)."""
+    from armopt.collision.path_check import NARROW_DISTANCE
+
+    robot = slider((0.2, 0.2, 0.2))
+    scene = armopt.Scene()
+    scene.add_sphere("ball", 0.05, (0.0, 0.26, 0.0))  # 0.11 m from the box
+    checker = armopt.CollisionChecker(robot, scene)
+    assert NARROW_DISTANCE < 0.1
+    result = checker.check_path(np.array([[0.0], [0.01]]), tolerance=0.1)
+    assert result.collision_free and result.min_distance == pytest.approx(0.11, abs=1e-6)
+    assert not checker.check_path(np.array([[0.0], [0.01]]), tolerance=0.12).collision_free
+
+
 def test_a_probe_clears_only_what_keeps_the_margin():
     """step_radii: a body at clearance d whose points move at most s per unit of the path parameter
     clears the radius r with d − s·r = margin (the lever bound; the local bound can only add to it),

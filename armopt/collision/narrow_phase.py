@@ -116,8 +116,9 @@ class TrajectoryDistances:
 
 
 class NarrowPhase:
-    """coal queries for one checker: functors per body–obstacle pair (rebuilt with the obstacles),
-    per self pair, and the scratch swept hulls (their points are rewritten per segment)."""
+    """coal queries for one checker: functors per body–obstacle pair and per swept hull–obstacle
+    pair (both rebuilt with the obstacles), per self pair, and the scratch swept hulls (their points
+    are rewritten per segment)."""
 
     def __init__(self, model: CollisionModel, obstacles: ObstacleSet):
         self.model = model
