@@ -48,6 +48,11 @@ def ik_weights(goals) -> list | None:
     for g in goals:
         p, o = goal_tolerances(g)
         ws.append(np.r_[np.broadcast_to(np.isfinite(p), 3), np.broadcast_to(np.isfinite(o), 3)].astype(float))
+        if not ws[-1].any():
+            raise InvalidInputError(
+                f"the pose goal of {g.frame!r} frees every axis (position_tolerance and orientation_tolerance all inf): "
+                "it asks for nothing; give a finite tolerance to at least one axis, or use a JointGoal"
+            )
     if all(np.all(w == 1.0) for w in ws):
         return None
     return ws[0] if len(ws) == 1 else ws

@@ -218,6 +218,10 @@ def test_trapezoid_timing_follows_the_validated_polyline():
         (dict(options=armopt.PlanOptions(velocity_scaling=1.5)), "velocity_scaling"),
         (dict(options=armopt.PlanOptions(d_check=0.001)), "d_check"),
         (dict(goal=armopt.PoseGoal("nowhere", [0.5, 0, 0.5])), "unknown frame"),
+        (
+            dict(goal=armopt.PoseGoal("iiwa_tcp", [0.5, 0, 0.5], position_tolerance=(np.inf,) * 3, orientation_tolerance=(np.inf,) * 3)),
+            "frees every axis",
+        ),
         (dict(options=armopt.PlanOptions(sqp=SQPParameters(qp_solver="nosuch"))), "qp_solver must be 'osqp' or an installed"),
     ],
 )
