@@ -113,41 +113,50 @@ def test_plan_many_rejects_bad_arguments_and_reports_unreadable_problems(tmp_pat
     assert rec["status"] == "error" and rec["error"]["type"] == "ProblemFileError" and "cannot read problem" in rec["message"]
 
 
+def _default_sigint() -> None:
+    # A shell that runs the tests in the background without job control (nohup bash -c '... &')
+    # starts them with SIGINT ignored, which a child inherits: Ctrl-C would then not reach the batch.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _batch(args, **kw):
     return subprocess.Popen(
-        [sys.executable, "-m", "armopt.cli", "batch", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+        [sys.executable, "-m", "armopt.cli", "batch", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+        **kw,
     )
 
 
 def test_cli_batch_resumes_after_an_interrupt_without_planning_a_problem_twice(tmp_path, reference):
     need_bench()
     folder = tmp_path / "problems"
-    copies = "abcdefghij"  # 70 problems and a broken one, ~3 s at 27 problems/s: time to interrupt
-    for copy in copies:  # a folder argument means every *.json under it
+    for copy in ("a", "b", "c"):  # 21 problems: a folder argument means every *.json under it
         for name in SAMPLE:
             (folder / copy / name).parent.mkdir(parents=True, exist_ok=True)
             (folder / copy / f"{name}.json").write_text((DEV_PROBLEMS / f"{name}.json").read_text())
     (folder / "broken.json").write_text('{"start": [0]}')
-    total = len(copies) * len(SAMPLE) + 1
     out = tmp_path / "results.jsonl"
     proc = _batch([str(folder), "--out", str(out), "--workers", "2", "--root", str(BENCH)])
     deadline = time.monotonic() + 240
     while (not out.is_file() or out.read_text().count("\n") < 2) and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.02)
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     first = [json.loads(line) for line in out.read_text().splitlines()]
     assert proc.returncode == 130, err
-    assert "run the same command again" in err and 2 <= len(first) < total
+    assert "run the same command again" in err and 2 <= len(first) < 22
     with open(out, "a") as f:
         f.write('{"problem": "cut short')  # as if killed mid-line
     proc = _batch([str(folder), "--out", str(out), "--workers", "2", "--root", str(BENCH)])
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err  # the broken problem failed
     lines = [json.loads(line) for line in out.read_text().splitlines()]
-    assert len(lines) == total and len({r["problem"] for r in lines}) == total  # every problem exactly once
-    assert f"{len(first)} of {total} problems already in" in err and f"planned {total - len(first)} problems" in err
-    assert f"{total}/{total} in" in err and f"{total - 1} succeeded, 1 failed (error: 1)" in err and "problems/s" in err
+    assert len(lines) == 22 and len({r["problem"] for r in lines}) == 22  # every problem exactly once
+    assert f"{len(first)} of 22 problems already in" in err and f"planned {22 - len(first)} problems" in err
+    assert "22/22 in" in err and "21 succeeded, 1 failed (error: 1)" in err and "problems/s" in err
     for r in lines:
         if r["status"] == "error":
             assert r["problem"].endswith("broken.json") and "goal" in r["message"]
