@@ -22,10 +22,11 @@ import urllib3
 
 from armopt import schema
 from armopt.attached import AttachedObject
-from armopt.errors import ArmoptError, InvalidInputError, RobotModelError
+from armopt.errors import ArmoptError, InvalidInputError
 from armopt.ik import IKResult
 from armopt.planner import JointGoal, PlanOptions, PlanResult, PoseGoal
 from armopt.problem import GoalSpec
+from armopt.robot import _srdf_text
 from armopt.timing import TimedTrajectory
 
 logger = logging.getLogger("armopt.client")
@@ -218,12 +219,8 @@ class Client:
                 "pass package_dirs= (the folders holding its packages)"
             )
         files = {key: base64.b64encode(path.read_bytes()).decode() for key, path in found.files.items()}
-        try:
-            # As for armopt.Robot.from_urdf: a path, or the SRDF's XML text itself.
-            srdf_text = None if not srdf else srdf if isinstance(srdf, str) and srdf.lstrip().startswith("<") else Path(srdf).read_text()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise RobotModelError(f"cannot read SRDF file: {exc}") from exc
-        body = {"id": robot_id, "urdf": found.urdf, "srdf": srdf_text, "files": files, **kw}
+        # As for armopt.Robot.from_urdf: a path, or the SRDF's XML text itself.
+        body = {"id": robot_id, "urdf": found.urdf, "srdf": _srdf_text(srdf or None), "files": files, **kw}
         info = self._request("POST", "/v1/robots", json=body)
         if wait and info.get("geometry", "ready") != "ready":
             return self.wait_for_robot(robot_id, wait_timeout)

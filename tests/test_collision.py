@@ -596,7 +596,7 @@ def test_the_compiled_triage_and_refine_selection_equal_their_numpy_reference(rn
             for refine_all, t in [(0, tol), (10**6, tol), (0, 0.08), (10**6, 0.08)]:  # 0.08: a tolerance above narrow
                 many, obs, pairs = ck.near_entries(d_obs, d_self, narrow, t, refine_all)
                 assert many == (np.count_nonzero(d_obs <= narrow) + np.count_nonzero(d_self <= narrow) > refine_all)
-                bound = t if many else narrow
+                bound = t if many else max(narrow, t)
                 np.testing.assert_array_equal(obs, np.argwhere(d_obs <= bound).reshape(-1, 3))
                 np.testing.assert_array_equal(pairs, np.argwhere(d_self <= bound).reshape(-1, 2))
             offsets, keys, steps, fixed = ck.refine_candidates(d_obs, d_self, sp_obs, sp_self, A1, B2, tol, narrow)

@@ -117,10 +117,7 @@ class PathValidator:
             many, near_obs, near_self = ck.near_entries(d_obs, d_self, NARROW_DISTANCE, tol, REFINE_ALL)
             near_obs, near_self = near_obs.tolist(), near_self.tolist()
             narrow.listed(T, near_obs, near_self, d_obs, d_self)
-            if tol <= NARROW_DISTANCE:  # the bounds left are above NARROW_DISTANCE (or tol): only listed ones can be within tol
-                self.confirm(T, d_obs, d_self, tol, near_obs, near_self)
-            else:  # a tolerance beyond NARROW_DISTANCE: sphere bounds left can be within it too
-                self.confirm(T, d_obs, d_self, tol, np.argwhere(d_obs <= tol).tolist(), np.argwhere(d_self <= tol).tolist())
+            self.confirm(T, d_obs, d_self, tol, near_obs, near_self)  # every bound within tol is listed
             if many:
                 self.refine(T, d_obs, d_self, speed_obs[idx], speed_self[idx], A1, B2, tol)
             # Radius δ each probe clears (per body the larger of the two bounds' solutions) and its

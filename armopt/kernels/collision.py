@@ -403,9 +403,9 @@ def step_radii(d_obs, d_self, rows, speed_obs, speed_self, A1, B2, margin, radiu
 def near_entries(d_obs, d_self, narrow, tol, refine_all):
     """The continuous check's triage of one batch of probes' sphere bounds (d_obs (A, L, O),
     d_self (A, P)): ``many`` when more than ``refine_all`` of them are at most ``narrow``; then the
-    indices of those at most ``tol``, else of those at most ``narrow``, row-major: (m, 3) of d_obs
-    and (k, 2) of d_self. One pass instead of numpy's comparison, count and nonzero over Baxter's
-    ~5,700 bounds per probe."""
+    indices of those at most ``tol``, else of those at most max(narrow, tol), row-major: (m, 3) of
+    d_obs and (k, 2) of d_self. Every bound within ``tol`` is listed either way. One pass instead
+    of numpy's comparison, count and nonzero over Baxter's ~5,700 bounds per probe."""
     A, L, O = d_obs.shape
     P = d_self.shape[1]
     obs_narrow = obs_tol = self_narrow = self_tol = 0
@@ -418,8 +418,9 @@ def near_entries(d_obs, d_self, narrow, tol, refine_all):
             self_narrow += d_self[a, p] <= narrow
             self_tol += d_self[a, p] <= tol
     many = obs_narrow + self_narrow > refine_all
-    bound = tol if many else narrow
-    m, k = (obs_tol, self_tol) if many else (obs_narrow, self_narrow)
+    by_tol = many or tol > narrow
+    bound = tol if by_tol else narrow
+    m, k = (obs_tol, self_tol) if by_tol else (obs_narrow, self_narrow)
     obs = np.empty((m, 3), dtype=np.int64)
     pairs = np.empty((k, 2), dtype=np.int64)
     m = k = 0
