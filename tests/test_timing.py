@@ -279,6 +279,27 @@ def test_position_limits_keep_a_spline_through_a_waypoint_on_its_limit_within_th
     assert abs(qd[1, 0]) > 0.05 and abs(qd[2, 2]) > 0.05  # the other joints pass through
 
 
+@pytest.mark.parametrize("timing", ["spline", "jerk_limited"])
+def test_a_joint_whose_waypoints_pass_a_limit_is_held_to_its_extreme_waypoint(timing):
+    """A goal within the planner's 1e-5 rad tolerance beyond a limit (MotionBenchMaker's Fetch rolls
+    at ±π against ±3.14159): no timing can keep within the limit, but none may go further than the
+    waypoints do. Both timings used to drop that side of the limit, and their motion then passed
+    the limit by millimetres around the other waypoints on it."""
+    lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    beyond = 1.0 + 3e-6
+    W = np.array([[0.0, 0.0], [1.0, 0.3], [0.2, 0.6], [1.0, 0.2], [beyond, -0.4]])
+    v, a = np.array([1.0, 1.0]), np.array([2.0, 2.0])
+    assert cubic_spline(W, v, a).position_bounds()[1][0] > upper[0] + 1e-3  # the plain spline leaves it
+    if timing == "spline":
+        s = cubic_spline(W, v, a, position_limits=(lower, upper))
+    else:
+        s = armopt.timing.jerk_limited(W, v, a, np.full(2, 20.0), position_limits=(lower, upper))
+    t = np.linspace(0.0, s.duration, 20001)
+    q = s.sample(t)[0]
+    assert q[:, 0].max() <= beyond + 1e-12 and q[:, 0].min() >= lower[0] - 1e-12
+    assert np.all(np.abs(q[:, 1]) <= 1.0 + 1e-12)
+
+
 def test_position_limits_on_random_paths_with_waypoints_on_the_limits(rng):
     overshot = 0
     for _ in range(30):

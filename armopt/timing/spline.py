@@ -51,7 +51,7 @@ def cubic_spline(
     rest at both of its knots is monotone, so this ends within the limits whenever the knots are
     within them. (A waypoint on a joint limit, as the optimizer's bounds leave many, is otherwise
     overshot by nearly every spline through it.) A joint whose waypoints themselves pass a limit is
-    not held to that side (:func:`held_limits`).
+    held to its own extreme waypoint on that side instead (:func:`held_limits`).
 
     Consecutive repeated waypoints are merged (a zero-length segment carries no motion).
 
@@ -129,13 +129,12 @@ def _fit(W, pinned, v, a, h0, iterations, bounds, stride=1):
 
 
 def held_limits(bounds: tuple[np.ndarray, np.ndarray], W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``bounds`` less each side that a joint's own waypoints W pass (±inf there): stopping cannot
-    bring such a joint back (e.g. a continuous joint's unwrapped angle beyond armopt's ±2π)."""
+    """``bounds`` widened on each side that a joint's own waypoints W pass, to their extreme there:
+    no timing through W can keep within the limit itself, but stopping at the extreme waypoint keeps
+    the motion from going further (a goal within the planner's 1e-5 rad limit tolerance beyond a
+    limit, as MotionBenchMaker's Fetch rolls at ±π, or a continuous joint's unwrapped angle)."""
     lower, upper = bounds
-    return (
-        np.where(W.min(axis=0) < lower - LIMIT_SLACK, -np.inf, lower),
-        np.where(W.max(axis=0) > upper + LIMIT_SLACK, np.inf, upper),
-    )
+    return np.minimum(lower, W.min(axis=0)), np.maximum(upper, W.max(axis=0))
 
 
 #: Overshoot beyond the position limits that is not corrected [rad or m] (rounding).
