@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-from pathlib import Path  # noqa: E402
+from threadpoolctl import threadpool_limits
 
 REPO = Path(__file__).resolve().parent.parent
 BENCH = REPO.parent / "shared" / "bench"
@@ -15,9 +13,16 @@ DEV_PROBLEMS = BENCH / "mbm" / "panda_dev"
 
 
 def pin_to_one_core() -> None:
-    """Run on a single core, as the figures in the issues are stated."""
+    """Run on a single core, as the figures in the issues are stated: every thread of the process
+    pinned to the first core it may use, and BLAS limited to one thread. (numpy is imported before
+    this module in every benchmark, so its OpenBLAS has already started a server thread per core:
+    an environment variable set here came too late, and that thread, not pinned, took up to 100 ms
+    of a Baxter plan on the other core.)"""
+    threadpool_limits(1)
     if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        core = {sorted(os.sched_getaffinity(0))[0]}
+        for task in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]:
+            os.sched_setaffinity(int(task), core)
 
 
 def problem_files(root: Path) -> list[Path]:
