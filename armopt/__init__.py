@@ -1,4 +1,4 @@
-"""armopt: trajectory optimization for robot arms, TrajOpt-style (sequential convex QPs with OSQP).
+"""armopt: trajectory optimization for robot arms, TrajOpt-style (sequential convex QPs, solved by PIQP or OSQP).
 
 The public API is what this module exports; see ``__all__``.
 """

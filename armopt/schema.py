@@ -14,7 +14,7 @@ The JSON encodings, one each:
   back gives ``inf`` (:data:`Clearance`) or, in options, the library default;
 * enums are their string values.
 
-Options given partially (``{"sqp": {"qp_solver": "piqp"}}``) merge over the *library's* defaults —
+Options given partially (``{"sqp": {"qp_solver": "osqp"}}``) merge over the *library's* defaults —
 the defaults of the enclosing object (``PlanOptions().sqp``, not ``SQPParameters()``) — in one
 place, :func:`merge_over`, which :func:`over_defaults` / :func:`options` apply.
 

@@ -29,6 +29,7 @@ from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems
 
 import armopt
 from armopt.planner import exact_gap
+from armopt.sco.qp import DEFAULT_SOLVER
 
 
 def main() -> None:
@@ -38,7 +39,9 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=0, help="first N problems per scene (0: all)")
     parser.add_argument("--match", action="append", default=[], help="only problems whose path contains this (repeatable), e.g. cage/0003")
     parser.add_argument("--verbose", action="store_true", help="one line per problem")
-    parser.add_argument("--qp-solver", default="osqp", help="the SQP's QP backend: osqp (default) or a qpsolvers name, e.g. piqp")
+    parser.add_argument(
+        "--qp-solver", default=DEFAULT_SOLVER, help=f"the SQP's QP backend: {DEFAULT_SOLVER} (default), osqp, or another qpsolvers name"
+    )
     args = parser.parse_args()
     pin_to_one_core()
     try:

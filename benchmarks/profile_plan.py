@@ -2,13 +2,13 @@
 
     python benchmarks/profile_plan.py --problems ../shared/bench/mbm/ur5_dev [--limit N] [--match cage/0003]
 
-Every stage is a wrapped function (the planner's own, the SQP's, the collision checker's, OSQP's):
+Every stage is a wrapped function (the planner's own, the SQP's, the collision checker's, the QP backend's):
 its *exclusive* time (its own, less the wrapped stages it called) is summed per plan under the
 chain of stages that called it, e.g. ``plan > sqp > collision rows > jacobians``. The table prints,
 per stage, the median over problems of its inclusive time per plan (its own and everything below
 it), the mean, its share of the summed plan time, and the calls per plan. The stages of the plan
 are: screen (start/goal), goals (IK), sqp (the optimization: FK, broad phase, narrow phase, the
-collision rows' Jacobians, QP assembly, OSQP setup and solve, merit), rrt, validate (the exact
+collision rows' Jacobians, QP assembly, the PIQP or OSQP solve, merit), rrt, validate (the exact
 check of the waypoint path) and timing (spline fits and the exact check of the timed motion).
 
 A stage missing from the code being profiled is skipped, so the same script profiles another
@@ -52,6 +52,7 @@ STAGES = [
     ("armopt.sco.qp", "ConvexQP.__init__", "qp assembly"),
     ("armopt.sco.qp", "ConvexQP.solve", "qp solve"),
     ("armopt.sco.qp", "ConvexQP.model", "qp model"),
+    ("armopt.sco.qp", "ConvexQP._solve_piqp", "piqp"),
     ("osqp.interface", "OSQP.setup", "osqp setup"),
     ("osqp.interface", "OSQP.update", "osqp update"),
     ("osqp.interface", "OSQP.solve", "osqp solve"),

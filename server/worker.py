@@ -37,7 +37,7 @@ REPLY_RESERVE = (0.03, 0.01)
 def deadline(seconds: float):
     """Raise :class:`Deadline` in this (the solver process's main) thread after ``seconds`` [s].
 
-    Python runs the signal handler between bytecodes, never inside a C call (OSQP, coal, pinocchio)
+    Python runs the signal handler between bytecodes, never inside a C call (PIQP, OSQP, coal, pinocchio)
     or compiled kernel, and the library's caches (the robot cache, the checker's per-robot data)
     are assigned only once complete, so an interrupted solve leaves nothing half-built behind and
     the process serves on.

@@ -222,7 +222,7 @@ def test_trapezoid_timing_follows_the_validated_polyline():
             dict(goal=armopt.PoseGoal("iiwa_tcp", [0.5, 0, 0.5], position_tolerance=(np.inf,) * 3, orientation_tolerance=(np.inf,) * 3)),
             "frees every axis",
         ),
-        (dict(options=armopt.PlanOptions(sqp=SQPParameters(qp_solver="nosuch"))), "qp_solver must be 'osqp' or an installed"),
+        (dict(options=armopt.PlanOptions(sqp=SQPParameters(qp_solver="nosuch"))), "qp_solver must be 'piqp', 'osqp' or an installed"),
     ],
 )
 def test_bad_input_raises(iiwa, kwargs, message):

@@ -19,8 +19,10 @@ from armopt.sco import (
     TrajectoryProblem,
     optimize,
 )
+from armopt.sco.qp import DEFAULT_SOLVER, ConvexQP
 
-BACKENDS = ["osqp"] + [s for s in ("clarabel", "piqp", "proxqp") if s in qpsolvers.available_solvers]
+#: The two backends with their own API here (PIQP the default), then others through qpsolvers.
+BACKENDS = ["piqp", "osqp"] + [s for s in ("clarabel", "proxqp") if s in qpsolvers.available_solvers]
 
 
 class QuadraticTerm:
@@ -113,12 +115,37 @@ def test_a_qp_that_cannot_be_solved_is_a_failure_not_a_convergence(solver):
     assert res.history[-1].qp_status not in ("solved", "solved inaccurate")
 
 
+@pytest.mark.parametrize("solver", ["piqp", "osqp"])
+def test_a_native_backend_solves_the_trust_region_qps_as_a_fresh_reference_solve(solver, rng):
+    # A random QP of the SQP's form (a smoothness-like P, hinge and absolute-value rows, joint-limit
+    # bounds), solved at three trust sizes in turn: the native backends set up once and only update
+    # the bounds, and each answer must match clarabel's from scratch (an interior-point reference).
+    N = 12
+    Mq = rng.normal(size=(N, N))
+    quad = Quadratic(sp.csc_matrix(Mq @ Mq.T / N + 0.1 * np.eye(N)), rng.normal(size=N), 0.0)
+    hinge = Rows(sp.csr_matrix(rng.normal(size=(6, N))), rng.normal(size=6), np.full(6, 20.0), Penalty.HINGE)
+    absolute = Rows(sp.csr_matrix(rng.normal(size=(2, N))), rng.normal(size=2), np.full(2, 5.0), Penalty.ABS)
+    x0, lower, upper = rng.normal(size=N) * 0.3, np.full(N, -1.0), np.full(N, 1.0)
+    lower[0] = upper[0] = x0[0]  # a fixed variable, as the start waypoint
+    rows = [(hinge, 10.0), (absolute, 1.0)]
+    qp = ConvexQP(x0, quad, rows, lower, upper, solver)
+    tol = 1e-6 if solver == "piqp" else 2e-2  # OSQP: 400 ADMM iterations to 1e-3, judged by the merit
+    for trust in (1.0, 0.1, 0.02):
+        got = qp.solve(trust)
+        ref = ConvexQP(x0, quad, rows, lower, upper, "clarabel").solve(trust)
+        assert got.ok and ref.ok
+        assert np.all(np.abs(got.x - x0) <= trust + 1e-9) and got.x[0] == x0[0]
+        assert qp.model(got.x) == pytest.approx(qp.model(ref.x), rel=tol, abs=tol)
+        if solver == "piqp":
+            np.testing.assert_allclose(got.x, ref.x, atol=1e-5)
+
+
 def test_feasible_uses_the_runs_own_constraint_tolerance():
     L = Layout(1, 1)
     terms = [QuadraticTerm([[2.0]], [0.0]), FunctionConstraint("x>=1", lambda x: 1.0 - x[0], lambda x: np.array([-1.0]))]
     fixed = np.full((1, 1), 0.99)  # violation 0.01, forever
-    assert not _solve(L, terms, [0.99], "osqp", lower=fixed, upper=fixed).feasible
-    assert _solve(L, terms, [0.99], "osqp", lower=fixed, upper=fixed, cnt_tolerance=0.02).feasible
+    assert not _solve(L, terms, [0.99], DEFAULT_SOLVER, lower=fixed, upper=fixed).feasible
+    assert _solve(L, terms, [0.99], DEFAULT_SOLVER, lower=fixed, upper=fixed, cnt_tolerance=0.02).feasible
 
 
 def test_penalty_stops_rising_once_the_violation_does_not_fall():
@@ -126,13 +153,13 @@ def test_penalty_stops_rising_once_the_violation_does_not_fall():
     L = Layout(1, 1)
     terms = [QuadraticTerm([[2.0]], [0.0]), FunctionConstraint("x>=1", lambda x: 1.0 - x[0], lambda x: np.array([-1.0]))]
     fixed = np.zeros((1, 1))
-    always = _solve(L, terms, [0.0], "osqp", lower=fixed, upper=fixed)  # TrajOpt: raise μ to the limit
+    always = _solve(L, terms, [0.0], DEFAULT_SOLVER, lower=fixed, upper=fixed)  # TrajOpt: raise μ to the limit
     assert always.status is OptStatus.PENALTY_LIMIT and always.merit_coeff == pytest.approx(10.0 * 10.0**5)
-    early = _solve(L, terms, [0.0], "osqp", lower=fixed, upper=fixed, min_violation_decrease=0.01)
+    early = _solve(L, terms, [0.0], DEFAULT_SOLVER, lower=fixed, upper=fixed, min_violation_decrease=0.01)
     assert early.status is OptStatus.PENALTY_LIMIT and early.merit_coeff == pytest.approx(100.0)  # one increase showed no gain
     assert early.iterations < always.iterations and early.violations == always.violations == {"x>=1": 1.0}
     # A violation that does fall keeps the penalty rising until the constraint holds.
-    res = _solve(L, terms, [-3.0], "osqp", min_violation_decrease=0.01)
+    res = _solve(L, terms, [-3.0], DEFAULT_SOLVER, min_violation_decrease=0.01)
     assert res.status is OptStatus.CONVERGED and res.feasible
 
 

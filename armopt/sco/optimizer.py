@@ -21,7 +21,7 @@ from pydantic import Field
 
 from armopt import schema
 from armopt.schema import NonFinite
-from armopt.sco.qp import ConvexQP, check_solver
+from armopt.sco.qp import DEFAULT_SOLVER, ConvexQP, check_solver
 from armopt.sco.terms import Layout, Mode, Quadratic
 
 if TYPE_CHECKING:
@@ -56,7 +56,8 @@ class SQPParameters:
             d_safe to an obstacle, whose violation no μ can remove.
         initial_trust_box_size: Δ₀ [rad]; initial_merit_error_coeff: μ₀.
         max_time: wall-clock limit [s] (None: none).
-        qp_solver: "osqp" or a ``qpsolvers`` backend name (see :mod:`armopt.sco.qp`).
+        qp_solver: "piqp" (the default, :data:`armopt.sco.qp.DEFAULT_SOLVER`, with where it was
+            measured), "osqp", or another ``qpsolvers`` backend name (see :mod:`armopt.sco.qp`).
     """
 
     __pydantic_config__ = schema.STRICT  # the bounds below apply where it crosses a boundary (armopt.schema)
@@ -75,7 +76,7 @@ class SQPParameters:
     initial_trust_box_size: Annotated[float, Field(gt=0, le=100)] = 0.1
     initial_merit_error_coeff: Annotated[float, Field(gt=0, le=1e6)] = 10.0
     max_time: Annotated[float, Field(gt=0, le=schema.MAX_TIME_LIMIT)] | None = None
-    qp_solver: Annotated[str, Field(max_length=schema.MAX_NAME)] = "osqp"
+    qp_solver: Annotated[str, Field(max_length=schema.MAX_NAME)] = DEFAULT_SOLVER
 
     @classmethod
     def trajopt(cls, **changes) -> SQPParameters:
@@ -154,7 +155,7 @@ class TrajectoryProblem:
         P = sum((c.P for c in parts), sp.csc_matrix((layout.size, layout.size)))
         q = sum((c.q for c in parts), np.zeros(layout.size))
         self.quadratic = Quadratic(sp.csc_matrix(P), q, float(sum(c.c for c in parts)))
-        self.quadratic_upper = sp.triu(self.quadratic.P, format="coo")  # what OSQP reads, built once
+        self.quadratic_upper = sp.triu(self.quadratic.P, format="coo")  # the QP's P block, built once
         self.quadratic_terms = quads
         self.row_terms = [t for t in terms if not hasattr(t, "P")]
 

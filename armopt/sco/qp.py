@@ -1,10 +1,11 @@
-"""One convex subproblem of the SQP: the sparse QP over z = [x; slacks], solved by OSQP.
+"""One convex subproblem of the SQP: the sparse QP over z = [x; slacks], solved by PIQP (or OSQP).
 
 Building the QP is separate from solving it (as mink's ``build_ik``), so a test can inspect it.
 Each hinge row g₀ + G (x − x₀) ≤ s gets one slack s ≥ 0 with cost w·s; each absolute-value row
 gets one slack and two rows (±(g₀ + G (x − x₀)) ≤ s). The trust region is a box |x − x₀| ≤ Δ
-intersected with the joint-limit bounds; changing Δ only changes l and u, so OSQP's factorization
-is reused across the trust-region loop of one convexification.
+intersected with the joint-limit bounds; changing Δ only changes the variable bounds, so the
+solver's setup (PIQP's KKT structure and scaling, OSQP's factorization) is reused across the
+trust-region loop of one convexification.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
+import piqp
 import scipy.sparse as sp
 from osqp.interface import OSQPException
 
@@ -29,26 +31,37 @@ from armopt.sco.terms import Penalty, Quadratic, Rows, penalty_value
 #: +2 %; Panda problems 11-100 (630, looked at for this choice, so no longer held out for the
 #: Panda: README "Problem sets"): joint goals 100 → 99.7 %, pose goals 100 % both.
 OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=True, warm_starting=True, verbose=False, max_iter=400)
-#: QP backends: "osqp" (its own API, factorization reused across the trust-region loop) or any
-#: solver ``qpsolvers`` has installed (e.g. "proxqp", "piqp", "clarabel", "daqp", "highs").
-DEFAULT_SOLVER = "osqp"
+#: QP backends with their own API here, setup reused across the trust-region loop: "piqp" and
+#: "osqp"; any other solver ``qpsolvers`` has installed (e.g. "proxqp", "clarabel", "daqp",
+#: "highs") goes through ``qpsolvers.solve_qp``, set up again for every solve.
+NATIVE_SOLVERS = ("piqp", "osqp")
+#: The SQP's QP backend. PIQP, a proximal interior-point method, solves these QPs exactly in ~15
+#: iterations; OSQP's ADMM runs out of its 400 iterations on most of them (above). Measured on the
+#: MotionBenchMaker dev problems of the four robots, side by side with OSQP in one run each
+#: (benchmarks/qp_backends.py): the same successes (Fetch's move by a problem between runs with
+#: either), half the CPU time per QP (Panda 2.95 → 1.45 ms, Baxter 5.8 → 3.1 ms), 5–16 % more QP
+#: solves on Panda and UR5, and shorter motions: mean path −2 % (Panda) to −6 % (Baxter), mean
+#: timed duration −1 % (UR5) to −14 % (Baxter).
+DEFAULT_SOLVER = "piqp"
+#: PIQP's settings: its defaults (eps_abs 1e-8, eps_rel 1e-9, max_iter 250), quiet.
+PIQP_SETTINGS = dict(verbose=False)
 
 
 def check_solver(name: object) -> str:
-    """``name`` if it is "osqp" or a backend ``qpsolvers`` has installed; otherwise InvalidInputError."""
-    if name == "osqp":
-        return name
+    """``name`` if it is "piqp", "osqp" or a backend ``qpsolvers`` has installed; otherwise InvalidInputError."""
+    if name in NATIVE_SOLVERS:
+        return str(name)
     import qpsolvers
 
     if not isinstance(name, str) or name not in qpsolvers.available_solvers:
         raise InvalidInputError(
-            f"qp_solver must be 'osqp' or an installed qpsolvers backend {sorted(qpsolvers.available_solvers)}; got {name!r}"
+            f"qp_solver must be 'piqp', 'osqp' or an installed qpsolvers backend {sorted(qpsolvers.available_solvers)}; got {name!r}"
         )
     return name
 
 
 #: OSQP statuses whose iterate is a usable step: solved, or the last iterate of a budgeted run
-#: (400 ADMM iterations; every step is judged by the true merit, see the module docstring).
+#: (400 ADMM iterations; every step is judged by the true merit, see OSQP_SETTINGS).
 USABLE_STATUSES = ("solved", "solved inaccurate", "maximum iterations reached")
 
 
@@ -123,7 +136,7 @@ class ConvexQP:
         Pu = P_upper if P_upper is not None else sp.triu(quad.P, format="coo")
         self.P = sp.csc_matrix((Pu.data, (Pu.row, Pu.col)), shape=(N + M, N + M))
         self.c = np.concatenate([quad.q, self.w])
-        self._solver: osqp.OSQP | None = None
+        self._solver: osqp.OSQP | piqp.SparseSolver | None = None
 
     def bounds(self, trust: float) -> tuple[np.ndarray, np.ndarray]:
         lo = np.maximum(self.lower, self.x0 - trust)
@@ -138,6 +151,8 @@ class ConvexQP:
         if not self.finite:
             return QPSolution(self.x0.copy(), "non-finite QP data (NaN or inf in a linearization)", 0, ok=False)
         l, u = self.bounds(trust)
+        if self.solver == "piqp":
+            return self._solve_piqp(l, u)
         if self.solver != "osqp":
             return self._solve_qpsolvers(l, u)
         try:
@@ -156,6 +171,31 @@ class ConvexQP:
         if x is None or not np.all(np.isfinite(x)) or status not in USABLE_STATUSES:
             return QPSolution(self.x0.copy(), status, int(res.info.iter), ok=False)
         return QPSolution(np.clip(x, np.minimum(l[: len(x)], u[: len(x)]), u[: len(x)]), status, int(res.info.iter))
+
+    def _solve_piqp(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
+        """PIQP's sparse solver: min ½zᵀPz + cᵀz, G z ≤ h (the rows below A's identity block),
+        l ≤ z ≤ u; set up once, then only the variable bounds change with the trust region."""
+        nz, n = self.A.shape[1], len(self.x0)
+        solver = self._solver
+        try:
+            if solver is None:
+                solver = piqp.SparseSolver()
+                for key, value in PIQP_SETTINGS.items():
+                    setattr(solver.settings, key, value)
+                P = (self.P + sp.triu(self.P, k=1).T).tocsc()  # the symmetric P (ours holds its upper triangle)
+                solver.setup(P, self.c, None, None, self.A[nz:].tocsc(), None, u[nz:], l[:nz], u[:nz])
+                self._solver = solver
+            else:
+                solver.update(x_l=l[:nz], x_u=u[:nz])
+            status = solver.solve()
+        except (ValueError, RuntimeError) as exc:  # PIQP refuses the data
+            return QPSolution(self.x0.copy(), f"setup failed: {exc}", 0, ok=False)
+        x = np.asarray(solver.result.x)[:n]
+        iterations = int(solver.result.info.iter)
+        name = status.name.removeprefix("PIQP_").lower().replace("_", " ")
+        if status not in (piqp.PIQP_SOLVED, piqp.PIQP_MAX_ITER_REACHED) or not np.all(np.isfinite(x)):
+            return QPSolution(self.x0.copy(), name, iterations, ok=False)
+        return QPSolution(np.clip(x, np.minimum(l[:n], u[:n]), u[:n]), name, iterations)
 
     def _solve_qpsolvers(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
         import qpsolvers
