@@ -227,9 +227,12 @@ def _process_main(conn, problem, root, goal, options) -> None:
 
 
 @contextmanager
-def _single_threaded_blas():
-    """Spawned processes inherit the environment: one BLAS thread each, as there is one process a
-    core (two processes with two spinning OpenBLAS threads each on two cores ran slower than one)."""
+def single_threaded_blas():
+    """Processes spawned inside inherit one BLAS thread each (unless the environment already says
+    otherwise), as there is one process a core: two processes with two spinning OpenBLAS threads
+    each on two cores ran slower than one, and even alone a plan's small products gain nothing
+    from a second thread (the Baxter dev problems, two runs each on this 2-core machine: median
+    plan 295 and 301 ms with one BLAS thread, 275 and 310 ms with two, for a third more CPU time)."""
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     for k in _THREAD_VARS:
         os.environ.setdefault(k, "1")
@@ -249,7 +252,7 @@ class _Worker:
     def __init__(self, ctx, args):
         self.conn, child = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=_process_main, args=(child, *args), daemon=True, name="armopt-batch")
-        with _single_threaded_blas():
+        with single_threaded_blas():
             self.process.start()
         child.close()
         self.ready = False

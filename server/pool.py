@@ -23,6 +23,8 @@ import threading
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 
+from armopt.batch import single_threaded_blas
+
 
 class WorkerDied(RuntimeError):
     """The solver process ended (crashed or was killed) before it replied."""
@@ -86,7 +88,8 @@ class _Process:
         self.ready = asyncio.Event()  # set once it ran its initializers
         self.conn, child = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=_serve, args=(child, initializers), daemon=True, name="armopt-solver")
-        self.process.start()
+        with single_threaded_blas():  # a solver plans one request at a time, one core each
+            self.process.start()
         child.close()
         self.loop = loop
         self.pending: asyncio.Future | None = None

@@ -47,6 +47,20 @@ def test_a_call_over_its_time_limit_is_abandoned_and_its_process_replaced():
     _run(body)
 
 
+def test_solver_processes_and_their_replacements_run_one_blas_thread(monkeypatch):
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(var, raising=False)
+
+    async def body(pool):
+        assert await pool.broadcast(os.getenv, "OPENBLAS_NUM_THREADS") == ["1", "1"]
+        with pytest.raises(WorkerDied):
+            await pool.call(os._exit, 3)
+        assert await pool.broadcast(os.getenv, "OPENBLAS_NUM_THREADS") == ["1", "1"]  # the replacement too
+        assert os.environ.get("OPENBLAS_NUM_THREADS") is None  # the service's own process is left as it was
+
+    _run(body)
+
+
 def test_a_process_that_dies_is_replaced():
     async def body(pool):
         with pytest.raises(WorkerDied):
