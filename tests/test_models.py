@@ -27,13 +27,14 @@ def test_plan_request_pickles_with_nested_options():
 
 
 def test_partial_sqp_options_keep_the_library_defaults():
-    """``{"sqp": {"qp_solver": "piqp"}}`` changes the QP solver and nothing else: the planner's two
+    """``{"sqp": {"qp_solver": "osqp"}}`` (not the default) changes the QP solver and nothing else: the planner's two
     measured stopping rules stay (TrajOpt's own defaults would be -inf for both)."""
     body = json.loads(scene_path("table").read_text())
-    req = PlanRequest.model_validate({**body, "robot": "iiwa14", "options": {"sqp": {"qp_solver": "piqp"}}})
+    req = PlanRequest.model_validate({**body, "robot": "iiwa14", "options": {"sqp": {"qp_solver": "osqp"}}})
     default = armopt.PlanOptions()
-    assert req.options.sqp.qp_solver == "piqp"
-    assert req.options.sqp == dataclasses.replace(default.sqp, qp_solver="piqp")
+    assert default.sqp.qp_solver != "osqp"  # else this would not test a change
+    assert req.options.sqp.qp_solver == "osqp"
+    assert req.options.sqp == dataclasses.replace(default.sqp, qp_solver="osqp")
     assert req.options.sqp.min_approx_improve_frac == 0.01 and req.options.sqp.min_violation_decrease == 0.01
     assert SQPParameters() == default.sqp  # in Python too: SQPParameters(qp_solver=...) keeps them
     assert SQPParameters.trajopt().min_approx_improve_frac == -math.inf == SQPParameters.trajopt().min_violation_decrease
@@ -122,16 +123,16 @@ def test_openapi_bodies_are_the_library_types(tmp_path):
 
 
 def test_service_merges_partial_options_over_the_library_defaults(tmp_path, monkeypatch):
-    """Over HTTP (the real app, a real solver process): exactly ``{"sqp": {"qp_solver": "piqp"}}``
-    reaches ``armopt.plan`` as PlanOptions() with only the QP solver changed; the stored request says so."""
-    pytest.importorskip("piqp")
+    """Over HTTP (the real app, a real solver process): exactly ``{"sqp": {"qp_solver": "osqp"}}``
+    (not the default) reaches ``armopt.plan`` as PlanOptions() with only the QP solver changed; the
+    stored request says so."""
     from armopt_server import create_app
 
     body = {
         "robot": "iiwa14",
         "start": [-0.7, 0.6, 0.0, -1.5, 0.0, 1.0, 0.0],
         "goal": {"joints": [0.7, 0.6, 0.0, -1.5, 0.0, 1.0, 0.0]},
-        "options": {"sqp": {"qp_solver": "piqp"}},
+        "options": {"sqp": {"qp_solver": "osqp"}},
     }
     with TestClient(create_app(tmp_path, workers=1)) as http:
         r = http.post("/v1/plan", json=body)
@@ -140,6 +141,7 @@ def test_service_merges_partial_options_over_the_library_defaults(tmp_path, monk
         stored = http.get(f"/v1/plans/{r.json()['id']}").json()
     sent = schema.load(schema.options(armopt.PlanOptions), stored["request"]["options"])
     default = armopt.PlanOptions()
-    assert sent == dataclasses.replace(default, sqp=dataclasses.replace(default.sqp, qp_solver="piqp"))
+    assert default.sqp.qp_solver != "osqp"
+    assert sent == dataclasses.replace(default, sqp=dataclasses.replace(default.sqp, qp_solver="osqp"))
     assert stored["request"]["options"]["sqp"]["min_approx_improve_frac"] == 0.01
     assert stored["request"]["options"]["sqp"]["min_violation_decrease"] == 0.01

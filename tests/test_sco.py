@@ -140,6 +140,28 @@ def test_a_native_backend_solves_the_trust_region_qps_as_a_fresh_reference_solve
             np.testing.assert_allclose(got.x, ref.x, atol=1e-5)
 
 
+def test_a_qp_piqp_does_not_solve_is_solved_by_osqp():
+    # Steep hinge rows (|G| ~ 3e3, as a collision row's gradient scaled by a large penalty): PIQP
+    # 0.7 reports this always-feasible QP (every row has its own slack) primal infeasible. The SQP
+    # must not end there as FAILED: OSQP solves the same QP, and the better of the two iterates by
+    # the convex model is the step: here 86 % of the improvement clarabel's exact optimum makes.
+    rng = np.random.default_rng(12)  # one of ~3 % of such random QPs PIQP reports infeasible
+    N, m = int(rng.integers(6, 20)), int(rng.integers(2, 12))
+    M = rng.normal(size=(N, N))
+    quad = Quadratic(sp.csc_matrix(M @ M.T), rng.normal(size=N), 0.0)
+    x0 = rng.normal(size=N)
+    lower, upper = x0 - 1.0, x0 + 1.0
+    lower[0] = upper[0] = x0[0]
+    rows = [(Rows(sp.csr_matrix(rng.normal(size=(m, N)) * 3e3), rng.normal(size=m) * 3e3, np.full(m, 20.0), Penalty.HINGE), 1e5)]
+    qp = ConvexQP(x0, quad, rows, lower, upper, "piqp")
+    assert qp._solve_piqp(*qp.bounds(0.01))[0].status == "primal infeasible"  # the case this test is about
+    sol = qp.solve(0.01)
+    assert sol.ok and "piqp: primal infeasible" in sol.status and np.all(np.abs(sol.x - x0) <= 0.01 + 1e-9)
+    best = ConvexQP(x0, quad, rows, lower, upper, "clarabel").solve(0.01)
+    improvement, optimal = qp.model(x0) - qp.model(sol.x), qp.model(x0) - qp.model(best.x)
+    assert optimal > 0 and improvement >= 0.5 * optimal
+
+
 def test_feasible_uses_the_runs_own_constraint_tolerance():
     L = Layout(1, 1)
     terms = [QuadraticTerm([[2.0]], [0.0]), FunctionConstraint("x>=1", lambda x: 1.0 - x[0], lambda x: np.array([-1.0]))]

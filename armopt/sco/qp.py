@@ -36,7 +36,8 @@ OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=Tr
 #: "highs") goes through ``qpsolvers.solve_qp``, set up again for every solve.
 NATIVE_SOLVERS = ("piqp", "osqp")
 #: The SQP's QP backend. PIQP, a proximal interior-point method, solves these QPs exactly in ~15
-#: iterations; OSQP's ADMM runs out of its 400 iterations on most of them (above). Measured on the
+#: iterations; OSQP's ADMM runs out of its 400 iterations on most of them (above). A QP PIQP does
+#: not solve (numerical trouble: each is feasible by construction) is solved by OSQP instead. Measured on the
 #: MotionBenchMaker dev problems of the four robots, side by side with OSQP in one run each
 #: (benchmarks/qp_backends.py): the same successes (Fetch's move by a problem between runs with
 #: either), half the CPU time per QP (Panda 2.95 → 1.45 ms, Baxter 5.8 → 3.1 ms), 5–16 % more QP
@@ -136,7 +137,8 @@ class ConvexQP:
         Pu = P_upper if P_upper is not None else sp.triu(quad.P, format="coo")
         self.P = sp.csc_matrix((Pu.data, (Pu.row, Pu.col)), shape=(N + M, N + M))
         self.c = np.concatenate([quad.q, self.w])
-        self._solver: osqp.OSQP | piqp.SparseSolver | None = None
+        self._osqp: osqp.OSQP | None = None
+        self._piqp: piqp.SparseSolver | None = None
 
     def bounds(self, trust: float) -> tuple[np.ndarray, np.ndarray]:
         lo = np.maximum(self.lower, self.x0 - trust)
@@ -151,19 +153,40 @@ class ConvexQP:
         if not self.finite:
             return QPSolution(self.x0.copy(), "non-finite QP data (NaN or inf in a linearization)", 0, ok=False)
         l, u = self.bounds(trust)
-        if self.solver == "piqp":
-            return self._solve_piqp(l, u)
-        if self.solver != "osqp":
+        if self.solver == "osqp":
+            return self._solve_osqp(l, u)
+        if self.solver != "piqp":
             return self._solve_qpsolvers(l, u)
+        sol, x = self._solve_piqp(l, u)
+        if sol.status == "solved":
+            return sol
+        # Every QP here is feasible by construction (each row has its own slack, the box is never
+        # empty), so anything but "solved" is PIQP's numerical trouble: an infeasibility it reports
+        # on steep rows (|G| ~ 1e3, its iterate then often nearly optimal), or an iteration limit
+        # stalled at x0. OSQP solves the same QP, and of the two iterates the one with the lower
+        # convex model is the step; a step the model does not improve on x0 is a failed QP (the SQP
+        # would read it as "no improvement predicted", a convergence).
+        fallback = self._solve_osqp(l, u)
+        candidates = [(self.model(fallback.x), fallback.x, f"osqp {fallback.status}")] if fallback.ok else []
+        if x is not None:
+            candidates.append((self.model(x), x, f"piqp {sol.status}"))
+        status = f"piqp: {sol.status}; osqp: {fallback.status}"
+        if not candidates or min(c[0] for c in candidates) >= self.model(self.x0):
+            return QPSolution(self.x0.copy(), status, sol.iterations, ok=False)
+        _, best, label = min(candidates, key=lambda c: c[0])
+        return QPSolution(best, f"{label} (of {status})", sol.iterations + fallback.iterations)
+
+    def _solve_osqp(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
+        """OSQP, set up once (its factorization reused), then only l and u updated."""
         try:
-            if self._solver is None:
+            if self._osqp is None:
                 # The built-in linear algebra, named: OSQP() alone probes for its CUDA and MKL modules
                 # with a failing import on every construction (~0.4 ms, 4 % of a plan).
-                self._solver = osqp.OSQP(algebra="builtin")
-                self._solver.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
+                self._osqp = osqp.OSQP(algebra="builtin")
+                self._osqp.setup(self.P, self.c, self.A, l, u, **OSQP_SETTINGS)
             else:
-                self._solver.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
-            res = self._solver.solve(raise_error=False)  # the status is read below (unnamed, OSQP warns on every solve)
+                self._osqp.update(l=l, u=u)  # pass both: OSQP 1.1 drops a lone u after P/A updates
+            res = self._osqp.solve(raise_error=False)  # the status is read below (unnamed, OSQP warns on every solve)
         except (ValueError, OSQPException) as exc:  # OSQP refuses the data (NaN in a linearization, ...)
             return QPSolution(self.x0.copy(), f"setup failed: {exc}", 0, ok=False)
         x = res.x[: len(self.x0)] if res.x is not None else None
@@ -172,30 +195,33 @@ class ConvexQP:
             return QPSolution(self.x0.copy(), status, int(res.info.iter), ok=False)
         return QPSolution(np.clip(x, np.minimum(l[: len(x)], u[: len(x)]), u[: len(x)]), status, int(res.info.iter))
 
-    def _solve_piqp(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
+    def _solve_piqp(self, l: np.ndarray, u: np.ndarray) -> tuple[QPSolution, np.ndarray | None]:
         """PIQP's sparse solver: min ½zᵀPz + cᵀz, G z ≤ h (the rows below A's identity block),
-        l ≤ z ≤ u; set up once, then only the variable bounds change with the trust region."""
+        l ≤ z ≤ u; set up once, then only the variable bounds change with the trust region. (PIQP
+        reads P's upper triangle, which is what P holds. It reports bad data on stderr rather than
+        raising; the shapes here are consistent by construction.) Returns the solution and, also
+        when it is not "solved", PIQP's last iterate within the bounds (None if not finite)."""
         nz, n = self.A.shape[1], len(self.x0)
-        solver = self._solver
+        solver = self._piqp
         try:
             if solver is None:
                 solver = piqp.SparseSolver()
                 for key, value in PIQP_SETTINGS.items():
                     setattr(solver.settings, key, value)
-                P = (self.P + sp.triu(self.P, k=1).T).tocsc()  # the symmetric P (ours holds its upper triangle)
-                solver.setup(P, self.c, None, None, self.A[nz:].tocsc(), None, u[nz:], l[:nz], u[:nz])
-                self._solver = solver
+                solver.setup(self.P, self.c, None, None, self.A[nz:].tocsc(), None, u[nz:], l[:nz], u[:nz])
+                self._piqp = solver
             else:
                 solver.update(x_l=l[:nz], x_u=u[:nz])
             status = solver.solve()
-        except (ValueError, RuntimeError) as exc:  # PIQP refuses the data
-            return QPSolution(self.x0.copy(), f"setup failed: {exc}", 0, ok=False)
-        x = np.asarray(solver.result.x)[:n]
-        iterations = int(solver.result.info.iter)
+        except (ValueError, TypeError, RuntimeError) as exc:
+            return QPSolution(self.x0.copy(), f"setup failed: {exc}", 0, ok=False), None
         name = status.name.removeprefix("PIQP_").lower().replace("_", " ")
-        if status not in (piqp.PIQP_SOLVED, piqp.PIQP_MAX_ITER_REACHED) or not np.all(np.isfinite(x)):
-            return QPSolution(self.x0.copy(), name, iterations, ok=False)
-        return QPSolution(np.clip(x, np.minimum(l[:n], u[:n]), u[:n]), name, iterations)
+        iterations = int(solver.result.info.iter)
+        x = np.asarray(solver.result.x)[:n]
+        if not np.all(np.isfinite(x)):
+            return QPSolution(self.x0.copy(), name, iterations, ok=False), None
+        x = np.clip(x, np.minimum(l[:n], u[:n]), u[:n])
+        return QPSolution(x, name, iterations, ok=status == piqp.PIQP_SOLVED), x
 
     def _solve_qpsolvers(self, l: np.ndarray, u: np.ndarray) -> QPSolution:
         import qpsolvers
