@@ -36,6 +36,7 @@ from pydantic import (
     Field,
     PlainSerializer,
     PlainValidator,
+    Strict,
     TypeAdapter,
     ValidationError,
     WithJsonSchema,
@@ -68,9 +69,10 @@ STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 #: Results accept (and ignore) keys they do not know, so a newer server's reply still decodes.
 LENIENT = ConfigDict(extra="ignore")
 
-Finite = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_FLOAT, le=MAX_FLOAT)]
-Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
-Length = Annotated[float, Field(allow_inf_nan=False, gt=0, le=MAX_COORDINATE)]
+# Coordinates and lengths are numbers in JSON, strictly: ints and floats (numpy's too), but not
+# true/false or "0.1", which pydantic's lax mode would take as 1.0 or 0.1 without a word.
+Coordinate = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+Length = Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0, le=MAX_COORDINATE)]
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 
 

@@ -95,7 +95,8 @@ def server(tmp_path_factory):
 
 
 #: Each input that once got a bare 500 (or, nested, wedged the pool; time_limit -31 cost a solver
-#: process): (name, method, path, JSON body or raw bytes, expected status, text of the detail).
+#: process), or was silently taken as another value (true or "0.1" for a coordinate): (name,
+#: method, path, JSON body or raw bytes, expected status, text of the detail).
 BAD_INPUTS = [
     ("offset 2**63", "GET", f"/v1/plans?offset={2**63}", None, 422, "offset"),
     ("ragged waypoint rows", "POST", "/v1/timing", {"waypoints": [[0, 0], [1]], "vmax": 1, "amax": 1}, 422, "same length"),
@@ -114,6 +115,9 @@ BAD_INPUTS = [
     ("sample period 1e-5", "POST", "/v1/timing", {"waypoints": [IIWA_START, IIWA_GOAL], "robot": "iiwa14", "sample_period": 1e-5}, 422, "at most 20000"),
     ("unknown robot id with a leading dot", "POST", "/v1/plan", {**_plan_body(), "robot": ".x.tmp"}, 422, "robot"),
     ("a body that is not UTF-8", "POST", "/v1/check", b"\xff\xfe{", 400, "UTF-8"),
+    ("a joint value true", "POST", "/v1/plan", {**_plan_body(), "start": [True] + IIWA_START[1:]}, 422, "start.0: Input should be a valid number"),
+    ("a joint value as a string", "POST", "/v1/check", {"robot": "iiwa14", "q": ["0.1"] + IIWA_START[1:]}, 422, "Input should be a valid number"),
+    ("a box side as a string", "POST", "/v1/plan", {**_plan_body(), "obstacles": [{"type": "box", "name": "b", "size": ["0.1", 0.1, 0.1], "position": [2, 0, 0]}]}, 422, "Input should be a valid number"),
 ]  # fmt: skip
 
 
