@@ -5,7 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 from threadpoolctl import threadpool_limits
+
+import armopt
+from armopt.planner import exact_gap
 
 REPO = Path(__file__).resolve().parent.parent
 BENCH = REPO.parent / "shared" / "bench"
@@ -44,3 +48,20 @@ def selected_problems(root: Path, match: list[str], limit: int) -> list[Path]:
             per.setdefault(f.parent.name, []).append(f)
         files = [f for fs in per.values() for f in fs[:limit]]
     return files
+
+
+def verified(checker: armopt.CollisionChecker, problem, result, goal: str = "joints") -> bool:
+    """A plan's success re-checked independently of the planner's own verdict: the exact
+    continuous check of its waypoints and of its timed trajectory, its start, and a joint goal's
+    end (an endpoint apart by less than the contact tolerance is checked at half its exact gap, as
+    the planner does)."""
+    if not result.success:
+        return False
+    gaps = [exact_gap(checker, q) for q in (problem.start, result.waypoints[-1])]
+    tol = min(armopt.collision.CONTACT_TOLERANCE, 0.5 * min(gaps))
+    return bool(
+        checker.check_path(result.waypoints, tolerance=tol).collision_free
+        and checker.check_trajectory(result.trajectory, tolerance=tol).collision_free
+        and np.max(np.abs(result.waypoints[0] - problem.start)) <= 1e-6
+        and (goal != "joints" or np.max(np.abs(result.waypoints[-1] - problem.goal_joints)) <= 1e-3)
+    )

@@ -25,10 +25,9 @@ from collections import defaultdict
 from dataclasses import replace
 
 import numpy as np
-from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems
+from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems, verified
 
 import armopt
-from armopt.planner import exact_gap
 from armopt.sco.qp import DEFAULT_SOLVER
 
 
@@ -61,16 +60,7 @@ def main() -> None:
         t0 = time.perf_counter()
         r = armopt.plan(p.robot, p.scene, p.start, p.goal(args.goal), options, checker=checker)
         dt = time.perf_counter() - t0
-        ok = r.success
-        if ok:  # re-check independently of the planner's own verdict
-            # An endpoint apart by less than the contact tolerance: half its exact gap (as the planner).
-            gaps = [exact_gap(checker, q) for q in (p.start, r.waypoints[-1])]
-            tol = min(armopt.collision.CONTACT_TOLERANCE, 0.5 * min(gaps))
-            ok = checker.check_path(r.waypoints, tolerance=tol).collision_free
-            ok = ok and checker.check_trajectory(r.trajectory, tolerance=tol).collision_free
-            ok = ok and np.max(np.abs(r.waypoints[0] - p.start)) <= 1e-6
-            if args.goal == "joints":
-                ok = ok and np.max(np.abs(r.waypoints[-1] - p.goal_joints)) <= 1e-3
+        ok = verified(checker, p, r, args.goal)  # re-checked independently of the planner's own verdict
         if not ok:
             failures.append((p.id, r.status.value, r.message))
         rows[f.parent.parent.name + "/" + f.parent.name].append(

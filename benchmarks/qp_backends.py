@@ -17,10 +17,9 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems
+from _common import DEV_PROBLEMS, pin_to_one_core, selected_problems, verified
 
 import armopt
-from armopt.planner import exact_gap
 from armopt.sco import qp as qp_module
 
 
@@ -45,19 +44,6 @@ class _SolveClock:
         out = (self.seconds, self.calls)
         self.seconds, self.calls = 0.0, 0
         return out
-
-
-def _verified(checker, p, r) -> bool:
-    if not r.success:
-        return False
-    gaps = [exact_gap(checker, q) for q in (p.start, r.waypoints[-1])]
-    tol = min(armopt.collision.CONTACT_TOLERANCE, 0.5 * min(gaps))
-    return bool(
-        checker.check_path(r.waypoints, tolerance=tol).collision_free
-        and checker.check_trajectory(r.trajectory, tolerance=tol).collision_free
-        and np.max(np.abs(r.waypoints[0] - p.start)) <= 1e-6
-        and np.max(np.abs(r.waypoints[-1] - p.goal_joints)) <= 1e-3
-    )
 
 
 def main() -> None:
@@ -89,7 +75,7 @@ def main() -> None:
             r = armopt.plan(p.robot, p.scene, p.start, p.goal("joints"), options[b], checker=checker)
             wall, cpu = time.perf_counter() - w, time.process_time() - c
             qp_cpu, solves = clock.take()
-            ok = _verified(checker, p, r)
+            ok = verified(checker, p, r)
             duration = r.trajectory.duration if ok else np.nan
             rows[b].append((ok, wall, cpu, qp_cpu, solves, r.diagnostics.path_length if ok else np.nan, duration))
             if args.verbose:

@@ -37,8 +37,8 @@ OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, polishing=True, adaptive_rho=Tr
 NATIVE_SOLVERS = ("piqp", "osqp")
 #: The SQP's QP backend. PIQP, a proximal interior-point method, solves these QPs exactly in ~15
 #: iterations; OSQP's ADMM runs out of its 400 iterations on most of them (above). A QP PIQP does
-#: not solve (numerical trouble: each is feasible by construction) is solved by OSQP instead. Measured on the
-#: MotionBenchMaker dev problems of the four robots, side by side with OSQP in one run each
+#: not solve (numerical trouble: each is feasible by construction) is solved by OSQP instead.
+#: Measured on the MotionBenchMaker dev problems of the four robots, side by side with OSQP in one run each
 #: (benchmarks/qp_backends.py): the same successes (Fetch's move by a problem between runs with
 #: either), half the CPU time per QP (Panda 2.95 → 1.45 ms, Baxter 5.8 → 3.1 ms), 5–16 % more QP
 #: solves on Panda and UR5, and shorter motions: mean path −2 % (Panda) to −6 % (Baxter), mean
